@@ -1,0 +1,1 @@
+"""The HTTP gateway: image sets in, joint estimates out."""

@@ -1,0 +1,192 @@
+"""The ``obik`` command line (tree in the contracts). Each command parses its arguments, calls a service core
+and prints the result on stdout; progress goes to stderr. Bad input ends in one line naming the problem and
+exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+EXIT_USAGE = 2
+
+
+class CliError(Exception):
+    """A user-facing error: printed as one line, exit code 2."""
+
+
+def _frames_range(text: str) -> tuple[int, int | None]:
+    """``A:B`` (either side may be empty) as a half-open frame range."""
+    try:
+        a, _, b = text.partition(":")
+        start = int(a) if a else 0
+        stop = int(b) if b else None
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected A:B frame range, got {text!r}") from exc
+    if start < 0 or (stop is not None and stop <= start):
+        raise argparse.ArgumentTypeError(f"empty or negative frame range {text!r}")
+    return start, stop
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from exc
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
+    return value
+
+
+def _not_built(stage: str) -> Callable[[argparse.Namespace], int]:
+    def run(_args: argparse.Namespace) -> int:
+        raise CliError(f"the {stage} stage is not built yet")
+
+    return run
+
+
+def _cmd_sim_record(args: argparse.Namespace) -> int:
+    from services.sim.cli import record
+
+    return record(args)
+
+
+def _cmd_track(args: argparse.Namespace) -> int:
+    from services.tracker.cli import track
+
+    return track(args)
+
+
+def _cmd_learn(args: argparse.Namespace) -> int:
+    from services.structure.cli import learn
+
+    return learn(args)
+
+
+def _cmd_estimate(args: argparse.Namespace) -> int:
+    from services.structure.cli import estimate
+
+    return estimate(args)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from services.demo import run_demo
+
+    return run_demo(args)
+
+
+def _stack_config(args: argparse.Namespace):
+    from services.stack import StackConfig
+
+    return StackConfig(run_dir=Path(args.run_dir), host=args.host, port=args.port, timeout_s=args.timeout)
+
+
+def _cmd_stack(args: argparse.Namespace) -> int:
+    from services import stack
+
+    cfg = _stack_config(args)
+    try:
+        if args.action == "up":
+            pids = stack.up(cfg)
+            print(f"stack up on {cfg.endpoint}, run directory {cfg.run_dir}")
+            for name, pid in pids.items():
+                print(f"  {name:<10} pid {pid}")
+        elif args.action == "down":
+            stopped = stack.down(cfg)
+            print("stopped: " + (", ".join(stopped) if stopped else "nothing was running"))
+        else:
+            rows = stack.status(cfg)
+            print(f"{'process':<10} {'pid':>8}  bus")
+            for proc, maybe_pid, alive in rows:
+                print(f"{proc:<10} {maybe_pid or '-':>8}  {'alive' if alive else 'absent'}")
+            return 0 if all(alive for _, _, alive in rows) else 1
+    except stack.StackError as exc:
+        raise CliError(str(exc)) from exc
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="obik", description="Learn the kinematic structure of a mechanism from RGB-D cameras."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    sim = sub.add_parser("sim", help="the simulator").add_subparsers(dest="sim_command", required=True)
+    rec = sim.add_parser("record", help="render a dataset with ground truth")
+    rec.add_argument("--out", required=True, type=Path, help="dataset directory to write")
+    rec.add_argument("--mjcf", type=Path, help="a user MJCF (default: the built-in UR5-class arm)")
+    rec.add_argument("--rig", type=Path, help="camera rig YAML (default: the MJCF's cameras or 3 cameras)")
+    rec.add_argument("--trajectory", default="multisine", help="static | single:<joint> | sequential | multisine")
+    rec.add_argument("--frames", type=_positive_int, default=120)
+    rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--width", type=_positive_int, default=640)
+    rec.add_argument("--height", type=_positive_int, default=480)
+    rec.add_argument("--depth-noise", choices=("none", "default"), default="default")
+    rec.add_argument("--rgb-noise", type=float, default=0.0, help="std of Gaussian RGB noise, 8-bit levels")
+    rec.add_argument("--shadows", action="store_true")
+    rec.add_argument("--no-texture", action="store_true", help="do not texture untextured geoms of a user MJCF")
+    rec.set_defaults(func=_cmd_sim_record)
+
+    trk = sub.add_parser("track", help="track keypoints of a dataset into a tracks file")
+    trk.add_argument("dataset", type=Path)
+    trk.add_argument("--out", required=True, type=Path)
+    trk.add_argument("--tracker", choices=("klt", "oracle", "cotracker3"), default="klt")
+    trk.add_argument("--frames", type=_frames_range)
+    trk.add_argument("--points", type=_positive_int, default=600, help="query points per camera")
+    trk.set_defaults(func=_cmd_track)
+
+    lrn = sub.add_parser("learn", help="learn a kinematic model")
+    lrn.add_argument("dataset", type=Path, nargs="?")
+    lrn.add_argument("--tracks", type=Path)
+    lrn.add_argument("--out", required=True, type=Path)
+    lrn.add_argument("--static", type=Path, help="a static dataset (or tracks file) for the noise level")
+    lrn.add_argument("--tracker", choices=("klt", "oracle"), default="klt")
+    lrn.add_argument("--clustering", choices=("quasi-clique", "complete"), default="quasi-clique")
+    lrn.add_argument("--gamma", type=float, default=0.7)
+    lrn.add_argument("--frames", type=_frames_range)
+    lrn.set_defaults(func=_cmd_learn)
+
+    est = sub.add_parser("estimate", help="joint values of a dataset or tracks file with a learned model")
+    est.add_argument("dataset", type=Path, nargs="?")
+    est.add_argument("--model", required=True, type=Path)
+    est.add_argument("--tracks", type=Path)
+    est.add_argument("--frames", type=_frames_range)
+    est.set_defaults(func=_cmd_estimate)
+
+    srv = sub.add_parser("serve", help="the HTTP gateway alone, model from disk")
+    srv.add_argument("--model", required=True, type=Path)
+    srv.add_argument("--host", default="127.0.0.1")
+    srv.add_argument("--port", type=int, default=8000)
+    srv.set_defaults(func=_not_built("HTTP gateway"))
+
+    stk = sub.add_parser("stack", help="the services as local processes on a local router")
+    stk.add_argument("action", choices=("up", "down", "status"))
+    stk.add_argument("--run-dir", default=os.environ.get("OBIK_RUN_DIR", ".obik/run"))
+    stk.add_argument("--host", default="127.0.0.1")
+    stk.add_argument("--port", type=int, default=7447)
+    stk.add_argument("--timeout", type=float, default=20.0, help="seconds to wait for the services")
+    stk.set_defaults(func=_cmd_stack)
+
+    demo = sub.add_parser("demo", help="the end-to-end demo (what the README's first command runs)")
+    demo.add_argument("--out", type=Path, default=Path(".obik/demo"))
+    demo.add_argument("--frames", type=_positive_int, default=150)
+    demo.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except CliError as exc:
+        print(f"obik {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Simulation: MuJoCo scenes, camera rigs, trajectories, rendering, ground truth and recording."""

@@ -1,0 +1,5 @@
+import sys
+
+from services.structure.main import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Tracking: keypoint tracks per camera, lifted to 3D and fused across cameras."""

@@ -1,0 +1,5 @@
+import sys
+
+from services.tracker.main import main
+
+sys.exit(main())

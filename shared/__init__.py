@@ -1,0 +1,1 @@
+"""Code shared by every obik service: conventions and geometry, the wire vocabulary, the bus."""

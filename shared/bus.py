@@ -1,0 +1,63 @@
+"""The Zenoh bus: settings, the mapping to ``zenoh.Config``, a session opener and presence (liveliness).
+
+Every service and the CLI read the same bus settings from ``OBIK_ZENOH_*`` environment variables
+(``OBIK_ZENOH_MODE``, ``OBIK_ZENOH_CONNECT``, ``OBIK_ZENOH_LISTEN`` as JSON lists, ``OBIK_ZENOH_MULTICAST``).
+Multicast scouting is off by default: peers find each other through the endpoints given, which keeps all traffic
+on the addresses configured (127.0.0.1 on a laptop, in tests and in CI).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Literal
+
+import zenoh
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from shared import topics
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+class BusSettings(BaseSettings):
+    """How a process joins the bus. Defaults: a client of the local router on 127.0.0.1:7447."""
+
+    model_config = SettingsConfigDict(env_prefix="OBIK_ZENOH_", frozen=True)
+
+    mode: Literal["client", "peer", "router"] = "client"
+    connect: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
+    listen: list[str] = Field(default_factory=list)
+    multicast: bool = False
+    connect_timeout_ms: int = -1  # -1: a client waits for its router, so start order does not matter
+
+
+def zenoh_config(settings: BusSettings) -> zenoh.Config:
+    """The ``zenoh.Config`` for ``settings`` (unknown keys fail loudly inside zenoh)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(settings.mode))
+    if settings.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
+    if settings.mode == "client":
+        conf.insert_json5("connect/timeout_ms", json.dumps(settings.connect_timeout_ms))
+    if settings.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
+    return conf
+
+
+def open_session(settings: BusSettings) -> zenoh.Session:
+    """An open Zenoh session; close it (``with`` or ``.close()``)."""
+    return zenoh.open(zenoh_config(settings))
+
+
+def declare_presence(session: zenoh.Session, name: str) -> zenoh.LivelinessToken:
+    """Announce service ``name`` on ``obik/service/<name>`` until the token is undeclared or the process dies."""
+    return session.liveliness().declare_token(topics.service(name))
+
+
+def alive_services(session: zenoh.Session, timeout_s: float = 2.0) -> list[str]:
+    """Names of the services whose presence tokens are alive now, sorted."""
+    replies = session.liveliness().get(topics.SERVICES_ALL, timeout=timeout_s)
+    names = {topics.service_name(str(r.ok.key_expr)) for r in replies if r.ok is not None}
+    return sorted(names)

@@ -1,0 +1,109 @@
+"""Message types on the bus. Small messages travel as JSON; those with arrays as a binary header plus raw
+buffers (see :mod:`shared.codec`). Arrays keep the conventions of :mod:`shared.geometry`."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import msgspec
+import numpy as np
+
+
+class CameraInfo(msgspec.Struct, frozen=True):
+    """One calibrated camera, as in ``rig.yaml``: K (9,) row-major, D distortion, T_world_cam (16,)."""
+
+    id: str
+    width: int
+    height: int
+    K: list[float]
+    D: list[float]
+    T_world_cam: list[float]
+
+
+class Rig(msgspec.Struct, frozen=True):
+    cameras: list[CameraInfo]
+
+
+class LearnRequest(msgspec.Struct, frozen=True):
+    """Start a learning run: a static segment then an excitation trajectory, or a recorded dataset."""
+
+    run_id: str
+    trajectory: str = "multisine"
+    frames: int = 150
+    static_frames: int = 40
+    seed: int = 0
+    dataset: str | None = None
+
+
+class RunStatus(msgspec.Struct, frozen=True):
+    """Progress or failure of a learning run, reported by one service."""
+
+    run_id: str
+    service: str
+    state: Literal["running", "done", "failed"]
+    stage: str
+    message: str = ""
+
+
+class FrameSet(msgspec.Struct, frozen=True):
+    """All cameras at one timestep. ``rgb``: (C, H, W, 3) uint8; ``depth_mm``: (C, H, W) uint16, 0 = invalid.
+    ``segment`` says whether the frame belongs to the static (noise) part or the motion part of a run; the last
+    frame of a run has ``last`` set."""
+
+    run_id: str
+    seq: int
+    stamp: float
+    segment: Literal["static", "motion"]
+    last: bool
+    camera_ids: list[str]
+    rgb: np.ndarray
+    depth_mm: np.ndarray
+
+
+class TrackSet(msgspec.Struct, frozen=True):
+    """3D keypoint tracks of one run segment, fused over cameras. ``points``: (T, N, 3) float32 world metres
+    (NaN where not observed); ``visible``: (T, N) bool; ``camera``: (N,) int16 index into ``camera_ids``;
+    ``descriptors``: (N, 32) uint8; ``uv``: (T, N, 2) float32 pixels."""
+
+    run_id: str
+    segment: Literal["static", "motion"]
+    camera_ids: list[str]
+    points: np.ndarray
+    visible: np.ndarray
+    camera: np.ndarray
+    descriptors: np.ndarray
+    uv: np.ndarray
+
+
+class JointState(msgspec.Struct, frozen=True):
+    """A joint estimate, shaped like ROS ``sensor_msgs/JointState`` (the HTTP response and ``obik/joints``)."""
+
+    model_version: str
+    name: list[str]
+    position: list[float]
+    type: list[str]
+    residual_mm: float
+    latency_ms: float
+    bodies_seen: list[int] = []
+    bodies_missing: list[int] = []
+
+
+class ModelMessage(msgspec.Struct, frozen=True):
+    """A learned model as JSON: ``model`` is the content of ``model.json``; ``sidecar`` the bytes of its
+    ``.npz`` sidecar (base64 in JSON), so subscribers outside obik read plain JSON and the gateway gets the
+    model and its arrays in one sample."""
+
+    model: dict[str, Any]
+    sidecar: bytes = b""
+
+
+MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (
+    CameraInfo,
+    Rig,
+    LearnRequest,
+    RunStatus,
+    FrameSet,
+    TrackSet,
+    JointState,
+    ModelMessage,
+)

@@ -1,0 +1,52 @@
+"""The common life cycle of an obik service process: join the bus, announce presence, run until SIGTERM or
+SIGINT, close cleanly. Each service's ``main()`` builds its settings and handlers and hands them to
+:func:`run_service`; nothing happens at import time."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from collections.abc import Callable
+from typing import Protocol
+
+import zenoh
+
+from shared.bus import BusSettings, declare_presence, open_session
+
+log = logging.getLogger(__name__)
+
+
+class Closeable(Protocol):
+    def close(self) -> None: ...
+
+
+Start = Callable[[zenoh.Session, threading.Event], Closeable | None]
+
+
+def configure_logging(level: str = "INFO") -> None:
+    logging.basicConfig(level=level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def run_service(name: str, bus: BusSettings, start: Start) -> int:
+    """Run service ``name``: open the session, declare ``obik/service/<name>``, call ``start(session, stop)``
+    (which declares the service's subscribers and queryables and may return something to close), then wait
+    for a signal. Returns the process exit code."""
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        log.info("%s: received %s, stopping", name, signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    with open_session(bus) as session:
+        handle = start(session, stop)
+        token = declare_presence(session, name)
+        log.info("%s: up (%s %s)", name, bus.mode, ",".join(bus.connect or bus.listen))
+        stop.wait()
+        token.undeclare()
+        if handle is not None:
+            handle.close()
+    log.info("%s: stopped", name)
+    return 0

@@ -1,0 +1,40 @@
+"""Zenoh key expressions: every key obik uses is built here and nowhere else.
+
+Public (see the contracts): ``obik/model``, ``obik/model/latest``, ``obik/joints``, ``obik/service/<name>``.
+Internal (a learning run over the bus): frames, tracks, run control and run status.
+"""
+
+from __future__ import annotations
+
+SERVICE_PREFIX = "obik/service"
+SERVICES_ALL = f"{SERVICE_PREFIX}/**"
+
+MODEL = "obik/model"
+MODEL_LATEST = "obik/model/latest"
+JOINTS = "obik/joints"
+
+SIM_FRAMES = "obik/sim/frames"
+SIM_RIG = "obik/sim/rig"
+SIM_CONTROL = "obik/sim/control"
+
+TRACKS = "obik/tracker/tracks"
+
+RUN_STATUS_PREFIX = "obik/run/status"
+RUN_STATUS_ALL = f"{RUN_STATUS_PREFIX}/**"
+
+
+def service(name: str) -> str:
+    """Liveliness key of a running service."""
+    if not name or "/" in name or "*" in name:
+        raise ValueError(f"invalid service name {name!r}")
+    return f"{SERVICE_PREFIX}/{name}"
+
+
+def service_name(key: str) -> str:
+    """The service name of a liveliness key built by :func:`service`."""
+    return key.removeprefix(SERVICE_PREFIX + "/")
+
+
+def run_status(service_name: str) -> str:
+    """Key on which a service reports the progress and failures of learning runs."""
+    return f"{RUN_STATUS_PREFIX}/{service_name}"

@@ -1,0 +1,90 @@
+import json
+
+import msgspec
+import numpy as np
+import pytest
+
+from shared import codec
+from shared import messages as m
+
+CAM = m.CameraInfo(id="cam0", width=4, height=3, K=[1.0] * 9, D=[0.0] * 5, T_world_cam=[0.0] * 16)
+
+
+def _examples(rng):
+    return {
+        m.CameraInfo: CAM,
+        m.Rig: m.Rig(cameras=[CAM, CAM]),
+        m.LearnRequest: m.LearnRequest(run_id="r1", trajectory="single:elbow", frames=10, static_frames=2),
+        m.RunStatus: m.RunStatus(run_id="r1", service="tracker", state="failed", stage="track", message="x"),
+        m.FrameSet: m.FrameSet(
+            run_id="r1",
+            seq=3,
+            stamp=0.25,
+            segment="motion",
+            last=True,
+            camera_ids=["a", "b"],
+            rgb=rng.integers(0, 255, (2, 3, 4, 3), dtype=np.uint8),
+            depth_mm=rng.integers(0, 5000, (2, 3, 4), dtype=np.uint16),
+        ),
+        m.TrackSet: m.TrackSet(
+            run_id="r1",
+            segment="static",
+            camera_ids=["a"],
+            points=rng.normal(size=(5, 7, 3)).astype(np.float32),
+            visible=rng.random((5, 7)) > 0.5,
+            camera=np.zeros(7, np.int16),
+            descriptors=rng.integers(0, 255, (7, 32), dtype=np.uint8),
+            uv=rng.normal(size=(5, 7, 2)).astype(np.float32),
+        ),
+        m.JointState: m.JointState(
+            model_version="v1", name=["j"], position=[0.5], type=["revolute"], residual_mm=1.0, latency_ms=2.0
+        ),
+        m.ModelMessage: m.ModelMessage(model={"format": "obik.model/1", "bodies": []}, sidecar=b"\x00\x01npz"),
+    }
+
+
+def _assert_same(a, b):
+    assert type(a) is type(b)
+    for field in a.__struct_fields__:
+        x, y = getattr(a, field), getattr(b, field)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and x.shape == y.shape
+            np.testing.assert_array_equal(x, y)
+        else:
+            assert x == y
+
+
+@pytest.mark.parametrize("msg_type", m.MESSAGE_TYPES, ids=lambda t: t.__name__)
+def test_every_message_round_trips(msg_type, rng):
+    msg = _examples(rng)[msg_type]
+    _assert_same(codec.decode(codec.encode(msg), msg_type), msg)
+
+
+def test_small_messages_are_plain_json(rng):
+    payload = codec.encode(_examples(rng)[m.JointState])
+    assert json.loads(payload)["position"] == [0.5]
+
+
+def test_array_messages_use_the_binary_framing(rng):
+    msg = _examples(rng)[m.FrameSet]
+    payload = codec.encode(msg)
+    assert payload.startswith(codec.MAGIC)
+    assert len(payload) > msg.rgb.nbytes + msg.depth_mm.nbytes
+
+
+def test_non_contiguous_arrays_round_trip(rng):
+    msg = _examples(rng)[m.TrackSet]
+    msg = msgspec.structs.replace(msg, points=np.asfortranarray(msg.points)[:, ::2])
+    _assert_same(codec.decode(codec.encode(msg), m.TrackSet), msg)
+
+
+@pytest.mark.parametrize("payload", [b"", b"{", b'{"run_id": 1}', codec.MAGIC + b"\xff\xff\xff\xff{}"])
+def test_bad_payloads_raise_codec_error(payload):
+    with pytest.raises(codec.CodecError):
+        codec.decode(payload, m.RunStatus)
+
+
+def test_truncated_buffers_are_detected(rng):
+    payload = codec.encode(_examples(rng)[m.FrameSet])
+    with pytest.raises(codec.CodecError, match="past the end"):
+        codec.decode(payload[:-10], m.FrameSet)
