@@ -1,0 +1,35 @@
+"""``obik sim record``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from services.cli import CliError
+from services.sim.recorder import record as record_dataset
+from services.sim.simulator import SimConfig, Simulation
+from shared.progress import Progress
+
+
+def record(args: argparse.Namespace) -> int:
+    config = SimConfig(
+        mjcf=args.mjcf,
+        rig=args.rig,
+        trajectory=args.trajectory,
+        frames=args.frames,
+        seed=args.seed,
+        width=args.width,
+        height=args.height,
+        depth_noise=args.depth_noise,
+        rgb_noise=args.rgb_noise,
+        shadows=args.shadows,
+        texture=not args.no_texture,
+    )
+    try:
+        sim = Simulation.prepare(config)
+        with Progress("rendering", sys.stderr) as bar:
+            out = record_dataset(sim, args.out, bar.update)
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    print(out)
+    return 0

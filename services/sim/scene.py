@@ -1,0 +1,237 @@
+"""Scenes: the built-in UR5-class arm or a user MJCF, with the rig's cameras added, ready for kinematic
+playback (set qpos, forward kinematics; no dynamics).
+
+MuJoCo cameras look along -z with y up (OpenGL); rig cameras use OpenCV axes. The conversion
+``R_world_cam(OpenCV) = R_world_cam(MuJoCo) @ diag(1, -1, -1)`` happens here and nowhere else, as does MuJoCo's
+``[w, x, y, z]`` quaternion order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from shared.geometry import intrinsics_from_fovy, make_transform
+from shared.rig import Camera
+
+FLIP_YZ = np.diag([1.0, -1.0, -1.0])
+SUPPORTED_JOINTS = {mujoco.mjtJoint.mjJNT_HINGE: "revolute", mujoco.mjtJoint.mjJNT_SLIDE: "prismatic"}
+MAX_RENDER_SIZE = 4096
+
+
+class SceneError(ValueError):
+    """An MJCF or rig that the simulator cannot use; the message names the problem."""
+
+
+@dataclass(frozen=True)
+class JointInfo:
+    """A 1-DoF joint. ``parent_body``/``child_body``: MuJoCo body names; ``range``: (lo, hi) radians or metres."""
+
+    name: str
+    type: str  # "revolute" | "prismatic"
+    qpos_index: int
+    parent_body: str
+    child_body: str
+    range: tuple[float, float]
+
+
+def builtin_mjcf() -> Path:
+    return Path(str(resources.files("services.sim") / "assets" / "ur5.xml"))
+
+
+def load_spec(mjcf: Path | None) -> mujoco.MjSpec:
+    """The MjSpec of ``mjcf`` (or the built-in arm); raises :class:`SceneError` for a missing or invalid file."""
+    path = builtin_mjcf() if mjcf is None else Path(mjcf)
+    if not path.is_file():
+        raise SceneError(f"MJCF file {path} does not exist")
+    try:
+        spec = mujoco.MjSpec.from_file(str(path))
+        spec.compile()
+    except ValueError as exc:
+        raise SceneError(f"invalid MJCF {path}: {str(exc).splitlines()[0]}") from exc
+    for joint in spec.joints:
+        if joint.type not in SUPPORTED_JOINTS:
+            kind = mujoco.mjtJoint(joint.type).name.removeprefix("mjJNT_").lower()
+            raise SceneError(
+                f"joint {joint.name or '(unnamed)'} is a {kind} joint: only hinge and slide joints are supported"
+            )
+    return spec
+
+
+def add_generated_textures(spec: mujoco.MjSpec, rng: np.random.Generator) -> int:
+    """Give every geom without a material a random-dot material of its own colour; returns how many."""
+    count = 0
+    for geom in spec.geoms:
+        if geom.material:
+            continue
+        base = rng.uniform(0.15, 0.85, 3)
+        mark = np.where(base > 0.5, base - 0.45, base + 0.45)
+        tex = spec.add_texture(
+            name=f"obik_tex_{count}",
+            type=mujoco.mjtTexture.mjTEXTURE_CUBE
+            if geom.type != mujoco.mjtGeom.mjGEOM_PLANE
+            else mujoco.mjtTexture.mjTEXTURE_2D,
+            builtin=mujoco.mjtBuiltin.mjBUILTIN_FLAT,
+            mark=mujoco.mjtMark.mjMARK_RANDOM,
+            random=0.25,
+            rgb1=base,
+            markrgb=mark,
+            width=256,
+            height=256,
+        )
+        mat = spec.add_material(name=f"obik_mat_{count}")
+        mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
+        if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
+            mat.texrepeat = [4, 4]
+        geom.material = mat.name
+        count += 1
+    return count
+
+
+def add_cameras(spec: mujoco.MjSpec, cameras: Sequence[Camera]) -> None:
+    """Add fixed world cameras named by camera id. The simulator renders pinhole cameras with square pixels and
+    the principal point at the image centre; other intrinsics are refused."""
+    for cam in cameras:
+        fx, fy, cx, cy = cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2]
+        if abs(fx - fy) > 1e-3 * fy or abs(cx - (cam.width - 1) / 2) > 0.5 or abs(cy - (cam.height - 1) / 2) > 0.5:
+            raise SceneError(
+                f"camera {cam.id}: the simulator renders square pixels with a centred principal point "
+                f"(fx = fy, cx = {(cam.width - 1) / 2}, cy = {(cam.height - 1) / 2}); got fx={fx}, fy={fy}, cx={cx}, cy={cy}"
+            )
+        if max(cam.width, cam.height) > MAX_RENDER_SIZE:
+            raise SceneError(f"camera {cam.id}: {cam.width}x{cam.height} exceeds {MAX_RENDER_SIZE} pixels")
+        R_mj = cam.T_world_cam[:3, :3] @ FLIP_YZ
+        quat_xyzw = Rotation.from_matrix(R_mj).as_quat()
+        spec.worldbody.add_camera(
+            name=cam.id,
+            pos=cam.T_world_cam[:3, 3],
+            quat=np.roll(quat_xyzw, 1),  # MuJoCo order [w, x, y, z]
+            fovy=float(np.rad2deg(2 * np.arctan(cam.height / 2 / fy))),
+        )
+    spec.visual.global_.offwidth = max([spec.visual.global_.offwidth, *[c.width for c in cameras]])
+    spec.visual.global_.offheight = max([spec.visual.global_.offheight, *[c.height for c in cameras]])
+
+
+def mjcf_cameras(model: mujoco.MjModel, width: int, height: int) -> list[Camera]:
+    """The model's own fixed world cameras as rig cameras of the given image size."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    cams = []
+    for i in range(model.ncam):
+        if model.cam_bodyid[i] != 0 or model.cam_mode[i] != mujoco.mjtCamLight.mjCAMLIGHT_FIXED:
+            continue  # cameras that move with a body are not stationary
+        name = model.camera(i).name or f"cam{i}"
+        R = data.cam_xmat[i].reshape(3, 3) @ FLIP_YZ
+        K = intrinsics_from_fovy(np.deg2rad(model.cam_fovy[i]), width, height)
+        cams.append(Camera.create(name, width, height, K, make_transform(R, data.cam_xpos[i])))
+    return cams
+
+
+class Scene:
+    """A compiled model for kinematic playback. ``links`` maps every body to the rigid group it moves with
+    (the nearest ancestor-or-self that has a joint, or ``world``): what a vision system can tell apart."""
+
+    def __init__(self, spec: mujoco.MjSpec) -> None:
+        self.spec = spec
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.body_names = [m.body(i).name or f"body{i}" for i in range(m.nbody)]
+        self.joints = [
+            JointInfo(
+                name=m.joint(j).name or f"joint{j}",
+                type=SUPPORTED_JOINTS[mujoco.mjtJoint(m.jnt_type[j])],
+                qpos_index=int(m.jnt_qposadr[j]),
+                parent_body=self.body_names[m.body_parentid[m.jnt_bodyid[j]]],
+                child_body=self.body_names[m.jnt_bodyid[j]],
+                range=self._joint_range(j),
+            )
+            for j in range(m.njnt)
+        ]
+        self.links = [self.body_names[self._link_of(b)] for b in range(m.nbody)]
+        self.home = self._home_qpos()
+
+    def _joint_range(self, j: int) -> tuple[float, float]:
+        m = self.model
+        if m.jnt_limited[j]:
+            return float(m.jnt_range[j, 0]), float(m.jnt_range[j, 1])
+        return (-np.pi, np.pi) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE else (-0.5, 0.5)
+
+    def _link_of(self, body: int) -> int:
+        m = self.model
+        while body != 0 and m.body_jntnum[body] == 0:
+            body = int(m.body_parentid[body])
+        return body
+
+    def _home_qpos(self) -> np.ndarray:
+        m = self.model
+        for k in range(m.nkey):
+            if m.key(k).name == "home":
+                q = m.key_qpos[k].copy()
+                break
+        else:
+            q = m.qpos0.copy()
+        lo = np.array([j.range[0] for j in self.joints])
+        hi = np.array([j.range[1] for j in self.joints])
+        idx = [j.qpos_index for j in self.joints]
+        return np.clip(q[idx], lo, hi)
+
+    @property
+    def link_names(self) -> list[str]:
+        """Distinct rigid groups in body order, ``world`` (the stationary group) first."""
+        return list(dict.fromkeys(self.links))
+
+    def set_qpos(self, q: np.ndarray) -> None:
+        """Joint values (J,) in ``self.joints`` order; runs forward kinematics."""
+        self.data.qpos[[j.qpos_index for j in self.joints]] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
+
+    def body_poses(self) -> np.ndarray:
+        """``T_world_body`` (B, 4, 4) of every body at the current configuration."""
+        R = self.data.xmat.reshape(-1, 3, 3)
+        return make_transform(R, self.data.xpos)
+
+    def penetrating_contacts(self, tolerance: float = 1e-4) -> list[tuple[str, str]]:
+        """Pairs of bodies whose geoms interpenetrate (deeper than ``tolerance`` metres) at the current qpos."""
+        mujoco.mj_collision(self.model, self.data)
+        pairs = []
+        for c in self.data.contact[: self.data.ncon]:
+            if c.dist < -tolerance:
+                b1, b2 = self.model.geom_bodyid[c.geom1], self.model.geom_bodyid[c.geom2]
+                pairs.append((self.body_names[b1], self.body_names[b2]))
+        return pairs
+
+    def joint_axes_world(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis directions (J, 3) and anchors (J, 3) of the joints in the world frame, at the current qpos."""
+        idx = list(range(self.model.njnt))
+        return self.data.xaxis[idx].copy(), self.data.xanchor[idx].copy()
+
+    def to_xml(self) -> str:
+        return self.spec.to_xml()
+
+
+def build_scene(
+    mjcf: Path | None, cameras: Sequence[Camera] | None, *, texture: bool, rng: np.random.Generator
+) -> Scene:
+    """Load an MJCF (``None``: the built-in arm), texture it on request and add ``cameras``."""
+    spec = load_spec(mjcf)
+    if texture:
+        add_generated_textures(spec, rng)
+    if cameras:
+        existing = {c.name for c in spec.cameras}
+        clash = existing & {c.id for c in cameras}
+        if clash:
+            raise SceneError(f"rig camera ids clash with MJCF cameras: {sorted(clash)}")
+        add_cameras(spec, cameras)
+    try:
+        return Scene(spec)
+    except ValueError as exc:
+        raise SceneError(f"cannot compile the scene: {str(exc).splitlines()[0]}") from exc

@@ -1,0 +1,99 @@
+"""The simulator core: a scene, its rig, a trajectory and the sensor models, producing frame sets. Used by the
+recorder (``obik sim record``) and by the sim service (frames on the bus)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from services.sim import noise, rigs, trajectories
+from services.sim.render import RigRenderer
+from services.sim.scene import Scene, SceneError, build_scene, mjcf_cameras
+from shared.dataset import depth_to_mm
+from shared.rig import Camera, load_rig
+
+FPS = 30.0
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """What to simulate. ``mjcf`` None: the built-in arm; ``rig`` None: the MJCF's cameras, else the default
+    rig. ``texture``: give untextured geoms of a user MJCF generated materials."""
+
+    mjcf: Path | None = None
+    rig: Path | None = None
+    trajectory: str = "multisine"
+    frames: int = 120
+    seed: int = 0
+    width: int = 640
+    height: int = 480
+    depth_noise: str = "default"
+    rgb_noise: float = 0.0
+    shadows: bool = False
+    texture: bool = True
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One timestep of every camera: ``rgb`` (C, H, W, 3) uint8, ``depth_mm`` (C, H, W) uint16 (0 = invalid)."""
+
+    index: int
+    rgb: np.ndarray
+    depth_mm: np.ndarray
+
+
+class Simulation:
+    """A prepared simulation: the scene with its cameras and a collision-free trajectory ``qpos`` (T, J)."""
+
+    def __init__(self, scene: Scene, cameras: list[Camera], qpos: np.ndarray, config: SimConfig) -> None:
+        self.scene = scene
+        self.cameras = cameras
+        self.qpos = qpos
+        self.config = config
+
+    @classmethod
+    def prepare(cls, config: SimConfig) -> Simulation:
+        """Build the scene, choose the rig and generate the trajectory; raises a ``ValueError`` subclass
+        (SceneError, RigError, TrajectoryError) that names the problem."""
+        if config.frames <= 0:
+            raise trajectories.TrajectoryError(f"frames must be > 0, got {config.frames}")
+        texture = config.texture and config.mjcf is not None
+        scene = build_scene(config.mjcf, None, texture=texture, rng=np.random.default_rng(config.seed))
+        if not scene.joints:
+            raise SceneError("the MJCF has no hinge or slide joints: nothing can move")
+        spec = trajectories.TrajectorySpec.parse(config.trajectory, [j.name for j in scene.joints])
+        cameras = load_rig(config.rig) if config.rig else mjcf_cameras(scene.model, config.width, config.height)
+        own_cameras = bool(cameras) and config.rig is None
+        rng = np.random.default_rng(config.seed)
+
+        def in_view(_q: np.ndarray) -> bool:
+            return rigs.links_in_view(scene, cameras)
+
+        qpos = trajectories.generate(scene, spec, config.frames, rng, in_view if cameras else None)
+        if not cameras:
+            cameras = rigs.default_rig(scene, qpos, config.width, config.height)
+        if not own_cameras:
+            scene = build_scene(config.mjcf, cameras, texture=texture, rng=np.random.default_rng(config.seed))
+        return cls(scene, cameras, qpos, config)
+
+    def frames(self, qpos: np.ndarray | None = None, seed_offset: int = 0) -> Iterator[Frame]:
+        """Render the frames of ``qpos`` (default: the trajectory) with the configured sensor noise. Runs in the
+        calling thread (the renderer's GL context belongs to it)."""
+        qpos = self.qpos if qpos is None else qpos
+        rng = np.random.default_rng([self.config.seed, 1 + seed_offset])
+        renderer = RigRenderer(self.scene, self.cameras, shadows=self.config.shadows)
+        try:
+            for k, q in enumerate(qpos):
+                self.scene.set_qpos(q)
+                views = renderer.render()
+                rgb = np.stack([noise.noisy_rgb(im, self.config.rgb_noise, rng) for im in views.rgb])
+                if self.config.depth_noise == "default":
+                    depth = [noise.noisy_depth(d, c.K, rng) for d, c in zip(views.depth, self.cameras, strict=True)]
+                else:
+                    depth = list(views.depth)
+                yield Frame(k, rgb, np.stack([depth_to_mm(d) for d in depth]))
+        finally:
+            renderer.close()

@@ -1,0 +1,55 @@
+"""`obik sim record` bad input: one clear line and exit 2."""
+
+import numpy as np
+import pytest
+import yaml
+
+from services.cli import main
+
+BALL = "<mujoco><worldbody><body name='b'><joint name='j' type='ball'/><geom size='.1'/></body></worldbody></mujoco>"
+
+
+def _rig(tmp_path, K):
+    path = tmp_path / "rig.yaml"
+    cam = {"id": "c0", "width": 64, "height": 48, "K": K, "T_world_cam": np.eye(4).ravel().tolist()}
+    path.write_text(yaml.safe_dump({"cameras": [cam]}))
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    ("make_args", "message"),
+    [
+        (lambda p: ["--mjcf", str(p / "missing.xml")], "does not exist"),
+        (lambda p: ["--mjcf", str(_write(p / "bad.xml", "<mujoco><worldbody>"))], "invalid MJCF"),
+        (lambda p: ["--mjcf", str(_write(p / "ball.xml", BALL))], "ball joint"),
+        (lambda p: ["--rig", _rig(p, [1, 2, 3])], "K must be 3x3"),
+        (lambda p: ["--rig", _rig(p, [0, 0, 31.5, 0, 50, 23.5, 0, 0, 1])], "focal lengths must be positive"),
+        (lambda p: ["--trajectory", "single:knee"], "unknown joint 'knee'"),
+    ],
+)
+def test_bad_input_gives_one_line_and_exit_2(tmp_path, capsys, make_args, message):
+    code = main(["sim", "record", "--out", str(tmp_path / "out"), "--frames", "2", *make_args(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err
+    assert err.strip().count("\n") == 0
+
+
+@pytest.mark.parametrize("frames", ["0", "-3", "many"])
+def test_non_positive_frames_is_a_usage_error(tmp_path, capsys, frames):
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "record", "--out", str(tmp_path), "--frames", frames])
+    assert exc.value.code == 2
+    assert "--frames" in capsys.readouterr().err
+
+
+def test_existing_output_is_not_overwritten(tmp_path, capsys):
+    (tmp_path / "keep.txt").write_text("precious")
+    assert main(["sim", "record", "--out", str(tmp_path), "--frames", "1", "--width", "32", "--height", "24"]) == 2
+    assert "not an empty directory" in capsys.readouterr().err
+    assert (tmp_path / "keep.txt").read_text() == "precious"
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
