@@ -134,7 +134,8 @@ class GroundTruth:
             # p_k = T_world_body(k) @ T_body_world(ref) @ p_ref
             T_body_ref = invert_transform(poses[ref_frame][b])
             p_body = np.einsum("nij,nj->ni", T_body_ref[:, :3, :3], p_ref) + T_body_ref[:, :3, 3]
-            pts = np.einsum("tnij,nj->tni", poses[:, b, :3, :3], p_body) + poses[:, b, :3, 3]
+            pose = poses[:, b]  # (T, N, 4, 4)
+            pts = np.einsum("tnij,nj->tni", pose[..., :3, :3], p_body) + pose[..., :3, 3]
             uv, z = world_to_pixel(cam.K, cam.T_world_cam, pts)
             ui = np.clip(np.rint(np.nan_to_num(uv[..., 0], nan=-1)).astype(int), 0, cam.width - 1)
             vi = np.clip(np.rint(np.nan_to_num(uv[..., 1], nan=-1)).astype(int), 0, cam.height - 1)

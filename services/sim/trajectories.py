@@ -70,11 +70,11 @@ def _shape(spec: TrajectorySpec, names: list[str], frames: int, rng: np.random.G
     elif spec.kind == "multisine":
         primes = np.array([2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37])
         for i in range(n):
-            f1 = 0.9 + 0.45 * np.sqrt(primes[i % len(primes)])  # cycles per sequence, incommensurate
-            f2 = 1.7 * f1 + 0.37 * (i + 1)
+            f1 = 0.35 + 0.2 * np.sqrt(primes[i % len(primes)])  # cycles per sequence, incommensurate
+            f2 = 1.6 * f1 + 0.1 * (i + 1)
             p1, p2 = rng.uniform(0, 2 * np.pi, 2)
-            s = 0.7 * (np.sin(2 * np.pi * f1 * t + p1) - np.sin(p1))
-            s += 0.3 * (np.sin(2 * np.pi * f2 * t + p2) - np.sin(p2))
+            s = 0.8 * (np.sin(2 * np.pi * f1 * t + p1) - np.sin(p1))
+            s += 0.2 * (np.sin(2 * np.pi * f2 * t + p2) - np.sin(p2))
             out[:, i] = s / max(np.abs(s).max(), 1e-9)
     return np.clip(out, -1.0, 1.0)
 

@@ -1,0 +1,61 @@
+"""Tracker benchmark: the default UR5 multisine scene (120 frames, 3 cameras, 640x480, default depth noise).
+Prints TAP-Vid <delta^x_avg>, AJ and OA, median 2D error, the share of visible observations off by > 4 px,
+3D error, tracks per link visible in >= 80% of the frames, and 2D tracking frames per second per camera.
+Run: ``python -m bench.tracker [--frames 120] [--points 600]``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+
+from bench.report import emit
+from services.sim.ground_truth import GroundTruth
+from services.sim.recorder import record
+from services.sim.simulator import SimConfig, Simulation
+from services.tracker import metrics
+from services.tracker.klt import KltTracker
+from services.tracker.lift import LiftConfig, lift_camera, smooth_depth_mask
+from services.tracker.queries import select_queries
+from shared.dataset import Dataset
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--points", type=int, default=600)
+    ap.add_argument("--dataset", type=Path, help="an existing recording instead of a fresh one")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        root = args.dataset or record(Simulation.prepare(SimConfig(frames=args.frames, seed=1)), Path(tmp) / "ds")
+        ds, gt = Dataset.open(root), GroundTruth.load(root)
+        per_cam, links, fps = [], {n: 0 for n in gt.link_names}, []
+        for cam in ds.cameras:
+            rgb, depth = ds.load_camera(cam.id, range(ds.frames))
+            queries, _ = select_queries(rgb, args.points, mask=smooth_depth_mask(depth[0], LiftConfig()))
+            t = time.perf_counter()
+            t2d = KltTracker().track(rgb, queries)
+            fps.append(ds.frames / (time.perf_counter() - t))
+            truth = gt.point_tracks({cam.id: queries})[cam.id]
+            m = metrics.tapvid(t2d.uv, t2d.visible, truth.uv, truth.visible, (cam.width, cam.height))
+            m.update(metrics.pixel_errors(t2d.uv, t2d.visible, truth.uv, truth.visible))
+            t3d = lift_camera(cam, t2d.uv, t2d.visible, depth, t2d.descriptors, LiftConfig())
+            m.update(metrics.errors_3d(t3d.points, t3d.visible, truth.points, truth.visible))
+            per_cam.append(m)
+            for name, count in metrics.tracks_per_link(truth.link, t3d.visible, gt.link_names).items():
+                links[name] += count
+    results: dict[str, object] = {k: float(np.mean([m[k] for m in per_cam])) for k in per_cam[0]}
+    results["fps_per_camera_median"] = float(np.median(fps))
+    results["queries_per_camera"] = args.points
+    results.update({f"tracks_3d_{k}": v for k, v in links.items()})
+    emit("tracker_klt", results)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,313 @@
+"""The default tracker backend ``klt``: pyramidal Lucas-Kanade with checks, no weights needed.
+
+Forward pass, frame by frame away from the reference frame. A live track is followed from the previous frame
+and kept only when
+- the forward-backward check passes (tracked back, it lands within ``fb_max`` px of where it started), and
+- its appearance still matches: the zero-mean NCC of its patch against the patch it had in the previous frame is
+  at least ``ncc_min`` (an occluder sliding over a point, or the background showing through at a silhouette,
+  changes the patch abruptly and cuts the track).
+Tracks whose patch still matches the reference frame closely (NCC >= ``anchor_ncc``) are refined by LK directly
+from the reference frame, which removes the drift that frame-to-frame tracking accumulates.
+
+Lost tracks are re-identified: each frame, a lost track's position is predicted from its last position moved
+like its nearest live neighbours, LK searches from there against the frame it was last seen in, and the result
+must pass the same forward-backward and appearance checks. (ORB descriptors were measured to separate the same
+point from other points poorly on these textures under rotation, so re-identification matches patches, which
+the sub-pixel LK refinement needs anyway; the reference descriptors are still returned for the model.)
+
+Backward pass, once the whole sequence is there: every visible segment is extended into the neighbouring
+frames where the track is not visible, right to left and then left to right, with the same checks. Finally
+hidden frames get a position guess (the nearest visible position moved like the neighbours), visibility False.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from services.tracker.interface import TrackerError, Tracks2D, check_frames
+from services.tracker.queries import describe, gray
+
+
+@dataclass(frozen=True)
+class KltConfig:
+    win: int = 15
+    levels: int = 3
+    fb_max: float = 0.8  # px, forward-backward disagreement
+    patch: int = 11  # px, side of the NCC patch
+    ncc_min: float = 0.6  # against the patch in the previous frame
+    anchor_ncc: float = 0.7  # against the warped reference patch, to re-anchor a track on the reference frame
+    anchor_shift: float = 2.0  # px, the most an anchor refinement may move a track
+    anchor_iterations: int = 4
+    reference_ncc_min: float = 0.45  # below this against the warped reference patch a track is cut
+    reid_shift: float = 25.0  # px, the farthest a re-identified track may land from its prediction
+    neighbours: int = 8
+    backward: bool = True
+
+
+def _ncc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Zero-mean normalised cross-correlation of patch stacks (N, P, P) -> (N,)."""
+    a = a - a.mean(axis=(1, 2), keepdims=True)
+    b = b - b.mean(axis=(1, 2), keepdims=True)
+    num = (a * b).sum(axis=(1, 2))
+    den = np.sqrt((a * a).sum(axis=(1, 2)) * (b * b).sum(axis=(1, 2))) + 1e-6
+    return num / den
+
+
+class KltTracker:
+    """See the module docstring."""
+
+    def __init__(self, config: KltConfig | None = None) -> None:
+        self.config = c = config or KltConfig()
+        self._lk = {
+            "winSize": (c.win, c.win),
+            "maxLevel": c.levels,
+            "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+        }
+        half = (c.patch - 1) / 2
+        self._oy, self._ox = np.mgrid[-half : half + 1, -half : half + 1].astype(np.float32)
+
+    def track(self, frames: np.ndarray, queries: np.ndarray, ref_frame: int = 0) -> Tracks2D:
+        frames = check_frames(frames)
+        queries = np.asarray(queries, np.float32).reshape(-1, 2)
+        T, H, W = frames.shape[:3]
+        if not 0 <= ref_frame < T:
+            raise TrackerError(f"reference frame {ref_frame} outside the {T} frames")
+        if len(queries) == 0:
+            raise TrackerError("no query points to track")
+        grays = [gray(f) for f in frames]
+        n = len(queries)
+        uv = np.full((T, n, 2), np.nan, np.float32)
+        vis = np.zeros((T, n), bool)
+        uv[ref_frame] = queries
+        vis[ref_frame] = self._inside(queries, (H, W))
+        reference = self._patches(grays[ref_frame], queries)  # float32 (N, P, P)
+        neighbours = self._neighbour_graph(queries)
+        for order in (range(ref_frame + 1, T), range(ref_frame - 1, -1, -1)):
+            self._sweep(grays, ref_frame, list(order), uv, vis, reference, neighbours)
+        if self.config.backward:
+            self._fill_gaps(grays, ref_frame, uv, vis, reference, neighbours)
+        self._guess_hidden(uv, vis, neighbours)
+        return Tracks2D(uv=uv, visible=vis, descriptors=describe(grays[ref_frame], queries))
+
+    # -- building blocks --------------------------------------------------------------------------------
+    def _patches(self, img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """Bilinear patches (N, P, P) float32 of ``img`` centred on ``pts`` (N, 2)."""
+        p = self._ox.shape[0]
+        mx = (pts[:, 0, None, None] + self._ox[None]).reshape(-1, p).astype(np.float32)
+        my = (pts[:, 1, None, None] + self._oy[None]).reshape(-1, p).astype(np.float32)
+        out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return out.reshape(len(pts), p, p).astype(np.float32)
+
+    def _inside(self, pts: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+        m = self.config.patch / 2 + 1
+        return (pts[:, 0] >= m) & (pts[:, 1] >= m) & (pts[:, 0] < shape[1] - m) & (pts[:, 1] < shape[0] - m)
+
+    def _neighbour_graph(self, queries: np.ndarray) -> np.ndarray:
+        """(N, K) indices of each query's nearest other queries in the reference frame."""
+        k = min(self.config.neighbours, len(queries) - 1)
+        if k <= 0:
+            return np.zeros((len(queries), 0), int)
+        d = np.linalg.norm(queries[:, None] - queries[None], axis=2)
+        np.fill_diagonal(d, np.inf)
+        return np.argsort(d, axis=1)[:, :k]
+
+    def _follow(
+        self,
+        src: np.ndarray,
+        dst: np.ndarray,
+        p0: np.ndarray,
+        init: np.ndarray | None = None,
+        levels: int | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """LK from image ``src`` to ``dst`` with the forward-backward check: positions (N, 2) and ok (N,)."""
+        if len(p0) == 0:
+            return p0.copy(), np.zeros(0, bool)
+        lk = dict(self._lk)
+        if levels is not None:
+            lk["maxLevel"] = levels
+        p0r = p0.astype(np.float32).reshape(-1, 1, 2)
+        if init is None:
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0r, None, **lk)  # type: ignore[call-overload]
+        else:
+            guess = init.astype(np.float32).reshape(-1, 1, 2).copy()
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0r, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)  # type: ignore[call-overload]
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(dst, src, p1, p0r.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)  # type: ignore[call-overload]
+        p1 = p1.reshape(-1, 2)
+        fb = np.linalg.norm(back.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
+        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.config.fb_max) & self._inside(p1, src.shape)
+        return p1, ok
+
+    def _step(
+        self, src_img: np.ndarray, dst_img: np.ndarray, idx: np.ndarray, p0: np.ndarray, init: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Follow tracks ``idx`` from ``p0`` in ``src_img`` to ``dst_img`` with both checks; the accepted
+        indices and their positions."""
+        p1, ok = self._follow(src_img, dst_img, p0, init)
+        if init is not None:
+            ok &= np.linalg.norm(p1 - init, axis=1) < self.config.reid_shift
+        if not ok.any():
+            return idx[:0], p1[:0]
+        idx, p0, p1 = idx[ok], p0[ok], p1[ok]
+        good = _ncc(self._patches(src_img, p0), self._patches(dst_img, p1)) >= self.config.ncc_min
+        return idx[good], p1[good]
+
+    def _local_affine(
+        self, k: int, idx: np.ndarray, uv: np.ndarray, vis: np.ndarray, ref: int, neighbours: np.ndarray
+    ) -> np.ndarray:
+        """(L, 2, 2) image-motion Jacobians from the reference frame to frame k around tracks ``idx``: least
+        squares over the neighbours visible in frame k (identity where fewer than 3 are)."""
+        js = neighbours[idx]
+        ok = vis[k, js]
+        X = np.where(ok[..., None], uv[ref, js] - uv[ref, idx][:, None], 0.0)
+        Y = np.where(ok[..., None], uv[k, js] - uv[k, idx][:, None], 0.0)
+        XtX = np.einsum("lki,lkj->lij", X, X) + 1e-3 * np.eye(2)
+        XtY = np.einsum("lki,lkj->lij", X, Y)
+        A = np.swapaxes(np.linalg.solve(XtX, XtY), 1, 2)
+        A[ok.sum(1) < 3] = np.eye(2)
+        return A.astype(np.float32)
+
+    def _sample(self, img: np.ndarray, centres: np.ndarray, A: np.ndarray) -> np.ndarray:
+        """Patches (L, P, P) of ``img`` at ``centres`` (L, 2) on the grid warped by ``A`` (L, 2, 2)."""
+        p = self._ox.shape[0]
+        ox, oy = self._ox[None], self._oy[None]
+        mx = centres[:, 0, None, None] + A[:, 0, 0, None, None] * ox + A[:, 0, 1, None, None] * oy
+        my = centres[:, 1, None, None] + A[:, 1, 0, None, None] * ox + A[:, 1, 1, None, None] * oy
+        out = cv2.remap(
+            img,
+            mx.reshape(-1, p).astype(np.float32),
+            my.reshape(-1, p).astype(np.float32),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        return out.reshape(len(centres), p, p)
+
+    def _anchor(
+        self, img: np.ndarray, grad: tuple[np.ndarray, np.ndarray], uv: np.ndarray, A: np.ndarray, reference: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Align each track's reference patch, warped by its local affine motion ``A``, to the current frame
+        (Gauss-Newton on the translation, zero-mean patches). Returns refined positions (L, 2) and the NCC
+        of the aligned patches (L,): the appearance check against the reference frame."""
+        c = self.config
+        tmpl = reference - reference.mean(axis=(1, 2), keepdims=True)
+        pos = uv.astype(np.float32).copy()
+        for _ in range(c.anchor_iterations):
+            patch = self._sample(img, pos, A)
+            patch -= patch.mean(axis=(1, 2), keepdims=True)
+            gx, gy = self._sample(grad[0], pos, A), self._sample(grad[1], pos, A)
+            scale = np.sqrt((tmpl**2).sum((1, 2)) / np.maximum((patch**2).sum((1, 2)), 1e-6))[:, None, None]
+            r = scale * patch - tmpl
+            gx, gy = scale * gx, scale * gy
+            H = np.stack(
+                [[(gx * gx).sum((1, 2)), (gx * gy).sum((1, 2))], [(gx * gy).sum((1, 2)), (gy * gy).sum((1, 2))]]
+            ).transpose(2, 0, 1)
+            b = -np.stack([(gx * r).sum((1, 2)), (gy * r).sum((1, 2))], 1)
+            step = np.linalg.solve(H + 1e-3 * np.eye(2), b[..., None])[..., 0]
+            pos += np.clip(step, -1.0, 1.0)
+        score = _ncc(reference, self._sample(img, pos, A))
+        moved = np.linalg.norm(pos - uv, axis=1)
+        ok = (score >= c.anchor_ncc) & (moved < c.anchor_shift)
+        return np.where(ok[:, None], pos, uv), score
+
+    # -- the passes -------------------------------------------------------------------------------------
+    def _sweep(
+        self,
+        grays: list[np.ndarray],
+        ref: int,
+        order: list[int],
+        uv: np.ndarray,
+        vis: np.ndarray,
+        reference: np.ndarray,
+        neighbours: np.ndarray,
+    ) -> None:
+        """Track from ``ref`` along ``order``, re-identifying lost tracks."""
+        last_seen = np.where(vis[ref], ref, -1)
+        prev = ref
+        for k in order:
+            live = np.flatnonzero(vis[prev])
+            idx, pts = self._step(grays[prev], grays[k], live, uv[prev, live])
+            if len(idx):
+                uv[k, idx], vis[k, idx] = pts, True
+                self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
+            lost = np.flatnonzero(~vis[k] & (last_seen >= 0))
+            if len(lost):
+                pred = self._predict(np.full(len(lost), k), lost, last_seen[lost], uv, vis, neighbours)
+                for src in np.unique(last_seen[lost]):
+                    sel = lost[last_seen[lost] == src]
+                    idx, pts = self._step(grays[src], grays[k], sel, uv[src, sel], init=pred[np.isin(lost, sel)])
+                    uv[k, idx], vis[k, idx] = pts, True
+                    self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
+            last_seen[vis[k]] = k
+            prev = k
+
+    def _verify(
+        self,
+        img: np.ndarray,
+        k: int,
+        idx: np.ndarray,
+        uv: np.ndarray,
+        vis: np.ndarray,
+        ref: int,
+        reference: np.ndarray,
+        neighbours: np.ndarray,
+    ) -> None:
+        """Appearance check against the reference frame and drift removal for tracks ``idx`` in frame k."""
+        if len(idx) == 0:
+            return
+        f = img.astype(np.float32)
+        grad = (cv2.Scharr(f, cv2.CV_32F, 1, 0) / 32.0, cv2.Scharr(f, cv2.CV_32F, 0, 1) / 32.0)
+        A = self._local_affine(k, idx, uv, vis, ref, neighbours)
+        uv[k, idx], score = self._anchor(f, grad, uv[k, idx], A, reference[idx])
+        vis[k, idx[score < self.config.reference_ncc_min]] = False
+
+    def _predict(
+        self,
+        frames: np.ndarray,
+        idx: np.ndarray,
+        since: np.ndarray,
+        uv: np.ndarray,
+        vis: np.ndarray,
+        neighbours: np.ndarray,
+    ) -> np.ndarray:
+        """Positions (L, 2) of tracks ``idx`` in ``frames`` (L,), from where they were in frames ``since`` (L,)
+        moved by the median motion of their neighbours visible in both (no motion if none are)."""
+        js = neighbours[idx]  # (L, K)
+        if js.shape[1] == 0:
+            return uv[since, idx].copy()
+        ok = vis[since[:, None], js] & vis[frames[:, None], js]
+        moved = np.where(ok[..., None], uv[frames[:, None], js] - uv[since[:, None], js], np.nan)
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: no neighbour to move with
+            shift = np.nanmedian(moved, axis=1)
+        return uv[since, idx] + np.nan_to_num(shift)
+
+    def _fill_gaps(
+        self,
+        grays: list[np.ndarray],
+        ref: int,
+        uv: np.ndarray,
+        vis: np.ndarray,
+        reference: np.ndarray,
+        neighbours: np.ndarray,
+    ) -> None:
+        """Backward pass: extend visible segments into neighbouring hidden frames, both directions."""
+        T = len(grays)
+        for step in (-1, 1):
+            for src in range(T - 1, 0, -1) if step == -1 else range(T - 1):
+                dst = src + step
+                idx = np.flatnonzero(vis[src] & ~vis[dst])
+                if len(idx):
+                    idx, pts = self._step(grays[src], grays[dst], idx, uv[src, idx])
+                    uv[dst, idx], vis[dst, idx] = pts, True
+                    self._verify(grays[dst], dst, idx, uv, vis, ref, reference, neighbours)
+
+    def _guess_hidden(self, uv: np.ndarray, vis: np.ndarray, neighbours: np.ndarray) -> None:
+        """Position guesses for hidden frames of tracks seen at least once (visibility stays False)."""
+        for i in np.flatnonzero((~vis).any(0) & vis.any(0)):
+            seen = np.flatnonzero(vis[:, i])
+            hidden = np.flatnonzero(~vis[:, i])
+            nearest = seen[np.abs(seen[None, :] - hidden[:, None]).argmin(1)]
+            uv[hidden, i] = self._predict(hidden, np.full(len(hidden), i), nearest, uv, vis, neighbours)

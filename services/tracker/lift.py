@@ -1,0 +1,111 @@
+"""Lifting 2D tracks to 3D world points with depth and calibration (the paper's Sec. V).
+
+Depth is looked up bilinearly where the 2x2 cell around the sub-pixel position is valid and smooth, and the
+observation is rejected
+- at a depth discontinuity: the depth range over a ``edge_window`` window exceeds
+  ``edge_abs + edge_rel * d`` (silhouette points, whose depth jumps to the background), or the window holds
+  invalid depth;
+- outside the paper's ``d_min <= d <= d_max``;
+- when the 3D point jumps: farther than ``jump_abs + jump_per_frame * gap`` from the track's last accepted point
+  (walking away from the reference frame), as when a track is taken over by an occluder in front of it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from shared.geometry import pixel_to_world
+from shared.rig import Camera
+from shared.tracks import Tracks3D
+
+
+@dataclass(frozen=True)
+class LiftConfig:
+    d_min: float = 0.2
+    d_max: float = 6.0
+    edge_window: int = 5
+    edge_abs: float = 0.02
+    edge_rel: float = 0.01
+    jump_abs: float = 0.05
+    jump_per_frame: float = 0.04
+
+
+def smooth_depth_mask(depth: np.ndarray, config: LiftConfig) -> np.ndarray:
+    """(H, W) bool: valid depth inside [d_min, d_max] with no discontinuity in the window around it."""
+    valid = np.isfinite(depth) & (depth >= config.d_min) & (depth <= config.d_max)
+    box = np.ones((config.edge_window, config.edge_window), np.uint8)
+    hi = cv2.dilate(np.where(valid, depth, 0).astype(np.float32), box)
+    lo = cv2.erode(np.where(valid, depth, 1e6).astype(np.float32), box)
+    return valid & ((hi - lo) <= config.edge_abs + config.edge_rel * np.nan_to_num(depth))
+
+
+def sample_depth(depth: np.ndarray, smooth: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Depth (N,) metres at sub-pixel ``uv`` (N, 2), bilinear; NaN where the cell is not all smooth."""
+    h, w = depth.shape
+    out = np.full(len(uv), np.nan, np.float32)
+    finite = np.isfinite(uv).all(1)
+    u = np.where(finite, uv[:, 0], -1.0)
+    v = np.where(finite, uv[:, 1], -1.0)
+    inside = finite & (u >= 0) & (v >= 0) & (u < w - 1) & (v < h - 1)
+    u0, v0 = np.floor(u[inside]).astype(int), np.floor(v[inside]).astype(int)
+    fu, fv = u[inside] - u0, v[inside] - v0
+    ok = smooth[v0, u0] & smooth[v0, u0 + 1] & smooth[v0 + 1, u0] & smooth[v0 + 1, u0 + 1]
+    d = (
+        depth[v0, u0] * (1 - fu) * (1 - fv)
+        + depth[v0, u0 + 1] * fu * (1 - fv)
+        + depth[v0 + 1, u0] * (1 - fu) * fv
+        + depth[v0 + 1, u0 + 1] * fu * fv
+    )
+    out[np.flatnonzero(inside)] = np.where(ok, d, np.nan)
+    return out
+
+
+def reject_jumps(points: np.ndarray, visible: np.ndarray, ref_frame: int, config: LiftConfig) -> np.ndarray:
+    """Visibility (T, N) with observations that jump away from the track's last accepted point removed."""
+    vis = visible.copy()
+    T = len(points)
+    for order in (range(ref_frame, T), range(ref_frame, -1, -1)):
+        last = np.full(points.shape[1:], np.nan, np.float32)
+        last_k = np.full(points.shape[1], -1)
+        for k in order:
+            have = last_k >= 0
+            dist = np.linalg.norm(points[k] - last, axis=1)
+            limit = config.jump_abs + config.jump_per_frame * np.abs(k - last_k)
+            bad = vis[k] & have & ~(dist <= limit)
+            vis[k, bad] = False
+            take = vis[k]
+            last[take], last_k[take] = points[k, take], k
+    return vis
+
+
+def lift_camera(
+    camera: Camera,
+    uv: np.ndarray,
+    visible: np.ndarray,
+    depth: np.ndarray,
+    descriptors: np.ndarray,
+    config: LiftConfig,
+    ref_frame: int = 0,
+) -> Tracks3D:
+    """3D tracks of one camera. ``uv``: (T, N, 2) px; ``visible``: (T, N); ``depth``: (T, H, W) metres (NaN
+    invalid); ``descriptors``: (N, 32)."""
+    if depth.shape[0] != uv.shape[0]:
+        raise ValueError(f"depth has {depth.shape[0]} frames, tracks have {uv.shape[0]}")
+    if depth.shape[1:] != (camera.height, camera.width):
+        raise ValueError(
+            f"camera {camera.id}: depth is {depth.shape[2]}x{depth.shape[1]}, expected {camera.width}x{camera.height}"
+        )
+    T, N = visible.shape
+    points = np.full((T, N, 3), np.nan, np.float32)
+    vis = visible.copy()
+    for k in range(T):
+        idx = np.flatnonzero(visible[k])
+        d = sample_depth(depth[k], smooth_depth_mask(depth[k], config), uv[k, idx])
+        ok = np.isfinite(d)
+        points[k, idx[ok]] = pixel_to_world(camera.K, camera.T_world_cam, uv[k, idx[ok]], d[ok])
+        vis[k, idx[~ok]] = False
+    vis = reject_jumps(points, vis, ref_frame, config)
+    return Tracks3D.create(points, vis, np.zeros(N, np.int16), uv, descriptors, (camera.id,))

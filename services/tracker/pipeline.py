@@ -1,0 +1,81 @@
+"""Tracking a dataset: per camera, queries in the reference frame, 2D tracks with the chosen backend, lifting to
+3D; then the fusion of all cameras into one track set."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.tracker.interface import Tracker, TrackerError
+from services.tracker.lift import LiftConfig, lift_camera, smooth_depth_mask
+from services.tracker.queries import select_queries
+from shared.dataset import Dataset
+from shared.rig import Camera
+from shared.tracks import Tracks3D, fuse
+
+BACKENDS = ("klt", "oracle", "cotracker3")
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    backend: str = "klt"
+    points_per_camera: int = 600
+    ref_frame: int = 0
+    lift: LiftConfig = field(default_factory=LiftConfig)
+    oracle_noise_mm: float = 0.0
+
+
+def make_tracker(config: TrackConfig, dataset: Dataset, camera: Camera, frames: range) -> Tracker:
+    """The backend named in ``config`` for one camera (imported lazily)."""
+    if config.backend == "klt":
+        from services.tracker.klt import KltTracker
+
+        return KltTracker()
+    if config.backend == "oracle":
+        from services.sim.ground_truth import GroundTruth
+        from services.tracker.oracle import OracleConfig, OracleTracker
+
+        if not (dataset.root / "ground_truth.json").exists():
+            raise TrackerError(f"the oracle tracker needs a simulated dataset; {dataset.root} has no ground_truth.json")
+        return OracleTracker(
+            GroundTruth.load(dataset.root), camera.id, frames, OracleConfig(noise_mm=config.oracle_noise_mm)
+        )
+    if config.backend == "cotracker3":
+        raise TrackerError("the cotracker3 backend is not built yet")
+    raise TrackerError(f"unknown tracker {config.backend!r}; choose one of {', '.join(BACKENDS)}")
+
+
+def track_camera(rgb: np.ndarray, depth: np.ndarray, camera: Camera, tracker: Tracker, config: TrackConfig) -> Tracks3D:
+    """3D tracks of one camera's sequence. ``rgb``: (T, H, W, 3) uint8; ``depth``: (T, H, W) metres."""
+    if rgb.shape[:3] != depth.shape:
+        raise TrackerError(
+            f"camera {camera.id}: RGB {rgb.shape[1:3]} and depth {depth.shape[1:]} differ in size or length"
+        )
+    mask = smooth_depth_mask(depth[config.ref_frame], config.lift)
+    queries, _ = select_queries(rgb, config.points_per_camera, config.ref_frame, mask=mask)
+    t2d = tracker.track(rgb, queries, config.ref_frame)
+    oracle_points = getattr(tracker, "points", None)
+    if oracle_points is not None:
+        return Tracks3D.create(
+            oracle_points, t2d.visible, np.zeros(len(queries)), t2d.uv, t2d.descriptors, (camera.id,)
+        )
+    return lift_camera(camera, t2d.uv, t2d.visible, depth, t2d.descriptors, config.lift, config.ref_frame)
+
+
+def track_dataset(
+    dataset: Dataset,
+    config: TrackConfig,
+    frames: range | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Tracks3D:
+    """The fused 3D tracks of every camera of ``dataset`` over ``frames`` (default: all)."""
+    frames = frames or range(dataset.frames)
+    parts = []
+    for i, cam in enumerate(dataset.cameras):
+        rgb, depth = dataset.load_camera(cam.id, frames)
+        parts.append(track_camera(rgb, depth, cam, make_tracker(config, dataset, cam, frames), config))
+        if progress:
+            progress(i + 1, len(dataset.cameras))
+    return fuse(parts)

@@ -1,0 +1,99 @@
+"""Query selection in the reference frame: ORB corners, spread over the image by a grid with one corner per cell
+(non-maximum suppression), with part of the budget reserved for regions that move during the sequence (where the
+mechanism is) so that small moving links get tracks even when a textured floor fills most of the view."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from services.tracker.interface import TrackerError
+
+ORB_PATCH = 31
+MOTION_STD = 6.0  # grey levels of temporal standard deviation that count as motion
+MOTION_SHARE = 0.6
+
+
+def orb() -> cv2.ORB:
+    return cv2.ORB_create(nfeatures=20000, fastThreshold=7, edgeThreshold=ORB_PATCH, patchSize=ORB_PATCH)
+
+
+def gray(frame: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+
+
+def motion_mask(frames: np.ndarray, ref_frame: int = 0, lag: int = 8) -> np.ndarray:
+    """(H, W) bool: pixels of the reference frame that change within ``lag`` frames of it (what is moving
+    there, not what something moves onto later)."""
+    near = range(max(0, ref_frame - lag), min(len(frames), ref_frame + lag + 1))
+    stack = np.stack([gray(frames[i]).astype(np.float32) for i in near])
+    change = np.abs(stack - stack[ref_frame - near.start]).max(0)
+    return cv2.GaussianBlur(change, (0, 0), 3) > MOTION_STD
+
+
+def _grid_nms(pts: np.ndarray, response: np.ndarray, n: int, shape: tuple[int, int]) -> np.ndarray:
+    """Indices of at most ``n`` points, the strongest per grid cell, cells sized so ~n cells are occupied."""
+    if len(pts) <= n:
+        return np.argsort(-response)
+    h, w = shape
+    cell = max(4.0, np.sqrt(h * w / (n * 1.5)))
+    for _ in range(8):
+        key = (pts[:, 1] // cell).astype(np.int64) * 100000 + (pts[:, 0] // cell).astype(np.int64)
+        order = np.lexsort((-response, key))
+        first = np.ones(len(order), bool)
+        first[1:] = key[order][1:] != key[order][:-1]
+        keep = order[first]
+        if len(keep) >= n or cell <= 4.0:
+            break
+        cell *= 0.8
+    keep = keep[np.argsort(-response[keep])][:n]
+    return keep
+
+
+def select_queries(
+    frames: np.ndarray, n: int, ref_frame: int = 0, mask: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Query pixels (M, 2) float32 (M <= n) and their ORB descriptors (M, 32) uint8 in ``frames[ref_frame]``.
+    ``mask`` (H, W) bool limits where queries may lie (valid depth, say)."""
+    ref = gray(frames[ref_frame])
+    det = orb()
+    kps = det.detect(ref, None if mask is None else mask.astype(np.uint8) * 255)
+    kps, desc = det.compute(ref, kps)
+    if desc is None or len(kps) < 3:
+        raise TrackerError("featureless reference image: fewer than 3 keypoints found")
+    pts = np.array([k.pt for k in kps], np.float32)
+    resp = np.array([k.response for k in kps], np.float32)
+    moving = np.zeros(len(pts), bool)
+    if len(frames) > 1:
+        mm = motion_mask(frames, ref_frame)
+        moving = mm[
+            np.clip(pts[:, 1].astype(int), 0, ref.shape[0] - 1), np.clip(pts[:, 0].astype(int), 0, ref.shape[1] - 1)
+        ]
+    n_moving = min(int(round(MOTION_SHARE * n)), int(moving.sum()))
+    chosen = []
+    if n_moving:
+        idx = np.flatnonzero(moving)
+        chosen.append(idx[_grid_nms(pts[idx], resp[idx], n_moving, ref.shape)])
+    idx = np.flatnonzero(~moving)
+    chosen.append(idx[_grid_nms(pts[idx], resp[idx], n - sum(len(c) for c in chosen), ref.shape)])
+    keep = np.concatenate(chosen)
+    return pts[keep], desc[keep]
+
+
+def describe(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """ORB descriptors (N, 32) uint8 of grey image ``img`` at ``pts`` (N, 2), oriented by ORB's intensity
+    centroid; zero rows where a point is too near the border to describe."""
+    r = ORB_PATCH // 2
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1].astype(np.float32)
+    disc = (xx**2 + yy**2) <= r * r
+    f = img.astype(np.float32)
+    kps = []
+    for i, (x, y) in enumerate(np.asarray(pts, np.float32)):
+        p = cv2.getRectSubPix(f, (2 * r + 1, 2 * r + 1), (float(x), float(y)))
+        angle = np.degrees(np.arctan2((p * yy * disc).sum(), (p * xx * disc).sum())) % 360
+        kps.append(cv2.KeyPoint(float(x), float(y), ORB_PATCH, float(angle), 0, 0, i))
+    kps_out, desc = orb().compute(img, kps)
+    out = np.zeros((len(kps), 32), np.uint8)
+    if desc is not None and kps_out:
+        out[[k.class_id for k in kps_out]] = desc
+    return out
