@@ -1,0 +1,189 @@
+"""Structure-learning benchmarks (the acceptance figures of the structure issue).
+
+Sections (``--only`` picks some): ``paper`` (UR5 single:shoulder_lift, 100 frames, klt: clusters per gamma for
+quasi-cliques vs complete linkage, the joint found), ``arm`` (UR5 multisine, 150 frames, klt: bodies, joints,
+chain, axis errors, and joint errors on a held-out recording), ``anchor`` (oracle tracks with 1 mm noise),
+``prismatic`` (a gantry), ``speed`` (N = 3000 tracks, T = 200 frames). Run: ``python -m bench.structure``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+
+from bench.report import emit
+from services.sim.ground_truth import GroundTruth
+from services.sim.recorder import record
+from services.sim.simulator import SimConfig, Simulation
+from services.structure import evaluate as ev
+from services.structure.learn import LearnConfig, learn
+from services.structure.model import (
+    build_model,
+    save_model,
+)
+from services.structure.observe import estimate_sequence, observe_dataset
+from services.tracker.pipeline import TrackConfig, track_dataset
+from shared.dataset import Dataset, depth_to_mm
+from shared.tracks import Tracks3D
+
+FIXTURES = Path(__file__).parents[1] / "tests" / "fixtures"
+
+
+def true_links(gt: GroundTruth, tracks: Tracks3D) -> np.ndarray:
+    links = np.full(tracks.count, -1)
+    for ci, cid in enumerate(tracks.camera_ids):
+        sel = np.flatnonzero(tracks.camera == ci)
+        links[sel] = gt.point_tracks({cid: tracks.uv[0, sel]})[cid].link
+    return links
+
+
+def evaluate(root: Path, tracks: Tracks3D, config: LearnConfig) -> tuple[dict[str, Any], Any, Any]:
+    gt = GroundTruth.load(root)
+    doc = json.loads((root / "ground_truth.json").read_text())
+    learned = learn(tracks, config, cameras=list(Dataset.open(root).cameras))
+    model = build_model(learned, tracks, list(Dataset.open(root).cameras))
+    links = true_links(gt, tracks)
+    old_to_new = {old: new for new, old in enumerate(learned.chain.order + learned.chain.unconnected)}
+    labels = np.array([old_to_new.get(int(b), -1) if b >= 0 else -1 for b in learned.labels])
+    mapping, purity = ev.body_links(labels, links, gt.link_names)
+    joints = ev.compare_joints(model.doc["joints"], mapping, ev.truth_from_ground_truth(doc), learned.joint_values)
+    result = {
+        "clusters": learned.clustering.clusters,
+        "bodies": len(learned.bodies),
+        "purity": purity,
+        "chain_links": [mapping.get(b) for b in model.doc["chain"]],
+        "joints": joints,
+    }
+    return result, learned, model
+
+
+def section_paper(tmp: Path) -> dict[str, Any]:
+    root = record(Simulation.prepare(SimConfig(trajectory="single:shoulder_lift", frames=100, seed=3)), tmp / "paper")
+    tracks = track_dataset(Dataset.open(root), TrackConfig())
+    rows = {}
+    for gamma in (0.3, 0.5, 0.7, 0.9):
+        qc = learn(tracks, LearnConfig(gamma=gamma))
+        rows[f"quasi_clique_gamma_{gamma}"] = qc.clustering.clusters
+    rows["complete_linkage"] = learn(tracks, LearnConfig(clustering="complete")).clustering.clusters
+    result, _, _ = evaluate(root, tracks, LearnConfig())
+    rows["joints"] = result["joints"]
+    return rows
+
+
+def section_arm(tmp: Path, frames: int = 150) -> dict[str, Any]:
+    root = record(Simulation.prepare(SimConfig(frames=frames, seed=1)), tmp / "arm")
+    dataset = Dataset.open(root)
+    tracks = track_dataset(dataset, TrackConfig())
+    result, learned, model = evaluate(root, tracks, LearnConfig())
+    reference = {
+        c.id: (dataset.rgb(c.id, 0), depth_to_mm(np.nan_to_num(dataset.depth(c.id, 0)))) for c in dataset.cameras
+    }
+    model = save_model(tmp / "model", model, reference)
+    print(json.dumps(result, default=float), file=sys.stderr)
+    held = record(Simulation.prepare(SimConfig(frames=60, seed=2)), tmp / "held_out")
+    held_ds = Dataset.open(held)
+    pts, vis = observe_dataset(model, tmp / "model", held_ds, range(held_ds.frames))
+    est = np.array([e.positions for e in estimate_sequence(model, pts, vis)])
+    doc = json.loads((held / "ground_truth.json").read_text())
+    truths = {t.name: t for t in ev.truth_from_ground_truth(doc)}
+    errs = []
+    for i, j in enumerate(result["joints"]):
+        if j.get("truth") in truths:
+            errs.append(np.degrees(ev.value_error(truths[j["truth"]].values, est[:, i])))
+    e = np.concatenate(errs) if errs else np.array([np.nan])
+    result["held_out_joint_error_deg_median"] = float(np.nanmedian(e))
+    result["held_out_joint_error_deg_p95"] = float(np.nanpercentile(e, 95))
+    result["held_out_not_estimated_share"] = float(np.isnan(e).mean())
+    return result
+
+
+def section_anchor(tmp: Path) -> dict[str, Any]:
+    root = record(Simulation.prepare(SimConfig(frames=150, seed=1)), tmp / "anchor")
+    tracks = track_dataset(Dataset.open(root), TrackConfig(backend="oracle", oracle_noise_mm=1.0))
+    result, _, _ = evaluate(root, tracks, LearnConfig())
+    return result
+
+
+def section_prismatic(tmp: Path) -> dict[str, Any]:
+    root = record(Simulation.prepare(SimConfig(mjcf=FIXTURES / "gantry.xml", frames=120, seed=1)), tmp / "gantry")
+    tracks = track_dataset(Dataset.open(root), TrackConfig())
+    result, _, _ = evaluate(root, tracks, LearnConfig())
+    return result
+
+
+def synthetic_tracks(n: int, frames: int, bodies: int, rng: np.random.Generator) -> Tracks3D:
+    """A serial chain of revolute joints seen with 2 mm noise and 10% dropouts."""
+    from scipy.spatial.transform import Rotation
+
+    label = rng.integers(0, bodies, n)
+    pts0 = rng.uniform(-0.3, 0.3, (n, 3)) + np.c_[np.zeros(n), np.zeros(n), 0.3 * label]
+    t = np.linspace(0, 1, frames)
+    T = np.broadcast_to(np.eye(4), (frames, 4, 4)).copy()
+    out = np.empty((frames, n, 3))
+    poses = [T.copy()]
+    for b in range(1, bodies):
+        axis = np.array([0.0, 1.0, 0.0]) if b % 2 else np.array([0.0, 0.0, 1.0])
+        c = np.array([0.0, 0.0, 0.3 * b - 0.15])
+        M = np.broadcast_to(np.eye(4), (frames, 4, 4)).copy()
+        R = Rotation.from_rotvec(np.outer(0.6 * np.sin(2 * np.pi * (0.5 + 0.2 * b) * t), axis)).as_matrix()
+        M[:, :3, :3], M[:, :3, 3] = R, c - R @ c
+        poses.append(poses[-1] @ M)
+    for b in range(bodies):
+        sel = label == b
+        out[:, sel] = np.einsum("tij,nj->tni", poses[b][:, :3, :3], pts0[sel]) + poses[b][:, None, :3, 3]
+    out += rng.normal(0, 0.002, out.shape)
+    return Tracks3D.create(out.astype(np.float32), rng.random((frames, n)) > 0.1)
+
+
+def section_speed(_tmp: Path) -> dict[str, Any]:
+    tracks = synthetic_tracks(3000, 200, 7, np.random.default_rng(0))
+    learn(synthetic_tracks(200, 50, 3, np.random.default_rng(1)))  # warm the numba cache
+    times = []
+    for _ in range(3):
+        t = time.perf_counter()
+        result = learn(tracks)
+        times.append(time.perf_counter() - t)
+    return {
+        "tracks": 3000,
+        "frames": 200,
+        "learn_s_median": float(np.median(times)),
+        "bodies": len(result.bodies),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+
+
+SECTIONS = {
+    "paper": section_paper,
+    "arm": section_arm,
+    "anchor": section_anchor,
+    "prismatic": section_prismatic,
+    "speed": section_speed,
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--only", nargs="*", choices=list(SECTIONS), default=list(SECTIONS))
+    args = ap.parse_args()
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in args.only:
+            t = time.perf_counter()
+            results[name] = SECTIONS[name](Path(tmp))
+            results[name]["wall_s"] = time.perf_counter() - t
+    emit("structure", results)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,60 @@
+"""The kinematic chain: stationary bodies first (no motion relative to the world), then, as a minimum spanning
+tree over joint costs grown from them (Prim), the body joined to the tree by the best-fitting 1-DoF joint, and
+so on. A serial arm comes out as a path; a branching mechanism as a tree. Joints are listed in the order the
+bodies were added."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.structure.joints import JointFit
+
+
+@dataclass(frozen=True)
+class Chain:
+    order: list[int]  # body ids, base first
+    joints: list[JointFit]  # in chain order; joints[i].child == order[i + 1]
+    unconnected: list[int]  # bodies no 1-DoF joint reaches
+
+
+def build_chain(base: int, bodies: list[int], fits: dict[tuple[int, int], JointFit]) -> Chain:
+    """``fits[(l, m)]``: the joint fit of body m relative to body l, for every ordered pair."""
+    order = [base]
+    joints: list[JointFit] = []
+    remaining = set(bodies) - {base}
+    while remaining:
+        best: JointFit | None = None
+        for parent in order:
+            for child in remaining:
+                fit = fits.get((parent, child))
+                if fit is None or fit.type not in ("revolute", "prismatic"):
+                    continue
+                if best is None or fit.cost < best.cost:
+                    best = fit
+        if best is None:
+            break
+        order.append(best.child)
+        joints.append(best)
+        remaining.discard(best.child)
+    return Chain(order, joints, sorted(remaining))
+
+
+def union_rigid(n: int, rigid_pairs: list[tuple[int, int]]) -> np.ndarray:
+    """Group labels (n,) that join bodies connected by rigid pairs (union-find)."""
+    parent = list(range(n))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for a, b in rigid_pairs:
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+    roots = [find(i) for i in range(n)]
+    uniq = {r: k for k, r in enumerate(dict.fromkeys(roots))}
+    return np.array([uniq[r] for r in roots])

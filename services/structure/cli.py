@@ -1,0 +1,102 @@
+"""``obik learn`` and ``obik estimate``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from services.cli import CliError
+from services.structure.learn import LearnConfig
+from services.structure.learn import learn as learn_tracks
+from services.structure.model import build_model, figures_arrays, load_model, save_model
+from services.structure.observe import estimate_sequence, observe_dataset
+from services.tracker.pipeline import TrackConfig, track_dataset
+from shared.dataset import Dataset, depth_to_mm
+from shared.progress import Progress
+from shared.rig import Camera, cameras_from_dicts
+from shared.tracks import Tracks3D, load_tracks
+
+
+def _tracks_of(
+    path: Path, tracker: str, frames: tuple[int, int | None] | None
+) -> tuple[Tracks3D, list[Camera], Dataset | None]:
+    """Tracks of a tracks file or (tracked now) of a dataset directory."""
+    if path.suffix == ".npz":
+        tracks = load_tracks(path)
+        if frames:
+            tracks = tracks.select_frames(range(frames[0], frames[1] or tracks.frames))
+        return tracks, [], None
+    dataset = Dataset.open(path)
+    with Progress(f"tracking {path.name}", sys.stderr) as bar:
+        tracks = track_dataset(dataset, TrackConfig(backend=tracker), dataset.frame_range(frames), bar.update)
+    return tracks, list(dataset.cameras), dataset
+
+
+def learn(args: argparse.Namespace) -> int:
+    if (args.dataset is None) == (args.tracks is None):
+        raise CliError("give either a DATASET or --tracks TRACKS.npz")
+    if not 0 < args.gamma <= 1:
+        raise CliError(f"--gamma must lie in (0, 1], got {args.gamma}")
+    try:
+        tracks, cameras, dataset = _tracks_of(args.tracks or args.dataset, args.tracker, args.frames)
+        static = _tracks_of(args.static, args.tracker, None)[0] if args.static else None
+        config = LearnConfig(clustering=args.clustering, gamma=args.gamma)
+        learned = learn_tracks(tracks, config, static, cameras)
+        model = build_model(learned, tracks, cameras)
+        reference = None
+        if dataset is not None:
+            k = dataset.frame_range(args.frames).start + config.reference_frame
+            reference = {
+                c.id: (dataset.rgb(c.id, k), depth_to_mm(np.nan_to_num(dataset.depth(c.id, k)))) for c in cameras
+            }
+        save_model(args.out, model, reference, figures_arrays(learned))
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    print(json.dumps(_summary(model.doc), indent=2))
+    return 0
+
+
+def _summary(doc: dict) -> dict:
+    return {k: doc[k] for k in ("version", "bodies", "chain", "clustering")} | {
+        "joints": [
+            {k: j[k] for k in ("name", "type", "parent", "child", "axis", "point", "range")} for j in doc["joints"]
+        ]
+    }
+
+
+def _json_number(x: float) -> float | None:
+    return None if not math.isfinite(x) else float(x)
+
+
+def estimate(args: argparse.Namespace) -> int:
+    if (args.dataset is None) == (args.tracks is None):
+        raise CliError("give either a DATASET or --tracks TRACKS.npz")
+    try:
+        model = load_model(args.model)
+        if args.tracks is not None:
+            tracks = load_tracks(args.tracks)
+            frames = range(tracks.frames) if not args.frames else range(args.frames[0], args.frames[1] or tracks.frames)
+            tracks = tracks.select_frames(frames)
+            points, visible = tracks.points, tracks.visible
+        else:
+            dataset = Dataset.open(args.dataset)
+            frames = dataset.frame_range(args.frames)
+            cameras_from_dicts(model.doc["cameras"])  # the model's rig must be readable
+            points, visible = observe_dataset(model, args.model, dataset, frames)
+        estimates = estimate_sequence(model, points, visible)
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    out = {
+        "model_version": model.version,
+        "joint_names": model.joint_names,
+        "frames": list(frames),
+        "positions": [[_json_number(v) for v in e.positions] for e in estimates],
+        "residual_mm": [_json_number(e.residual_mm) for e in estimates],
+    }
+    print(json.dumps(out))
+    return 0

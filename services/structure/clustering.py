@@ -1,0 +1,128 @@
+"""Clustering tracks into rigid bodies from the dissimilarity q (N, N).
+
+**complete** (the original OBIK, the baseline): agglomerative clustering with complete linkage on q, cut where
+the linkage exceeds ``threshold``: every pair inside a cluster has q <= threshold.
+
+**quasi-clique** (the paper's robust "almost-complete linkage"): the graph with an edge where q < ``threshold``
+(``threshold`` is the rigidity test's confidence: at 0.99 a rigid pair loses its edge 1% of the time); then, on
+what remains of the graph, repeatedly:
+1. greedy peeling (Charikar): remove the vertices of lowest degree, in rounds of those below (1 + eps) times the
+   average degree, and keep the densest subgraph met on the way (highest average degree);
+2. trim it to a gamma-quasi-clique: remove, one by one, the member with the fewest connections inside until
+   every member is connected to at least ``gamma * (|C| - 1)`` others and, when ``max_missing`` (the paper's s)
+   is set, misses at most that many;
+3. if it has at least ``min_size`` members it is a body; remove it from the graph and go on, else stop.
+Tracks in no body stay unassigned (label -1): outliers, mismatched tracks, points seen too rarely.
+
+What the parameters do: ``threshold`` decides which pairs count as rigid; ``gamma`` how many of its co-members'
+rigidity tests a track may fail (1 - gamma of them) and still belong, so lower gamma tolerates noisier trackers;
+``max_missing`` caps the failures absolutely; ``min_size`` is the smallest body worth a pose (>= 3 points).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.cluster import hierarchy
+from scipy.spatial.distance import squareform
+
+
+@dataclass(frozen=True)
+class Clustering:
+    labels: np.ndarray  # (N,) int, -1 = unassigned; bodies numbered by decreasing size
+    method: str
+    gamma: float | None
+    threshold: float
+    linkage: np.ndarray | None = None  # complete-linkage matrix (scipy format), for the dendrogram
+
+    @property
+    def clusters(self) -> int:
+        return int(self.labels.max() + 1) if len(self.labels) else 0
+
+    @property
+    def unassigned(self) -> int:
+        return int((self.labels < 0).sum())
+
+
+def _renumber(labels: np.ndarray, min_size: int) -> np.ndarray:
+    """Clusters smaller than ``min_size`` become -1; the rest are numbered 0.. by decreasing size."""
+    out = np.full(len(labels), -1)
+    ids, counts = np.unique(labels[labels >= 0], return_counts=True)
+    order = np.lexsort((ids, -counts))
+    for new, k in enumerate(i for i in order if counts[i] >= min_size):
+        out[labels == ids[k]] = new
+    return out
+
+
+def complete_linkage(q: np.ndarray, threshold: float, min_size: int = 3) -> Clustering:
+    Z = hierarchy.linkage(squareform(q.astype(np.float64), checks=False), method="complete")
+    labels = hierarchy.fcluster(Z, t=threshold, criterion="distance") - 1
+    return Clustering(_renumber(labels, min_size), "complete", None, threshold, Z)
+
+
+def _densest_by_peeling(adj: np.ndarray, alive: np.ndarray, eps: float = 0.05) -> np.ndarray:
+    """Indices of the densest subgraph found by batched greedy peeling of the alive vertices."""
+    members = np.flatnonzero(alive)
+    best, best_density = members, -1.0
+    sub = adj[np.ix_(members, members)]
+    deg = sub.sum(1).astype(np.float64)
+    keep = np.ones(len(members), bool)
+    while keep.any():
+        n = keep.sum()
+        density = deg[keep].sum() / (2 * n)
+        if density > best_density:
+            best, best_density = members[keep], density
+        cut = keep & (deg <= (1 + eps) * 2 * density)
+        if not cut.any():
+            cut = keep & (deg <= deg[keep].min())
+        keep &= ~cut
+        deg -= sub[:, cut].sum(1)
+    return best
+
+
+def _trim(adj: np.ndarray, members: np.ndarray, gamma: float, max_missing: int | None) -> np.ndarray:
+    """Remove the least connected member until the rest is a gamma-quasi-clique (and misses <= max_missing)."""
+    sub = adj[np.ix_(members, members)]
+    deg = sub.sum(1).astype(np.int64)
+    keep = np.ones(len(members), bool)
+    while keep.sum() > 1:
+        n = int(keep.sum())
+        need = gamma * (n - 1)
+        worst = np.flatnonzero(keep)[np.argmin(deg[keep])]
+        ok = deg[worst] >= need and (max_missing is None or (n - 1 - deg[worst]) <= max_missing)
+        if ok:
+            break
+        keep[worst] = False
+        deg -= sub[:, worst]
+    return members[keep]
+
+
+def quasi_cliques(
+    q: np.ndarray,
+    threshold: float,
+    gamma: float,
+    min_size: int = 3,
+    max_missing: int | None = None,
+) -> Clustering:
+    if not 0.0 < gamma <= 1.0:
+        raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
+    adj = q < threshold
+    np.fill_diagonal(adj, False)
+    alive = np.ones(len(q), bool)
+    labels = np.full(len(q), -1)
+    body = 0
+    while alive.sum() >= min_size:
+        core = _trim(adj, _densest_by_peeling(adj, alive), gamma, max_missing)
+        if len(core) < min_size:
+            break
+        labels[core] = body
+        alive[core] = False
+        body += 1
+    return Clustering(_renumber(labels, min_size), "quasi-clique", gamma, threshold)
+
+
+def sorted_order(labels: np.ndarray) -> np.ndarray:
+    """Track order that groups bodies (unassigned last): for the dissimilarity matrix sorted by cluster."""
+    key = np.where(labels < 0, labels.max() + 1, labels)
+    return np.argsort(key, kind="stable")

@@ -1,0 +1,182 @@
+"""Learning a kinematic model from 3D tracks: the OBIK pipeline end to end.
+
+noise level -> pairwise statistics -> clustering into bodies -> body poses (Kabsch) -> stationary bodies and
+rigidly joined clusters merged -> joint models for every body pair -> chain -> joint values per frame.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.structure import clustering as cl
+from services.structure.chain import Chain, build_chain, union_rigid
+from services.structure.estimator import KinematicModel
+from services.structure.joints import Body, JointFit, analyse_pair
+from services.structure.noise import NoiseModel, from_jitter, from_static
+from services.structure.rigid import BodyPoses, body_coordinates, robust_poses
+from services.structure.statistics import dissimilarity, pairwise_deviation
+from shared.rig import Camera
+from shared.tracks import Tracks3D
+
+log = logging.getLogger(__name__)
+
+MIN_FRAMES = 10
+
+
+class LearnError(ValueError):
+    """Learning cannot produce a model from these tracks; the message says why."""
+
+
+@dataclass(frozen=True)
+class LearnConfig:
+    clustering: str = "quasi-clique"  # or "complete"
+    gamma: float = 0.7
+    threshold: float = 0.99
+    max_missing: int | None = None
+    min_body: int = 5
+    min_pair_frames: int = MIN_FRAMES
+    reference_frame: int = 0
+    fit_tolerance: float = 3.0
+
+
+@dataclass(frozen=True)
+class Learned:
+    config: LearnConfig
+    noise: NoiseModel
+    q: np.ndarray  # (N, N) dissimilarity
+    clustering: cl.Clustering
+    labels: np.ndarray  # (N,) final body of each track (-1 unassigned), after merging
+    bodies: list[Body]
+    stationary: list[bool]
+    base: int
+    fits: dict[tuple[int, int], JointFit]
+    chain: Chain
+    joint_values: np.ndarray  # (T, J) chain order
+    kinematics: KinematicModel = field(repr=False)
+
+
+def _check(tracks: Tracks3D, config: LearnConfig) -> None:
+    if tracks.frames < MIN_FRAMES:
+        raise LearnError(f"too few frames: {tracks.frames}, at least {MIN_FRAMES} are needed")
+    if tracks.count < 2 * config.min_body:
+        raise LearnError(f"too few tracks: {tracks.count}")
+    if not 0 <= config.reference_frame < tracks.frames:
+        raise LearnError(f"reference frame {config.reference_frame} outside the {tracks.frames} frames")
+    if tracks.visible[config.reference_frame].sum() < 2 * config.min_body:
+        raise LearnError(f"fewer than {2 * config.min_body} tracks are visible in the reference frame")
+
+
+def _body(tracks: Tracks3D, members: np.ndarray, ref: int, noise: float) -> tuple[Body, np.ndarray] | None:
+    """Poses of the body made of tracks ``members``; None when fewer than 3 are seen in the reference frame."""
+    Y = tracks.points[:, members].astype(np.float64)
+    vis = tracks.visible[:, members]
+    at_ref = vis[ref]
+    if at_ref.sum() < 3:
+        return None
+    poses = robust_poses(Y[ref, at_ref], Y[:, at_ref], vis[:, at_ref], noise)
+    X = body_coordinates(Y, vis, poses)
+    ok = np.isfinite(X).all(1)
+    poses = robust_poses(X[ok], Y[:, ok], vis[:, ok], noise)
+    return Body(X[ok], poses), members[ok]
+
+
+def _world(frames: int) -> Body:
+    T = frames
+    eye = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
+    poses = BodyPoses(eye, np.zeros((T, 3)), np.ones(T, bool), np.zeros(T), np.ones((T, 1), bool))
+    return Body(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), poses)
+
+
+def learn(
+    tracks: Tracks3D,
+    config: LearnConfig | None = None,
+    static: Tracks3D | None = None,
+    cameras: list[Camera] | None = None,
+) -> Learned:
+    """The kinematic model of ``tracks``; ``static`` (tracks of a static scene) sets the noise level."""
+    config = config or LearnConfig()
+    _check(tracks, config)
+    ref = config.reference_frame
+    noise = from_static(static, tracks, cameras or []) if static is not None else from_jitter(tracks)
+    s, n = pairwise_deviation(tracks.points, tracks.visible, noise.sigma, config.min_pair_frames)
+    q = dissimilarity(s, n, noise.pair_sigma(), noise.dof)
+    if config.clustering == "complete":
+        clusters = cl.complete_linkage(q, config.threshold, config.min_body)
+    elif config.clustering == "quasi-clique":
+        clusters = cl.quasi_cliques(q, config.threshold, config.gamma, config.min_body, config.max_missing)
+    else:
+        raise LearnError(f"unknown clustering {config.clustering!r}: use quasi-clique or complete")
+    log.info("clustering %s: %d bodies, %d tracks unassigned", clusters.method, clusters.clusters, clusters.unassigned)
+    level = float(np.median(noise.sigma))
+
+    def make_bodies(labels: np.ndarray) -> tuple[list[Body], list[np.ndarray]]:
+        bodies, members = [], []
+        for b in range(labels.max() + 1):
+            got = _body(tracks, np.flatnonzero(labels == b), ref, level)
+            if got is not None:
+                bodies.append(got[0])
+                members.append(got[1])
+        return bodies, members
+
+    bodies, members = make_bodies(clusters.labels)
+    if not bodies:
+        raise LearnError("no rigid body found: no cluster has 3 tracks seen in the reference frame")
+    world = _world(tracks.frames)
+    stationary = [
+        analyse_pair(-1, b, world, body, tracks.frames, config.fit_tolerance).type == "rigid"
+        for b, body in enumerate(bodies)
+    ]
+    if not any(stationary):
+        raise LearnError("no stationary body: part of the scene must stay still in front of fixed cameras")
+    if all(stationary):
+        raise LearnError("no relative motion observed: every body stays still")
+    # merge the stationary bodies into one base, and clusters that turn out rigidly joined
+    pairs = [
+        (a, b) for a in range(len(bodies)) for b in range(len(bodies)) if a < b and stationary[a] and stationary[b]
+    ]
+    for a in range(len(bodies)):
+        for b in range(a + 1, len(bodies)):
+            if (
+                not (stationary[a] or stationary[b])
+                and analyse_pair(a, b, bodies[a], bodies[b], tracks.frames, config.fit_tolerance).type == "rigid"
+            ):
+                pairs.append((a, b))
+    group = union_rigid(len(bodies), pairs)
+    labels = np.full(tracks.count, -1)
+    for b, mem in enumerate(members):
+        labels[mem] = group[b]
+    if group.max() + 1 < len(bodies):
+        bodies, members = make_bodies(labels)
+        labels = np.full(tracks.count, -1)
+        for b, mem in enumerate(members):
+            labels[mem] = b
+        stationary = [
+            analyse_pair(-1, b, world, body, tracks.frames, config.fit_tolerance).type == "rigid"
+            for b, body in enumerate(bodies)
+        ]
+    base = int(np.argmax([len(b.X) if st else -1 for b, st in zip(bodies, stationary, strict=True)]))
+    fits = {
+        (a, b): analyse_pair(a, b, bodies[a], bodies[b], tracks.frames, config.fit_tolerance)
+        for a in range(len(bodies))
+        for b in range(len(bodies))
+        if a != b
+    }
+    chain = build_chain(base, list(range(len(bodies))), fits)
+    values = np.stack([j.values for j in chain.joints], 1) if chain.joints else np.zeros((tracks.frames, 0))
+    X = np.full((tracks.count, 3), np.nan)
+    for b, mem in enumerate(members):
+        X[mem] = bodies[b].X
+    kin = KinematicModel(
+        X=X,
+        body=np.where(np.isfinite(X).all(1), labels, -1),
+        base=base,
+        joint_types=[j.type for j in chain.joints],
+        parents=[j.parent for j in chain.joints],
+        children=[j.child for j in chain.joints],
+        axes=np.array([j.axis for j in chain.joints]).reshape(-1, 3),
+        points=np.array([j.point if j.point is not None else np.zeros(3) for j in chain.joints]).reshape(-1, 3),
+    )
+    return Learned(config, noise, q, clusters, kin.body, bodies, stationary, base, fits, chain, values, kin)

@@ -1,0 +1,60 @@
+"""Observations of a model's keypoints in new data: 3D keypoints of the model's tracks in every frame of a
+dataset, found by tracking each camera's keypoints from the model's stored reference frame through the new
+frames (the new sequence should start near the reference configuration, as every simulated trajectory does),
+and the joint estimates of a whole sequence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from services.structure.estimator import Estimate, estimate
+from services.structure.model import Model, ModelError
+from services.tracker.klt import KltTracker
+from services.tracker.lift import LiftConfig, lift_camera
+from shared.dataset import Dataset, depth_from_mm, read_depth_mm, read_rgb
+
+
+def observe_dataset(model: Model, model_dir: Path, dataset: Dataset, frames: range) -> tuple[np.ndarray, np.ndarray]:
+    """Points (F, N, 3) and visibility (F, N) of the model's N keypoints in ``frames`` of ``dataset``."""
+    if "reference" not in model.doc:
+        raise ModelError("the model has no reference images: learn it from a dataset to estimate from images")
+    ref_dir = Path(model_dir) / model.doc["reference"]
+    F, N = len(frames), len(model.camera)
+    points = np.full((F, N, 3), np.nan, np.float32)
+    visible = np.zeros((F, N), bool)
+    for ci, cid in enumerate(model.camera_ids):
+        sel = np.flatnonzero(model.camera == ci)
+        if len(sel) == 0:
+            continue
+        cam = dataset.camera(cid)
+        rgb, depth = dataset.load_camera(cid, frames)
+        ref_rgb = read_rgb(ref_dir / f"{cid}_rgb.png")
+        ref_depth = depth_from_mm(read_depth_mm(ref_dir / f"{cid}_depth.png"))
+        if ref_rgb.shape != rgb.shape[1:]:
+            raise ModelError(
+                f"camera {cid}: images are {rgb.shape[2]}x{rgb.shape[1]}, the model's are {ref_rgb.shape[1]}x{ref_rgb.shape[0]}"
+            )
+        seq = np.concatenate([ref_rgb[None], rgb])
+        t2d = KltTracker().track(seq, model.uv[sel], 0)
+        lifted = lift_camera(
+            cam, t2d.uv, t2d.visible, np.concatenate([ref_depth[None], depth]), t2d.descriptors, LiftConfig()
+        )
+        points[:, sel] = lifted.points[1:]
+        visible[:, sel] = lifted.visible[1:]
+    return points, visible
+
+
+def estimate_sequence(model: Model, points: np.ndarray, visible: np.ndarray) -> list[Estimate]:
+    """Joint estimates (one per frame) of observations ``points`` (F, N, 3) with ``visible`` (F, N); each frame
+    starts from the previous frame's estimate."""
+    if points.shape[1] != len(model.kinematics.X):
+        raise ModelError(f"the observations have {points.shape[1]} keypoints, the model has {len(model.kinematics.X)}")
+    out, q0 = [], None
+    for Y, seen in zip(points.astype(np.float64), visible, strict=True):
+        est = estimate(model.kinematics, Y, seen, q0)
+        out.append(est)
+        if np.isfinite(est.positions).all():
+            q0 = est.positions
+    return out

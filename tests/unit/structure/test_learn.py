@@ -1,0 +1,108 @@
+"""Learning on synthetic mechanisms with known answers."""
+
+import numpy as np
+import pytest
+
+from services.structure.estimator import estimate
+from services.structure.learn import LearnConfig, LearnError, learn
+from shared.geometry import angle_between
+from shared.tracks import Tracks3D
+from tests.unit.structure.synthetic import Joint, chain
+
+
+def _assert_bodies_match(learned, truth_labels):
+    for b in range(len(learned.bodies)):
+        members = truth_labels[learned.labels == b]
+        assert len(members) and np.bincount(members).max() / len(members) > 0.95
+    assert (learned.labels >= 0).mean() > 0.9
+
+
+def _values_error(learned_values, truth):
+    sign = 1.0 if np.nansum(learned_values * truth) >= 0 else -1.0
+    return np.nanmax(np.abs(sign * learned_values - truth))
+
+
+def test_two_bodies_one_revolute_joint():
+    m = chain([Joint("revolute", (0, 1, 0), (0, 0, 0.15))], noise=0.001)
+    L = learn(m.tracks)
+    assert len(L.bodies) == 2
+    _assert_bodies_match(L, m.label)
+    (j,) = L.chain.joints
+    assert j.type == "revolute"
+    assert np.degrees(angle_between(j.axis, (0, 1, 0), undirected=True)) < 0.5
+    d = j.point - np.array([0, 0, 0.15])
+    assert np.linalg.norm(d - np.dot(d, (0, 1, 0)) * np.array([0, 1, 0])) < 0.003
+    assert np.degrees(_values_error(j.values, m.values[:, 0])) < 0.5
+
+
+def test_three_links_in_chain_order_with_parallel_axes():
+    joints = [
+        Joint("revolute", (0, 0, 1), (0, 0, 0.15), cycles=0.8),
+        Joint("revolute", (0, 1, 0), (0, 0, 0.45), cycles=1.3),
+        Joint("revolute", (0, 1, 0), (0, 0, 0.75), amplitude=0.5, cycles=1.9),
+    ]
+    m = chain(joints, frames=100)
+    L = learn(m.tracks)
+    assert len(L.bodies) == 4
+    _assert_bodies_match(L, m.label)
+    truth_of = {b: int(np.bincount(m.label[L.labels == b]).argmax()) for b in range(4)}
+    assert [truth_of[b] for b in L.chain.order] == [0, 1, 2, 3]
+    for j, truth in zip(L.chain.joints, joints, strict=True):
+        assert j.type == "revolute"
+        assert np.degrees(angle_between(j.axis, truth.axis, undirected=True)) < 0.5
+
+
+@pytest.mark.parametrize("noise", [0.0005, 0.002, 0.004])
+def test_revolute_and_prismatic_joints_are_told_apart_under_noise(noise):
+    joints = [Joint("prismatic", (1, 0, 0), amplitude=0.2), Joint("revolute", (0, 0, 1), (0.0, 0.0, 0.45), cycles=1.4)]
+    m = chain(joints, noise=noise, frames=100, points_per_body=50)
+    L = learn(m.tracks)
+    assert [j.type for j in L.chain.joints] == ["prismatic", "revolute"]
+    assert np.degrees(angle_between(L.chain.joints[0].axis, (1, 0, 0), undirected=True)) < 1.0
+    assert _values_error(L.chain.joints[0].values, m.values[:, 0]) < max(3 * noise, 0.002)
+
+
+def test_estimation_recovers_joint_values_with_missing_keypoints(rng):
+    joints = [Joint("revolute", (0, 0, 1), (0, 0, 0.15)), Joint("revolute", (0, 1, 0), (0, 0, 0.45), cycles=1.5)]
+    m = chain(joints, frames=80)
+    L = learn(m.tracks)
+    k = 37
+    Y = m.tracks.points[k].astype(float)
+    seen = m.tracks.visible[k] & (rng.random(len(Y)) > 0.4)
+    est = estimate(L.kinematics, Y, seen)
+    for i in range(2):
+        sign = 1.0 if np.nansum(L.chain.joints[i].values * m.values[:, i]) >= 0 else -1.0
+        assert abs(sign * est.positions[i] - m.values[k, i]) < np.deg2rad(0.3)
+    assert est.residual_mm < 3.0
+    # hide the last body: its joint is not observable, the first one still is
+    last = L.chain.order[-1]
+    est = estimate(L.kinematics, Y, seen & (L.kinematics.body != last))
+    assert last in est.bodies_missing
+    assert np.isnan(est.positions[1]) and np.isfinite(est.positions[0])
+
+
+def test_no_motion_is_an_error():
+    m = chain([Joint("revolute", (0, 0, 1), amplitude=0.0)])
+    with pytest.raises(LearnError, match="no relative motion"):
+        learn(m.tracks)
+
+
+def test_too_few_frames_is_an_error():
+    m = chain([Joint("revolute", (0, 0, 1))], frames=6)
+    with pytest.raises(LearnError, match="too few frames"):
+        learn(m.tracks)
+
+
+def test_complete_linkage_is_selectable():
+    m = chain([Joint("revolute", (0, 0, 1), (0, 0, 0.15))], noise=0.0005)
+    L = learn(m.tracks, LearnConfig(clustering="complete"))
+    assert L.clustering.method == "complete" and len(L.bodies) >= 2
+
+
+def test_nan_points_are_treated_as_missing():
+    m = chain([Joint("revolute", (0, 1, 0), (0, 0, 0.15))])
+    pts = m.tracks.points.copy()
+    pts[5:9, :10] = np.nan
+    tracks = Tracks3D.create(pts, np.ones(m.tracks.visible.shape, bool))
+    assert not tracks.visible[5:9, :10].any()
+    assert learn(tracks).chain.joints[0].type == "revolute"

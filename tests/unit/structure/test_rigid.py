@@ -1,0 +1,50 @@
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from services.structure.rigid import kabsch, robust_poses
+
+
+def test_kabsch_matches_scipy_align_vectors(rng):
+    X = rng.normal(size=(30, 3))
+    rot = Rotation.random(random_state=3)
+    Y = rot.apply(X) + [0.3, -1.0, 2.0] + rng.normal(0, 1e-3, X.shape)
+    R, t = kabsch(X, Y)
+    ref, _ = Rotation.align_vectors(Y - Y.mean(0), X - X.mean(0))
+    np.testing.assert_allclose(R, ref.as_matrix(), atol=1e-9)
+    np.testing.assert_allclose(t, Y.mean(0) - R @ X.mean(0), atol=1e-9)
+
+
+def test_kabsch_never_returns_a_reflection(rng):
+    X = rng.normal(size=(20, 3))
+    Y = X * [1, 1, -1]  # a mirror image: the best proper rotation, not the reflection
+    R, _ = kabsch(X, Y)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+
+
+def test_kabsch_is_batched_and_weighted(rng):
+    X = rng.normal(size=(5, 12, 3))
+    rots = Rotation.random(5, random_state=1)
+    Y = np.stack([r.apply(x) for r, x in zip(rots, X, strict=True)])
+    w = np.ones((5, 12))
+    Y[:, 0] += 10.0  # a gross outlier, weighted out
+    w[:, 0] = 0
+    R, _ = kabsch(X, Y, w)
+    np.testing.assert_allclose(R, rots.as_matrix(), atol=1e-9)
+
+
+def test_robust_poses_drop_outlier_points(rng):
+    X = rng.uniform(-0.2, 0.2, (40, 3))
+    rots = Rotation.from_rotvec(np.outer(np.linspace(0, 0.8, 10), [0, 0, 1]))
+    Y = np.stack([r.apply(X) for r in rots]) + rng.normal(0, 1e-3, (10, 40, 3))
+    Y[:, :4] += rng.normal(0, 0.05, (10, 4, 3))  # four mismatched tracks
+    poses = robust_poses(X, Y, np.ones((10, 40), bool), noise=1e-3)
+    err = Rotation.from_matrix(poses.R) * rots.inv()
+    assert np.degrees(err.magnitude()).max() < 0.3
+    assert not poses.inliers[:, :4].any()
+
+
+def test_collinear_points_give_no_pose():
+    X = np.c_[np.linspace(0, 1, 5), np.zeros(5), np.zeros(5)]
+    poses = robust_poses(X, X[None].repeat(3, 0), np.ones((3, 5), bool), noise=1e-3)
+    assert not poses.valid.any()

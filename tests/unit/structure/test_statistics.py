@@ -1,0 +1,56 @@
+import numpy as np
+import pytest
+
+from services.structure.statistics import dissimilarity, pairwise_deviation
+
+
+def reference_deviation(P, V, i, j):
+    m = V[:, i] & V[:, j]
+    d = np.linalg.norm(P[m, i] - P[m, j], axis=1)
+    return 1.4826 * np.median(np.abs(d - np.median(d))), m.sum()
+
+
+@pytest.mark.parametrize("frames", [21, 40])  # odd and even
+@pytest.mark.parametrize("screened", [False, True])
+def test_streaming_median_mad_equals_numpy(rng, frames, screened):
+    N = 25
+    P = rng.normal(size=(frames, N, 3)).astype(np.float32)
+    P[:, :10] = P[0, :10] + rng.normal(0, 1e-3, (frames, 10, 3)).astype(np.float32)  # a rigid-ish group
+    V = rng.random((frames, N)) > 0.25
+    sigma = np.full(N, 1e-3) if screened else None
+    s, n = pairwise_deviation(P, V, sigma, min_frames=5, stride=2)
+    for i in range(N):
+        for j in range(N):
+            if i == j:
+                assert np.isnan(s[i, j])
+                continue
+            ref, count = reference_deviation(P, V, i, j)
+            assert n[i, j] == count
+            if not screened or s[i, j] <= 8 * np.sqrt(2) * 1e-3:
+                assert s[i, j] == pytest.approx(ref, rel=1e-5, abs=1e-7)
+            else:
+                assert s[i, j] > 8 * np.sqrt(2) * 1e-3 and ref > 2e-3  # screened pairs are clearly non-rigid
+
+
+def test_pairs_with_too_few_common_frames_are_unmeasured():
+    P = np.zeros((12, 2, 3), np.float32)
+    V = np.zeros((12, 2), bool)
+    V[:6, 0] = True
+    V[6:, 1] = True
+    s, n = pairwise_deviation(P, V, min_frames=3)
+    assert n[0, 1] == 0 and np.isnan(s[0, 1])
+    q = dissimilarity(s, n, np.full((2, 2), 1e-3, np.float32), 20)
+    assert q[0, 1] == 1.0 and q[0, 0] == 0.0
+
+
+def test_q_separates_rigid_from_moving_pairs(rng):
+    T, noise = 60, 1e-3
+    base = rng.normal(size=(6, 3))
+    P = np.repeat(base[None], T, 0) + rng.normal(0, noise, (T, 6, 3))
+    P[:, 3:] += np.linspace(0, 0.1, T)[:, None, None] * [1, 0, 0]  # tracks 3..5 move away from 0..2
+    P[:, 3:] += np.sin(np.linspace(0, 6, T))[:, None, None] * [0, 0.05, 0]
+    V = np.ones((T, 6), bool)
+    s, n = pairwise_deviation(P.astype(np.float32), V)
+    q = dissimilarity(s, n, np.full((6, 6), np.sqrt(2) * noise, np.float32), 40)
+    assert q[:3, :3][~np.eye(3, dtype=bool)].max() < 0.99
+    assert q[:3, 3:].min() > 0.999
