@@ -85,7 +85,7 @@ def section_arm(tmp: Path, frames: int = 150) -> dict[str, Any]:
     root = record(Simulation.prepare(SimConfig(frames=frames, seed=1)), tmp / "arm")
     dataset = Dataset.open(root)
     tracks = track_dataset(dataset, TrackConfig())
-    result, learned, model = evaluate(root, tracks, LearnConfig())
+    result, _, model = evaluate(root, tracks, LearnConfig())
     reference = {
         c.id: (dataset.rgb(c.id, 0), depth_to_mm(np.nan_to_num(dataset.depth(c.id, 0)))) for c in dataset.cameras
     }

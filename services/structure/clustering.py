@@ -10,7 +10,8 @@ what remains of the graph, repeatedly:
    average degree, and keep the densest subgraph met on the way (highest average degree);
 2. trim it to a gamma-quasi-clique: remove, one by one, the member with the fewest connections inside until
    every member is connected to at least ``gamma * (|C| - 1)`` others and, when ``max_missing`` (the paper's s)
-   is set, misses at most that many;
+   is set, misses at most that many. Pairs never seen together often enough to be tested (tracks visible in
+   different frames) are no evidence either way: they count neither as connections nor in ``|C| - 1``;
 3. if it has at least ``min_size`` members it is a body; remove it from the graph and go on, else stop.
 Tracks in no body stay unassigned (label -1): outliers, mismatched tracks, points seen too rarely.
 
@@ -81,20 +82,28 @@ def _densest_by_peeling(adj: np.ndarray, alive: np.ndarray, eps: float = 0.05) -
     return best
 
 
-def _trim(adj: np.ndarray, members: np.ndarray, gamma: float, max_missing: int | None) -> np.ndarray:
-    """Remove the least connected member until the rest is a gamma-quasi-clique (and misses <= max_missing)."""
+def _trim(
+    adj: np.ndarray, measured: np.ndarray, members: np.ndarray, gamma: float, max_missing: int | None, min_links: int
+) -> np.ndarray:
+    """Remove the worst member until every member passes the rigidity test with at least ``gamma`` of the
+    co-members it was measured with (and at least ``min_links`` of them), missing at most ``max_missing``."""
     sub = adj[np.ix_(members, members)]
+    known = measured[np.ix_(members, members)]
     deg = sub.sum(1).astype(np.int64)
+    seen = known.sum(1).astype(np.int64)
     keep = np.ones(len(members), bool)
     while keep.sum() > 1:
-        n = int(keep.sum())
-        need = gamma * (n - 1)
-        worst = np.flatnonzero(keep)[np.argmin(deg[keep])]
-        ok = deg[worst] >= need and (max_missing is None or (n - 1 - deg[worst]) <= max_missing)
-        if ok:
+        missing = seen - deg
+        slack = np.where(keep, deg - gamma * seen, np.inf)
+        bad = keep & ((deg < min_links) | (slack < 0))
+        if max_missing is not None:
+            bad |= keep & (missing > max_missing)
+        if not bad.any():
             break
+        worst = int(np.argmin(np.where(bad, slack - 1e6 * (deg < min_links), np.inf)))
         keep[worst] = False
         deg -= sub[:, worst]
+        seen -= known[:, worst]
     return members[keep]
 
 
@@ -104,16 +113,20 @@ def quasi_cliques(
     gamma: float,
     min_size: int = 3,
     max_missing: int | None = None,
+    measured: np.ndarray | None = None,
 ) -> Clustering:
+    """``measured`` (N, N) bool marks the pairs seen together often enough to be tested; an unmeasured pair is
+    no evidence either way and does not count against gamma (default: every pair measured)."""
     if not 0.0 < gamma <= 1.0:
         raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
-    adj = q < threshold
-    np.fill_diagonal(adj, False)
+    known = np.ones(q.shape, bool) if measured is None else measured.copy()
+    np.fill_diagonal(known, False)
+    adj = (q < threshold) & known
     alive = np.ones(len(q), bool)
     labels = np.full(len(q), -1)
     body = 0
     while alive.sum() >= min_size:
-        core = _trim(adj, _densest_by_peeling(adj, alive), gamma, max_missing)
+        core = _trim(adj, known, _densest_by_peeling(adj, alive), gamma, max_missing, min(min_size, 3))
         if len(core) < min_size:
             break
         labels[core] = body

@@ -21,7 +21,10 @@ make a pair two links apart look 1-DoF in rotation; small motions and noisy sing
 - prismatic: axis = the first singular vector of the translations, displacement ``d_k = t_k . a``.
 Each model predicts where m's keypoints go; its RMS residual (metres) against the observed relative motion
 scores it. A pair is ``rigid`` when no DoF is found, ``revolute`` / ``prismatic`` when the DoF test allows it and
-that model's residual is within ``fit_tolerance`` of the noise level, else ``none``.
+that model's residual is within ``fit_tolerance`` of the noise level (or below a tenth of the rigid model's:
+pose errors of a body are correlated across its keypoints, so the noise level from their scatter runs low),
+else ``none``. Residuals are medians over frames, and each model is refitted without the frames it misfits
+by more than 3x, so a few bad poses do not decide.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from scipy.spatial.transform import Rotation
 from services.structure.rigid import BodyPoses
 
 MIN_ICR_ANGLE = np.deg2rad(2.0)
+EXPLAINED = 0.1  # a 1-DoF model leaving at most this share of the rigid model's residual fits
 RESIDUAL_FLOOR = 1e-4  # metres: no pose fit is trusted beyond a tenth of a millimetre
 
 
@@ -92,8 +96,35 @@ def _orient(a: np.ndarray) -> np.ndarray:
     return a if a[np.argmax(np.abs(a))] >= 0 else -a
 
 
-def _rms(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, -1)))) if a.size else float("inf")
+def _frame_rms(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-frame RMS distance (K,) between point sets (K, n, 3)."""
+    return np.sqrt(np.mean(np.sum((a - b) ** 2, -1), -1))
+
+
+def _fit_revolute(R: np.ndarray, t: np.ndarray, rotvec: np.ndarray, X: np.ndarray, use: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Axis (3,), point (3,), angles (K,) and per-frame residuals (K,) of a revolute model fitted on frames ``use``."""
+    a = _orient(np.linalg.svd(rotvec[use])[2][0])
+    theta = rotvec @ a
+    A = (R[use] - np.eye(3)).reshape(-1, 3)
+    c = np.linalg.lstsq(A, -t[use].reshape(-1), rcond=None)[0]
+    c = c + a * np.dot(X.mean(0) - c, a)  # the point on the axis nearest the child's keypoints
+    R_model = Rotation.from_rotvec(theta[:, None] * a).as_matrix()
+    observed = X @ np.swapaxes(R, 1, 2) + t[:, None]
+    return a, c, theta, _frame_rms(observed, (X - c) @ np.swapaxes(R_model, 1, 2) + c)
+
+
+def _fit_prismatic(R: np.ndarray, t: np.ndarray, X: np.ndarray, use: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Axis (3,), displacements (K,) and per-frame residuals (K,) of a prismatic model fitted on ``use``."""
+    a = _orient(np.linalg.svd(t[use])[2][0])
+    d = t @ a
+    observed = X @ np.swapaxes(R, 1, 2) + t[:, None]
+    return a, d, _frame_rms(observed, X[None] + d[:, None, None] * a)
+
+
+def _robust(per_frame: np.ndarray) -> tuple[float, np.ndarray]:
+    """A model's residual (the median over frames) and its inlier frames (within 3x of it)."""
+    med = float(np.median(per_frame))
+    return med, per_frame <= 3 * med + 1e-6
 
 
 def _noise_levels(l: Body, m: Body, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -127,21 +158,14 @@ def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tol
     rot_dof = int((rot_sv > tau_rot).sum())
     trans_dof = int((trans_sv > tau_tr).sum())
 
-    residuals = {"rigid": _rms(observed, X[None])}
-    # revolute
-    a_rev = _orient(np.linalg.svd(rotvec)[2][0])
-    theta = rotvec @ a_rev
-    A = (R - np.eye(3)).reshape(-1, 3)
-    c = np.linalg.lstsq(A, -t.reshape(-1), rcond=None)[0]
-    centroid = X.mean(0)
-    c = c + a_rev * np.dot(centroid - c, a_rev)  # the point on the axis nearest the child's keypoints
-    R_model = Rotation.from_rotvec(theta[:, None] * a_rev).as_matrix()
-    pred_rev = (X - c) @ np.swapaxes(R_model, 1, 2) + c
-    residuals["revolute"] = _rms(observed, pred_rev)
-    # prismatic
-    a_pri = _orient(np.linalg.svd(t)[2][0])
-    d = t @ a_pri
-    residuals["prismatic"] = _rms(observed, X[None] + d[:, None, None] * a_pri)
+    residuals = {"rigid": _robust(_frame_rms(observed, X[None]))[0]}
+    everything = np.ones(len(k), bool)
+    a_rev, c, theta, r = _fit_revolute(R, t, rotvec, X, everything)
+    a_rev, c, theta, r = _fit_revolute(R, t, rotvec, X, _robust(r)[1])  # refit without the outlier frames
+    residuals["revolute"] = _robust(r)[0]
+    a_pri, d, r = _fit_prismatic(R, t, X, everything)
+    a_pri, d, r = _fit_prismatic(R, t, X, _robust(r)[1])
+    residuals["prismatic"] = _robust(r)[0]
 
     icr = []
     for Rk, tk, th in zip(R, t, np.abs(theta), strict=True):
@@ -153,14 +177,16 @@ def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tol
     )
 
     limit = fit_tolerance * noise + 0.001
-    if rot_dof == 0 and trans_dof == 0:
+
+    def fits(model: str) -> bool:  # within the noise, or explaining all but a tenth of the motion
+        return residuals[model] <= max(limit, EXPLAINED * residuals["rigid"])
+
+    if (rot_dof == 0 and trans_dof == 0) or residuals["rigid"] <= limit:
         kind = "rigid"
-    elif rot_dof >= 1 and residuals["revolute"] <= limit and residuals["revolute"] <= residuals["prismatic"]:
+    elif rot_dof >= 1 and fits("revolute") and residuals["revolute"] <= residuals["prismatic"]:
         kind = "revolute"
-    elif rot_dof <= 1 and trans_dof >= 1 and residuals["prismatic"] <= limit:
+    elif rot_dof <= 1 and trans_dof >= 1 and fits("prismatic"):
         kind = "prismatic"
-    elif residuals["rigid"] <= limit:
-        kind = "rigid"
     else:
         kind = "none"
     if kind == "revolute":

@@ -15,7 +15,7 @@ from services.structure import clustering as cl
 from services.structure.chain import Chain, build_chain, union_rigid
 from services.structure.estimator import KinematicModel
 from services.structure.joints import Body, JointFit, analyse_pair
-from services.structure.noise import NoiseModel, from_jitter, from_static
+from services.structure.noise import NoiseModel, from_jitter, from_static, from_static_frames
 from services.structure.rigid import BodyPoses, body_coordinates, robust_poses
 from services.structure.statistics import dissimilarity, pairwise_deviation
 from shared.rig import Camera
@@ -24,6 +24,7 @@ from shared.tracks import Tracks3D
 log = logging.getLogger(__name__)
 
 MIN_FRAMES = 10
+MIN_INLIER_RATE = 0.6  # share of its frames in which a keypoint must fit its body's pose
 
 
 class LearnError(ValueError):
@@ -36,7 +37,7 @@ class LearnConfig:
     gamma: float = 0.7
     threshold: float = 0.99
     max_missing: int | None = None
-    min_body: int = 5
+    min_body: int = 10
     min_pair_frames: int = MIN_FRAMES
     reference_frame: int = 0
     fit_tolerance: float = 3.0
@@ -70,7 +71,9 @@ def _check(tracks: Tracks3D, config: LearnConfig) -> None:
 
 
 def _body(tracks: Tracks3D, members: np.ndarray, ref: int, noise: float) -> tuple[Body, np.ndarray] | None:
-    """Poses of the body made of tracks ``members``; None when fewer than 3 are seen in the reference frame."""
+    """Poses of the body made of tracks ``members``, and the members kept: those that move with the body in
+    most of the frames they are seen in (the others were clustered in by chance: near a joint axis a point of the
+    next link moves little). None when fewer than 3 are seen in the reference frame."""
     Y = tracks.points[:, members].astype(np.float64)
     vis = tracks.visible[:, members]
     at_ref = vis[ref]
@@ -79,7 +82,15 @@ def _body(tracks: Tracks3D, members: np.ndarray, ref: int, noise: float) -> tupl
     poses = robust_poses(Y[ref, at_ref], Y[:, at_ref], vis[:, at_ref], noise)
     X = body_coordinates(Y, vis, poses)
     ok = np.isfinite(X).all(1)
-    poses = robust_poses(X[ok], Y[:, ok], vis[:, ok], noise)
+    for _ in range(2):
+        poses = robust_poses(X[ok], Y[:, ok], vis[:, ok], noise)
+        seen = (vis[:, ok] & poses.valid[:, None]).sum(0)
+        rate = poses.inliers.sum(0) / np.maximum(seen, 1)
+        keep = np.flatnonzero(ok)[rate >= MIN_INLIER_RATE]
+        if len(keep) < 3 or len(keep) == ok.sum():
+            break
+        ok = np.zeros(len(members), bool)
+        ok[keep] = True
     return Body(X[ok], poses), members[ok]
 
 
@@ -102,11 +113,12 @@ def learn(
     ref = config.reference_frame
     noise = from_static(static, tracks, cameras or []) if static is not None else from_jitter(tracks)
     s, n = pairwise_deviation(tracks.points, tracks.visible, noise.sigma, config.min_pair_frames)
-    q = dissimilarity(s, n, noise.pair_sigma(), noise.dof)
+    q = dissimilarity(s, n, noise.pair_sigma(tracks.points[ref]), noise.dof)
     if config.clustering == "complete":
         clusters = cl.complete_linkage(q, config.threshold, config.min_body)
     elif config.clustering == "quasi-clique":
-        clusters = cl.quasi_cliques(q, config.threshold, config.gamma, config.min_body, config.max_missing)
+        measured = n >= config.min_pair_frames
+        clusters = cl.quasi_cliques(q, config.threshold, config.gamma, config.min_body, config.max_missing, measured)
     else:
         raise LearnError(f"unknown clustering {config.clustering!r}: use quasi-clique or complete")
     log.info("clustering %s: %d bodies, %d tracks unassigned", clusters.method, clusters.clusters, clusters.unassigned)

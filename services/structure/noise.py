@@ -1,14 +1,16 @@
-"""The measurement noise that the rigidity test compares against: a standard deviation per track (metres, per
-axis) and the degrees of freedom behind it.
+"""The measurement noise that the rigidity test compares against: a 3x3 covariance per track (metres^2) and the
+degrees of freedom behind it. Depth noise runs along the camera ray and is many times the lateral noise, so
+the noise of a pair's distance depends on the pair's direction: ``s0_ij^2 = u^T (C_i + C_j) u`` with ``u`` the
+unit vector between the two points in the reference frame.
 
-- **From a static sequence** (``--static``, what the paper does): each static track's robust per-axis deviation
-  over time; since depth noise grows with distance (the sensor model of Nguyen et al.: ``a + b (z - 0.4)^2``),
-  a robust fit of ``sigma(z) = a + b z^2`` against the track's depth in its camera carries the level over to
-  the learning tracks. Degrees of freedom: the static frames.
-- **Fallback, no static sequence**: each track's own high-frequency jitter. Second differences
-  ``p[k+1] - 2 p[k] + p[k-1]`` of a smoothly moving point are noise with variance ``6 sigma^2`` plus a small
-  motion term; their robust deviation over the track's visible triples gives sigma. Degrees of freedom: the
-  triples used. Motion blurs this upwards a little, which only makes the test more lenient.
+- **From static frames of the same tracks** (a learning run over the bus plays a static segment first and the
+  tracker follows it into the motion): each track's covariance over the static frames.
+- **From a separate static recording** (``--static``, what the paper does): the static tracks' deviations as a
+  function of depth, ``sigma(z) = a + b z^2`` fitted robustly (the shape of the sensor model of Nguyen et al.),
+  carried over to the learning tracks as an isotropic covariance at their depth.
+- **Fallback, no static data**: each track's own high-frequency jitter. Second differences
+  ``p[k+1] - 2 p[k] + p[k-1]`` of a smoothly moving point are noise with covariance ``6 C`` plus a small motion
+  term; their robust covariance over the track's visible triples gives C.
 """
 
 from __future__ import annotations
@@ -22,31 +24,75 @@ from shared.rig import Camera
 from shared.tracks import Tracks3D
 
 MAD_TO_SIGMA = 1.4826
-FLOOR_M = 0.0005  # no track is trusted below half a millimetre
+FLOOR_M = 0.0005  # no track is trusted below half a millimetre per axis
 
 
 @dataclass(frozen=True)
 class NoiseModel:
-    sigma: np.ndarray  # (N,) metres, per axis
+    cov: np.ndarray  # (N, 3, 3) metres^2
     dof: int  # degrees of freedom of the noise estimate
-    source: str  # "static" | "jitter"
+    source: str  # "static" | "static-recording" | "jitter"
 
-    def pair_sigma(self) -> np.ndarray:
-        """(N, N) expected deviation of the distance of a rigid pair: sqrt(sigma_i^2 + sigma_j^2)."""
-        s2 = np.square(self.sigma)
-        return np.sqrt(s2[:, None] + s2[None, :]).astype(np.float32)
+    @property
+    def sigma(self) -> np.ndarray:
+        """(N,) RMS per-axis standard deviation, metres."""
+        return np.sqrt(np.trace(self.cov, axis1=1, axis2=2) / 3)
+
+    def pair_sigma(self, reference_points: np.ndarray) -> np.ndarray:
+        """(N, N) expected deviation of a rigid pair's distance, from the pair directions in ``reference_points``
+        (N, 3) (isotropic where a point is unknown)."""
+        p = np.nan_to_num(np.asarray(reference_points, np.float64))
+        u = p[None, :, :] - p[:, None, :]
+        norm = np.linalg.norm(u, axis=-1, keepdims=True)
+        u = np.where(norm > 1e-9, u / np.maximum(norm, 1e-12), 1 / np.sqrt(3))
+        # u^T C_i u + u^T C_j u, without forming (N, N, 3, 3)
+        ci = np.einsum("ijk,ikl,ijl->ij", u, self.cov, u)
+        cj = np.einsum("ijk,jkl,ijl->ij", u, self.cov, u)
+        return np.sqrt(np.maximum(ci + cj, 2 * FLOOR_M**2)).astype(np.float32)
 
 
-def _robust_sigma(x: np.ndarray, axis: int) -> np.ndarray:
-    med = np.nanmedian(x, axis=axis, keepdims=True)
-    return MAD_TO_SIGMA * np.nanmedian(np.abs(x - med), axis=axis)
+def _robust_cov(d: np.ndarray) -> np.ndarray:
+    """Covariance (N, 3, 3) of samples ``d`` (S, N, 3) with NaN rows missing, after dropping samples beyond
+    3 robust deviations of their track's norm (outliers: mismatches, re-identification jumps)."""
+    norm = np.linalg.norm(d, axis=-1)
+    with np.errstate(all="ignore"):
+        med = np.nanmedian(norm, axis=0)
+        mad = np.nanmedian(np.abs(norm - med), axis=0)
+    keep = np.isfinite(norm) & (norm <= med + 3 * MAD_TO_SIGMA * mad + 1e-9)
+    x = np.where(keep[..., None], d - np.nanmean(np.where(keep[..., None], d, np.nan), axis=0), 0.0)
+    count = np.maximum(keep.sum(0), 1)
+    return np.einsum("sni,snj->nij", x, x) / count[:, None, None]
+
+
+def _floored(cov: np.ndarray) -> np.ndarray:
+    bad = ~np.isfinite(cov).all((1, 2))
+    fallback = np.nanmedian(cov[~bad], axis=0) if (~bad).any() else np.eye(3) * 0.003**2
+    cov = np.where(bad[:, None, None], fallback, cov)
+    return cov + np.eye(3) * FLOOR_M**2
+
+
+def from_jitter(tracks: Tracks3D) -> NoiseModel:
+    p = np.where(tracks.visible[..., None], tracks.points, np.nan).astype(np.float64)
+    second = p[2:] - 2 * p[1:-1] + p[:-2]  # NaN unless three consecutive observations
+    cov = _robust_cov(second) / 6.0
+    triples = int(np.median(np.isfinite(second[..., 0]).sum(0)))
+    return NoiseModel(_floored(cov), max(triples, 2), "jitter")
+
+
+def from_static_frames(tracks: Tracks3D, static_frames: int) -> NoiseModel:
+    """Noise of each track from the first ``static_frames`` frames of its own sequence, in which nothing moved."""
+    if static_frames < 5:
+        raise ValueError(f"{static_frames} static frames are too few for a noise level (at least 5)")
+    p = np.where(tracks.visible[:static_frames, :, None], tracks.points[:static_frames], np.nan).astype(np.float64)
+    return NoiseModel(_floored(_robust_cov(p)), static_frames, "static")
 
 
 def track_depths(tracks: Tracks3D, cameras: list[Camera]) -> np.ndarray:
     """Median depth (N,) of each track in its camera; NaN where the camera is unknown."""
     depth = np.full(tracks.count, np.nan)
     by_id = {c.id: c for c in cameras}
-    med = np.nanmedian(np.where(tracks.visible[..., None], tracks.points, np.nan), axis=0)
+    with np.errstate(all="ignore"):
+        med = np.nanmedian(np.where(tracks.visible[..., None], tracks.points, np.nan), axis=0)
     for ci, cid in enumerate(tracks.camera_ids):
         cam = by_id.get(cid)
         sel = tracks.camera == ci
@@ -55,36 +101,27 @@ def track_depths(tracks: Tracks3D, cameras: list[Camera]) -> np.ndarray:
     return depth
 
 
-def from_jitter(tracks: Tracks3D) -> NoiseModel:
-    p = np.where(tracks.visible[..., None], tracks.points, np.nan)
-    second = p[2:] - 2 * p[1:-1] + p[:-2]  # NaN unless three consecutive observations
-    sigma = np.nanmedian(_robust_sigma(second, axis=0), axis=-1) / np.sqrt(6.0)
-    fallback = np.nanmedian(sigma) if np.isfinite(sigma).any() else 0.003
-    sigma = np.where(np.isfinite(sigma), sigma, fallback)
-    triples = int(np.median(np.isfinite(second[..., 0]).sum(0)))
-    return NoiseModel(np.maximum(sigma, FLOOR_M), max(triples, 2), "jitter")
-
-
 def from_static(static: Tracks3D, tracks: Tracks3D, cameras: list[Camera]) -> NoiseModel:
-    """Noise of ``tracks`` from a static recording's tracks (see the module docstring)."""
+    """Noise of ``tracks`` from a separate static recording's tracks (see the module docstring)."""
     if static.frames < 5:
         raise ValueError(f"the static sequence has {static.frames} frames; at least 5 are needed for the noise level")
-    p = np.where(static.visible[..., None], static.points, np.nan)
     enough = static.visible.sum(0) >= 5
     if enough.sum() < 10:
         raise ValueError("the static sequence has fewer than 10 tracks seen in 5 frames: no noise level")
-    s_static = np.nanmedian(_robust_sigma(p[:, enough], axis=0), axis=-1)
+    cov = _robust_cov(np.where(static.visible[..., None], static.points, np.nan)[:, enough].astype(np.float64))
+    s_static = np.sqrt(np.trace(cov, axis1=1, axis2=2) / 3)
     z_static = track_depths(static, cameras)[enough]
     ok = np.isfinite(z_static) & np.isfinite(s_static)
     z_tracks = track_depths(tracks, cameras)
     if ok.sum() >= 10:
         A = np.stack([np.ones(ok.sum()), z_static[ok] ** 2], 1)
-        coef = np.linalg.lstsq(A, s_static[ok], rcond=None)[0]
-        for _ in range(3):  # robust refit: drop points far off the curve
+        keep = np.ones(ok.sum(), bool)
+        for _ in range(3):  # robust refit: drop tracks far off the curve
+            coef = np.linalg.lstsq(A[keep], s_static[ok][keep], rcond=None)[0]
             r = s_static[ok] - A @ coef
             keep = np.abs(r) <= 3 * MAD_TO_SIGMA * np.median(np.abs(r - np.median(r))) + 1e-9
-            coef = np.linalg.lstsq(A[keep], s_static[ok][keep], rcond=None)[0]
-        sigma = coef[0] + coef[1] * np.nan_to_num(z_tracks, nan=np.nanmedian(z_static)) ** 2
+        sigma = coef[0] + coef[1] * np.nan_to_num(z_tracks, nan=float(np.nanmedian(z_static))) ** 2
     else:
-        sigma = np.full(tracks.count, np.nanmedian(s_static))
-    return NoiseModel(np.maximum(sigma, FLOOR_M).astype(np.float64), int(static.frames), "static")
+        sigma = np.full(tracks.count, float(np.nanmedian(s_static)))
+    sigma = np.maximum(sigma, FLOOR_M)
+    return NoiseModel(np.eye(3)[None] * sigma[:, None, None] ** 2, int(static.frames), "static-recording")

@@ -111,7 +111,7 @@ def pairwise_deviation(
     frames, and on the diagonal) and shared frame counts ``n`` (N, N) int32 of tracks ``points`` (T, N, 3)
     with ``visible`` (T, N). With per-track noise ``sigma`` (N,) metres, clearly non-rigid pairs are screened
     (see the module docstring); without it every pair is exact."""
-    T, N = visible.shape
+    N = visible.shape[1]
     pts = np.ascontiguousarray(np.transpose(points, (1, 0, 2)), dtype=np.float32)
     vis = np.ascontiguousarray(visible.T) & np.isfinite(pts).all(-1)
     sig = None if sigma is None else np.asarray(sigma, np.float32)

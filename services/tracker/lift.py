@@ -27,8 +27,8 @@ class LiftConfig:
     d_min: float = 0.2
     d_max: float = 6.0
     edge_window: int = 5
-    edge_abs: float = 0.02
-    edge_rel: float = 0.01
+    edge_abs: float = 0.05  # silhouettes jump by decimetres; the sensor noise alone spans a few centimetres
+    edge_rel: float = 0.02
     jump_abs: float = 0.05
     jump_per_frame: float = 0.04
 

@@ -69,7 +69,7 @@ def select_queries(
         moving = mm[
             np.clip(pts[:, 1].astype(int), 0, ref.shape[0] - 1), np.clip(pts[:, 0].astype(int), 0, ref.shape[1] - 1)
         ]
-    n_moving = min(int(round(MOTION_SHARE * n)), int(moving.sum()))
+    n_moving = min(round(MOTION_SHARE * n), int(moving.sum()))
     chosen = []
     if n_moving:
         idx = np.flatnonzero(moving)

@@ -59,7 +59,10 @@ def test_revolute_and_prismatic_joints_are_told_apart_under_noise(noise):
     L = learn(m.tracks)
     assert [j.type for j in L.chain.joints] == ["prismatic", "revolute"]
     assert np.degrees(angle_between(L.chain.joints[0].axis, (1, 0, 0), undirected=True)) < 1.0
-    assert _values_error(L.chain.joints[0].values, m.values[:, 0]) < max(3 * noise, 0.002)
+    v = L.chain.joints[0].values
+    sign = 1.0 if np.nansum(v * m.values[:, 0]) >= 0 else -1.0
+    err = np.abs(sign * v - m.values[:, 0])
+    assert np.median(err) < max(noise, 0.001) and err.max() < max(5 * noise, 0.002)
 
 
 def test_estimation_recovers_joint_values_with_missing_keypoints(rng):
