@@ -170,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     stk.set_defaults(func=_cmd_stack)
 
     demo = sub.add_parser("demo", help="the end-to-end demo (what the README's first command runs)")
-    demo.add_argument("--out", type=Path, default=Path(".obik/demo"))
+    demo.add_argument("--out", type=Path, default=Path(".obik/demo"), help="working directory (recreated)")
     demo.add_argument("--frames", type=_positive_int, default=150)
     demo.set_defaults(func=_cmd_demo)
     return parser

@@ -1,23 +1,161 @@
-"""``obik demo``: the product end to end on the built-in scene, over a local stack."""
+"""``obik demo``: the product end to end on the built-in scene, over a local stack of processes.
+
+Start the router and the four services; ask the simulator for a learning run (a static segment, then the
+excitation trajectory) and follow it on the bus as the tracker and the structure service work; take the
+published model; record a held-out sequence with another seed, estimate its joint values with the model and
+print the learned structure and the joint errors against the simulator's ground truth; stop the stack.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import queue
+import shutil
 import sys
-import tempfile
+import time
+import uuid
 from pathlib import Path
 
+import numpy as np
+
 from services import stack
+from services.cli import CliError
+from shared import codec, topics
+from shared.bus import BusSettings, open_session
+from shared.messages import LearnRequest, RunStatus
+
+RUN_DEADLINE_S = 20 * 60
+
+
+def _follow_run(session, run_id: str, request: LearnRequest) -> None:
+    """Start the run and print its progress until the structure service is done (or anything fails)."""
+    events: queue.Queue[RunStatus] = queue.Queue()
+
+    def on_status(sample) -> None:
+        with contextlib.suppress(codec.CodecError):
+            events.put(codec.decode(sample.payload.to_bytes(), RunStatus))
+
+    sub = session.declare_subscriber(topics.RUN_STATUS_ALL, on_status)
+    try:
+        replies = list(session.get(topics.SIM_CONTROL, payload=codec.encode(request), timeout=10.0))
+        if not replies or replies[0].ok is None:
+            why = replies[0].err.payload.to_string() if replies and replies[0].err else "no answer from the simulator"
+            raise CliError(f"the simulator refused the run: {why}")
+        deadline = time.monotonic() + RUN_DEADLINE_S
+        while time.monotonic() < deadline:
+            try:
+                ev = events.get(timeout=1.0)
+            except queue.Empty:
+                continue
+            if ev.run_id != run_id:
+                continue
+            print(f"  [{ev.service}] {ev.state}: {ev.stage} {ev.message}".rstrip(), file=sys.stderr)
+            if ev.state == "failed":
+                raise CliError(f"the learning run failed in {ev.service}: {ev.message}")
+            if ev.service == "structure" and ev.state == "done":
+                return
+        raise CliError(f"the learning run did not finish within {RUN_DEADLINE_S // 60} minutes")
+    finally:
+        sub.undeclare()
+
+
+def _table(rows: list[list[str]], header: list[str]) -> str:
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+    line = lambda r: "  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True))  # noqa: E731
+    return "\n".join([line(header), line(["-" * w for w in widths]), *[line(r) for r in rows]])
+
+
+def _report(model_dir: Path, held_out: Path) -> str:
+    from services.structure import evaluate as ev
+    from services.structure.model import load_model
+    from services.structure.observe import estimate_sequence, observe_dataset
+    from shared.dataset import Dataset
+
+    model = load_model(model_dir)
+    dataset = Dataset.open(held_out)
+    points, visible = observe_dataset(model, model_dir, dataset, range(dataset.frames))
+    est = np.array([e.positions for e in estimate_sequence(model, points, visible)]).reshape(dataset.frames, -1)
+    truths = ev.truth_from_ground_truth(json.loads((held_out / "ground_truth.json").read_text()))
+    matched = ev.match_by_geometry(model.doc["joints"], truths)
+    rows = []
+    all_err = []
+    for i, j in enumerate(model.doc["joints"]):
+        t = matched.get(i)
+        row = [
+            j["name"],
+            j["type"],
+            f"{j['parent']}->{j['child']}",
+            "[" + ", ".join(f"{a:+.3f}" for a in j["axis"]) + "]",
+        ]
+        if t is None:
+            rows.append([*row, "-", "-", "-", "-"])
+            continue
+        err = ev.value_error(t.values, est[:, i])
+        scale, unit = (np.degrees(1.0), "deg") if t.type == "revolute" else (1000.0, "mm")
+        all_err.append(err * scale)
+        axis_err = np.degrees(ev.angle_between(t.axis, j["axis"], undirected=True))
+        rows.append(
+            [
+                *row,
+                t.name,
+                f"{axis_err:.2f}",
+                f"{np.nanmedian(err) * scale:.2f} {unit}",
+                f"{np.nanpercentile(err, 95) * scale:.2f} {unit}",
+            ]
+        )
+    bodies = ", ".join(
+        f"{b['id']}{' (stationary)' if b['stationary'] else ''}: {b['keypoints']} keypoints"
+        for b in model.doc["bodies"]
+    )
+    c = model.doc["clustering"]
+    out = [
+        f"model {model.version}: {len(model.doc['bodies'])} bodies ({c['method']}, gamma {c['gamma']}, {c['unassigned']} tracks unassigned)",
+        f"bodies: {bodies}",
+        f"chain: {' -> '.join(map(str, model.doc['chain']))}",
+        "",
+        f"joints, and their errors on {dataset.frames} held-out frames (another seed):",
+        _table(
+            rows, ["joint", "type", "bodies", "axis (world)", "true joint", "axis err deg", "median err", "p95 err"]
+        ),
+    ]
+    if all_err:
+        e = np.concatenate(all_err)
+        out.append(
+            f"\nall matched joints: median {np.nanmedian(e):.2f}, p95 {np.nanpercentile(e, 95):.2f}; not estimated {np.isnan(e).mean():.0%}"
+        )
+    return "\n".join(out)
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    run_dir = Path(tempfile.mkdtemp(prefix="obik-demo-"))
-    cfg = stack.StackConfig(run_dir=run_dir)
-    print("starting the local stack ...", file=sys.stderr)
-    stack.up(cfg)
+    from services.sim.recorder import record
+    from services.sim.simulator import SimConfig, Simulation
+
+    out = Path(args.out)
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    cfg = stack.StackConfig(run_dir=out / "stack")
+    env = {"STRUCTURE_MODEL_DIR": str((out / "model").resolve()), "TRACKER_WORK_DIR": str((out / "runs").resolve())}
+    print(f"starting the local stack (logs in {cfg.run_dir}) ...", file=sys.stderr)
+    try:
+        stack.up(cfg, env)
+    except stack.StackError as exc:
+        raise CliError(str(exc)) from exc
     try:
         for name, pid, alive in stack.status(cfg):
-            print(f"{name:<10} pid {pid}  {'alive' if alive else 'absent'}")
+            print(f"  {name:<10} pid {pid}  {'alive' if alive else 'absent'}", file=sys.stderr)
+        run_id = uuid.uuid4().hex[:8]
+        request = LearnRequest(run_id=run_id, trajectory="multisine", frames=args.frames, static_frames=40, seed=1)
+        print(
+            f"learning run {run_id}: {request.static_frames} static + {request.frames} multisine frames",
+            file=sys.stderr,
+        )
+        with open_session(BusSettings(connect=[cfg.endpoint], connect_timeout_ms=5000)) as session:
+            _follow_run(session, run_id, request)
     finally:
         stack.down(cfg)
+    print("recording a held-out sequence (seed 2) ...", file=sys.stderr)
+    held_out = record(Simulation.prepare(SimConfig(frames=60, seed=2)), out / "held_out")
+    print(_report(out / "model", held_out))
     return 0

@@ -76,6 +76,7 @@ def running_pids(cfg: StackConfig) -> dict[str, int]:
 
 def _check_port_free(host: str, port: int) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # connections in TIME_WAIT do not count
         try:
             s.bind((host, port))
         except OSError as exc:

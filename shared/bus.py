@@ -43,6 +43,7 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
     if settings.listen:
         conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
+    conf.insert_json5("timestamping/enabled", "true")  # advanced publishers (the model's history) need it
     return conf
 
 

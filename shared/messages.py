@@ -25,9 +25,11 @@ class Rig(msgspec.Struct, frozen=True):
 
 
 class LearnRequest(msgspec.Struct, frozen=True):
-    """Start a learning run: a static segment then an excitation trajectory, or a recorded dataset."""
+    """Start (or stop) a learning run: a static segment then an excitation trajectory, or the replay of a
+    recorded dataset whose first ``static_frames`` frames show the mechanism standing still."""
 
     run_id: str
+    action: Literal["start", "stop"] = "start"
     trajectory: str = "multisine"
     frames: int = 150
     static_frames: int = 40
@@ -46,33 +48,39 @@ class RunStatus(msgspec.Struct, frozen=True):
 
 
 class FrameSet(msgspec.Struct, frozen=True):
-    """All cameras at one timestep. ``rgb``: (C, H, W, 3) uint8; ``depth_mm``: (C, H, W) uint16, 0 = invalid.
-    ``segment`` says whether the frame belongs to the static (noise) part or the motion part of a run; the last
-    frame of a run has ``last`` set."""
+    """All cameras at one timestep. ``rgb``: (C, H, W, 3) uint8; ``depth_mm``: (C, H, W) uint16, 0 = invalid;
+    ``cameras``: their calibration, in the order of the arrays. ``segment`` says whether the frame belongs to
+    the static (noise) part or the motion part of a run; the last frame of a run has ``last`` set and
+    ``total`` says how many frames the run has."""
 
     run_id: str
     seq: int
+    total: int
     stamp: float
     segment: Literal["static", "motion"]
     last: bool
-    camera_ids: list[str]
+    cameras: list[CameraInfo]
     rgb: np.ndarray
     depth_mm: np.ndarray
 
 
 class TrackSet(msgspec.Struct, frozen=True):
-    """3D keypoint tracks of one run segment, fused over cameras. ``points``: (T, N, 3) float32 world metres
-    (NaN where not observed); ``visible``: (T, N) bool; ``camera``: (N,) int16 index into ``camera_ids``;
-    ``descriptors``: (N, 32) uint8; ``uv``: (T, N, 2) float32 pixels."""
+    """3D keypoint tracks of a run, fused over cameras; the first ``static_frames`` frames are the static
+    segment. ``points``: (T, N, 3) float32 world metres (NaN where not observed); ``visible``: (T, N) bool;
+    ``camera``: (N,) int16 index into ``cameras``; ``descriptors``: (N, 32) uint8; ``uv``: (T, N, 2) float32
+    pixels; ``reference_rgb`` (C, H, W, 3) uint8 and ``reference_depth_mm`` (C, H, W) uint16: every camera's
+    first motion frame, the model's reference frame."""
 
     run_id: str
-    segment: Literal["static", "motion"]
-    camera_ids: list[str]
+    static_frames: int
+    cameras: list[CameraInfo]
     points: np.ndarray
     visible: np.ndarray
     camera: np.ndarray
     descriptors: np.ndarray
     uv: np.ndarray
+    reference_rgb: np.ndarray
+    reference_depth_mm: np.ndarray
 
 
 class JointState(msgspec.Struct, frozen=True):

@@ -1,3 +1,5 @@
+from pathlib import Path
+
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -7,3 +9,9 @@ class SimSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="SIM_", frozen=True)
 
     log_level: str = "INFO"
+    mjcf: Path | None = None  # default: the built-in UR5-class arm
+    rig: Path | None = None
+    width: int = 640
+    height: int = 480
+    depth_noise: str = "default"
+    fps: float = 30.0  # stamps of published frames; rendering runs as fast as it can

@@ -67,14 +67,16 @@ class Simulation:
         spec = trajectories.TrajectorySpec.parse(config.trajectory, [j.name for j in scene.joints])
         cameras = load_rig(config.rig) if config.rig else mjcf_cameras(scene.model, config.width, config.height)
         own_cameras = bool(cameras) and config.rig is None
-        rng = np.random.default_rng(config.seed)
+        if not cameras:  # the default rig depends on the scene only, so every recording of it shares cameras
+            sweep = trajectories.generate(
+                scene, trajectories.TrajectorySpec("sequential"), 120, np.random.default_rng(0)
+            )
+            cameras = rigs.default_rig(scene, sweep, config.width, config.height)
 
         def in_view(_q: np.ndarray) -> bool:
             return rigs.links_in_view(scene, cameras)
 
-        qpos = trajectories.generate(scene, spec, config.frames, rng, in_view if cameras else None)
-        if not cameras:
-            cameras = rigs.default_rig(scene, qpos, config.width, config.height)
+        qpos = trajectories.generate(scene, spec, config.frames, np.random.default_rng(config.seed), in_view)
         if not own_cameras:
             scene = build_scene(config.mjcf, cameras, texture=texture, rng=np.random.default_rng(config.seed))
         return cls(scene, cameras, qpos, config)

@@ -88,3 +88,23 @@ def compare_joints(
         row["value_unit"] = "deg" if t.type == "revolute" else "mm"
         out.append(row)
     return out
+
+
+def match_by_geometry(joints: list[dict[str, Any]], truths: list[JointTruth]) -> dict[int, JointTruth]:
+    """Learned joint index -> the true joint it stands for, without track labels: a one-to-one assignment
+    minimising the axis angle (degrees) plus the distance (centimetres) of the learned axis point from the true
+    axis (prismatic joints: the angle alone). Both sets must be at the same reference configuration."""
+    from scipy.optimize import linear_sum_assignment
+
+    cost = np.full((len(joints), len(truths)), 1e6)
+    for i, j in enumerate(joints):
+        for k, t in enumerate(truths):
+            if j["type"] != t.type:
+                continue
+            c = np.degrees(angle_between(t.axis, j["axis"], undirected=True))
+            if j["type"] == "revolute" and j.get("point") is not None:
+                d = np.asarray(j["point"]) - t.anchor
+                c += 100 * np.linalg.norm(d - np.dot(d, t.axis) * t.axis)
+            cost[i, k] = c
+    rows, cols = linear_sum_assignment(cost)
+    return {int(r): truths[c] for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1e6}

@@ -101,7 +101,9 @@ def _frame_rms(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(np.sum((a - b) ** 2, -1), -1))
 
 
-def _fit_revolute(R: np.ndarray, t: np.ndarray, rotvec: np.ndarray, X: np.ndarray, use: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _fit_revolute(
+    R: np.ndarray, t: np.ndarray, rotvec: np.ndarray, X: np.ndarray, use: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Axis (3,), point (3,), angles (K,) and per-frame residuals (K,) of a revolute model fitted on frames ``use``."""
     a = _orient(np.linalg.svd(rotvec[use])[2][0])
     theta = rotvec @ a
@@ -113,7 +115,9 @@ def _fit_revolute(R: np.ndarray, t: np.ndarray, rotvec: np.ndarray, X: np.ndarra
     return a, c, theta, _frame_rms(observed, (X - c) @ np.swapaxes(R_model, 1, 2) + c)
 
 
-def _fit_prismatic(R: np.ndarray, t: np.ndarray, X: np.ndarray, use: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _fit_prismatic(
+    R: np.ndarray, t: np.ndarray, X: np.ndarray, use: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Axis (3,), displacements (K,) and per-frame residuals (K,) of a prismatic model fitted on ``use``."""
     a = _orient(np.linalg.svd(t[use])[2][0])
     d = t @ a

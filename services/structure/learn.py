@@ -106,12 +106,25 @@ def learn(
     config: LearnConfig | None = None,
     static: Tracks3D | None = None,
     cameras: list[Camera] | None = None,
+    static_frames: int = 0,
 ) -> Learned:
-    """The kinematic model of ``tracks``; ``static`` (tracks of a static scene) sets the noise level."""
+    """The kinematic model of ``tracks``. The noise level comes from the first ``static_frames`` frames of the
+    tracks themselves (a scene that stands still before it moves), else from ``static`` (tracks of a separate
+    static recording), else from the tracks' own jitter; learning uses the frames after the static ones."""
     config = config or LearnConfig()
+    noise: NoiseModel
+    if static_frames:
+        if static_frames >= tracks.frames:
+            raise LearnError(f"all {tracks.frames} frames are static: no motion to learn from")
+        static_noise = from_static_frames(tracks, static_frames)
+        tracks = tracks.select_frames(range(static_frames, tracks.frames))
+        noise = static_noise.at_least(from_jitter(tracks))
+    elif static is not None:
+        noise = from_static(static, tracks, cameras or [])
+    else:
+        noise = from_jitter(tracks)
     _check(tracks, config)
     ref = config.reference_frame
-    noise = from_static(static, tracks, cameras or []) if static is not None else from_jitter(tracks)
     s, n = pairwise_deviation(tracks.points, tracks.visible, noise.sigma, config.min_pair_frames)
     q = dissimilarity(s, n, noise.pair_sigma(tracks.points[ref]), noise.dof)
     if config.clustering == "complete":

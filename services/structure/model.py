@@ -196,7 +196,7 @@ def save_model(
         doc["reference"] = ref_dir.name
     if figures:
         doc["figures"] = f"figures-{v}.npz"
-        np.savez_compressed(model_dir / doc["figures"], **figures)
+        np.savez_compressed(model_dir / doc["figures"], **figures)  # type: ignore[arg-type]
     tmp = model_dir / f".model-{v}.json.tmp"
     tmp.write_text(json.dumps(doc, indent=2))
     os.replace(tmp, model_dir / "model.json")

@@ -38,6 +38,14 @@ class NoiseModel:
         """(N,) RMS per-axis standard deviation, metres."""
         return np.sqrt(np.trace(self.cov, axis1=1, axis2=2) / 3)
 
+    def at_least(self, other: NoiseModel) -> NoiseModel:
+        """Per track the larger (by trace) of this and ``other``: a track moving is at least as noisy as it was
+        standing still, and its jitter in motion shows noise that the static frames cannot."""
+        larger = np.trace(other.cov, axis1=1, axis2=2) > np.trace(self.cov, axis1=1, axis2=2)
+        return NoiseModel(
+            np.where(larger[:, None, None], other.cov, self.cov), self.dof, f"{self.source}+{other.source}"
+        )
+
     def pair_sigma(self, reference_points: np.ndarray) -> np.ndarray:
         """(N, N) expected deviation of a rigid pair's distance, from the pair directions in ``reference_points``
         (N, 3) (isotropic where a point is unknown)."""

@@ -1,3 +1,5 @@
+from pathlib import Path
+
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -7,3 +9,6 @@ class StructureSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="STRUCTURE_", frozen=True)
 
     log_level: str = "INFO"
+    model_dir: Path = Path(".obik/model")  # the last good model, served again after a restart
+    clustering: str = "quasi-clique"
+    gamma: float = 0.7

@@ -235,9 +235,15 @@ class KltTracker:
             lost = np.flatnonzero(~vis[k] & (last_seen >= 0))
             if len(lost):
                 pred = self._predict(np.full(len(lost), k), lost, last_seen[lost], uv, vis, neighbours)
-                for src in np.unique(last_seen[lost]):
-                    sel = lost[last_seen[lost] == src]
-                    idx, pts = self._step(grays[src], grays[k], sel, uv[src, sel], init=pred[np.isin(lost, sel)])
+                # first against the reference frame (a clean view of the point), then against the frame it was
+                # last seen in (closer in appearance when the body has turned since the reference frame)
+                idx, pts = self._step(grays[ref], grays[k], lost, uv[ref, lost], init=pred)
+                uv[k, idx], vis[k, idx] = pts, True
+                self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
+                still = ~vis[k, lost]
+                for src in np.unique(last_seen[lost[still]]):
+                    sel = still & (last_seen[lost] == src)
+                    idx, pts = self._step(grays[src], grays[k], lost[sel], uv[src, lost[sel]], init=pred[sel])
                     uv[k, idx], vis[k, idx] = pts, True
                     self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
             last_seen[vis[k]] = k

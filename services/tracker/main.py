@@ -1,7 +1,9 @@
-"""Composition root of the tracker service."""
+"""Composition root of the tracker service: subscribes to ``obik/sim/frames``, publishes each run's track set
+on ``obik/tracker/tracks`` and run status on ``obik/run/status/tracker``."""
 
 from __future__ import annotations
 
+from services.tracker.service import TrackerService
 from services.tracker.settings import TrackerSettings
 from shared.bus import BusSettings
 from shared.service import configure_logging, run_service
@@ -10,4 +12,4 @@ from shared.service import configure_logging, run_service
 def main() -> int:
     settings = TrackerSettings()
     configure_logging(settings.log_level)
-    return run_service("tracker", BusSettings(), lambda _session, _stop: None)
+    return run_service("tracker", BusSettings(), lambda session, stop: TrackerService(session, settings, stop))

@@ -51,7 +51,7 @@ class OracleTracker:
         if c.mismatch_share > 0 and n > 1:
             for i in np.flatnonzero(rng.random(n) < c.mismatch_share):
                 j = int(rng.integers(n - 1))
-                j += j >= i
+                j += int(j >= i)
                 start = int(rng.integers(0, max(1, T - c.mismatch_frames)))
                 seg = slice(start, start + c.mismatch_frames)
                 uv[seg, i], pts[seg, i], vis[seg, i] = uv[seg, j], pts[seg, j], vis[seg, j]

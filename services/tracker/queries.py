@@ -6,16 +6,18 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from services.tracker.interface import TrackerError
 
 ORB_PATCH = 31
 MOTION_STD = 6.0  # grey levels of temporal standard deviation that count as motion
 MOTION_SHARE = 0.6
+MIN_DISTANCE = 3.0  # px between two queries
 
 
 def orb() -> cv2.ORB:
-    return cv2.ORB_create(nfeatures=20000, fastThreshold=7, edgeThreshold=ORB_PATCH, patchSize=ORB_PATCH)
+    return cv2.ORB_create(nfeatures=20000, fastThreshold=7, edgeThreshold=ORB_PATCH, patchSize=ORB_PATCH)  # type: ignore[attr-defined]
 
 
 def gray(frame: np.ndarray) -> np.ndarray:
@@ -76,8 +78,19 @@ def select_queries(
         chosen.append(idx[_grid_nms(pts[idx], resp[idx], n_moving, ref.shape)])
     idx = np.flatnonzero(~moving)
     chosen.append(idx[_grid_nms(pts[idx], resp[idx], n - sum(len(c) for c in chosen), ref.shape)])
-    keep = np.concatenate(chosen)
+    keep = _min_distance(pts, resp, np.concatenate(chosen), MIN_DISTANCE)
     return pts[keep], desc[keep]
+
+
+def _min_distance(pts: np.ndarray, response: np.ndarray, idx: np.ndarray, radius: float) -> np.ndarray:
+    """``idx`` without the points closer than ``radius`` to a stronger one (ORB finds corners at several scales)."""
+    order = idx[np.argsort(-response[idx], kind="stable")]
+    tree = cKDTree(pts[order])
+    drop = np.zeros(len(order), bool)
+    for a, b in sorted(tree.query_pairs(radius)):
+        if not drop[a]:
+            drop[b] = True
+    return order[~drop]
 
 
 def describe(img: np.ndarray, pts: np.ndarray) -> np.ndarray:

@@ -1,3 +1,5 @@
+from pathlib import Path
+
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -7,3 +9,7 @@ class TrackerSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="TRACKER_", frozen=True)
 
     log_level: str = "INFO"
+    backend: str = "klt"
+    points_per_camera: int = 600
+    work_dir: Path = Path(".obik/tracker")  # each run's frames are recorded here as a dataset
+    idle_timeout_s: float = 15.0  # a run whose last frame never arrives ends this long after its last frame

@@ -19,22 +19,25 @@ def _examples(rng):
         m.FrameSet: m.FrameSet(
             run_id="r1",
             seq=3,
+            total=4,
             stamp=0.25,
             segment="motion",
             last=True,
-            camera_ids=["a", "b"],
+            cameras=[CAM, CAM],
             rgb=rng.integers(0, 255, (2, 3, 4, 3), dtype=np.uint8),
             depth_mm=rng.integers(0, 5000, (2, 3, 4), dtype=np.uint16),
         ),
         m.TrackSet: m.TrackSet(
             run_id="r1",
-            segment="static",
-            camera_ids=["a"],
+            static_frames=2,
+            cameras=[CAM],
             points=rng.normal(size=(5, 7, 3)).astype(np.float32),
             visible=rng.random((5, 7)) > 0.5,
             camera=np.zeros(7, np.int16),
             descriptors=rng.integers(0, 255, (7, 32), dtype=np.uint8),
             uv=rng.normal(size=(5, 7, 2)).astype(np.float32),
+            reference_rgb=rng.integers(0, 255, (1, 3, 4, 3), dtype=np.uint8),
+            reference_depth_mm=rng.integers(0, 5000, (1, 3, 4), dtype=np.uint16),
         ),
         m.JointState: m.JointState(
             model_version="v1", name=["j"], position=[0.5], type=["revolute"], residual_mm=1.0, latency_ms=2.0

@@ -1,0 +1,158 @@
+"""The sim service's handlers: a queryable that starts and stops learning runs, a queryable for the rig, and
+the worker that renders (or replays a recorded dataset) and publishes frame sets.
+
+Frames go out on ``obik/sim/frames`` with drop-on-congestion (a slow consumer loses frames, it never stalls the
+simulator); each carries its sequence number, so consumers see gaps. Rendering happens in the worker thread,
+which owns the GL context.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from services.sim.settings import SimSettings
+from services.sim.simulator import SimConfig, Simulation
+from shared import codec, topics
+from shared.dataset import Dataset, depth_to_mm
+from shared.messages import CameraInfo, FrameSet, LearnRequest
+from shared.rig import rig_message
+from shared.runs import StatusReporter
+
+log = logging.getLogger(__name__)
+
+
+class SimService:
+    def __init__(self, session: zenoh.Session, settings: SimSettings) -> None:
+        self.settings = settings
+        self.status = StatusReporter(session, "sim")
+        self._frames = session.declare_publisher(topics.SIM_FRAMES, congestion_control=zenoh.CongestionControl.DROP)
+        self._lock = threading.Lock()
+        self._worker: threading.Thread | None = None
+        self._stop_run = threading.Event()
+        self._rig: bytes | None = None
+        self._queryables = [
+            session.declare_queryable(topics.SIM_CONTROL, self._on_control),
+            session.declare_queryable(topics.SIM_RIG, self._on_rig),
+        ]
+
+    def config(self, request: LearnRequest) -> SimConfig:
+        s = self.settings
+        return SimConfig(
+            mjcf=s.mjcf,
+            rig=s.rig,
+            trajectory=request.trajectory,
+            frames=request.frames,
+            seed=request.seed,
+            width=s.width,
+            height=s.height,
+            depth_noise=s.depth_noise,
+        )
+
+    def _on_control(self, query: zenoh.Query) -> None:
+        try:
+            request = codec.decode(query.payload.to_bytes() if query.payload else b"", LearnRequest)
+        except codec.CodecError as exc:
+            query.reply_err(str(exc))
+            return
+        with self._lock:
+            busy = self._worker is not None and self._worker.is_alive()
+            if request.action == "stop":
+                self._stop_run.set()
+                query.reply(query.key_expr, b'{"stopping": %s}' % (b"true" if busy else b"false"))
+                return
+            if busy:
+                query.reply_err("a run is already in progress")
+                return
+            self._stop_run.clear()
+            self._worker = threading.Thread(
+                target=self._run, args=(request,), name=f"sim-run-{request.run_id}", daemon=True
+            )
+            self._worker.start()
+        query.reply(query.key_expr, codec.encode(request))
+
+    def _on_rig(self, query: zenoh.Query) -> None:
+        if self._rig is None:
+            query.reply_err("no rig yet: the simulator has not prepared a run")
+        else:
+            query.reply(query.key_expr, self._rig)
+
+    def _publish(
+        self,
+        request: LearnRequest,
+        cameras: list[CameraInfo],
+        seq: int,
+        total: int,
+        static: bool,
+        rgb: np.ndarray,
+        depth_mm: np.ndarray,
+    ) -> None:
+        msg = FrameSet(
+            run_id=request.run_id,
+            seq=seq,
+            total=total,
+            stamp=seq / self.settings.fps,
+            segment="static" if static else "motion",
+            last=seq == total - 1,
+            cameras=cameras,
+            rgb=rgb,
+            depth_mm=depth_mm,
+        )
+        self._frames.put(codec.encode(msg))
+
+    def _run(self, request: LearnRequest) -> None:
+        try:
+            if request.dataset:
+                self._replay(request, Path(request.dataset))
+            else:
+                self._simulate(request)
+        except Exception as exc:  # the run fails, the service lives on and says why
+            log.exception("run %s failed", request.run_id)
+            self.status(request.run_id, "failed", "sim", str(exc))
+
+    def _simulate(self, request: LearnRequest) -> None:
+        self.status(request.run_id, "running", "sim", "preparing the scene")
+        sim = Simulation.prepare(self.config(request))
+        cameras = [c.to_info() for c in sim.cameras]
+        self._rig = codec.encode(rig_message(sim.cameras))
+        qpos = np.concatenate([np.repeat(sim.qpos[:1], request.static_frames, 0), sim.qpos])
+        total = len(qpos)
+        self.status(request.run_id, "running", "sim", f"rendering {total} frames")
+        for frame in sim.frames(qpos):
+            if self._stop_run.is_set():
+                self.status(request.run_id, "failed", "sim", "stopped on request")
+                return
+            self._publish(
+                request, cameras, frame.index, total, frame.index < request.static_frames, frame.rgb, frame.depth_mm
+            )
+        self.status(request.run_id, "done", "sim", f"published {total} frames")
+
+    def _replay(self, request: LearnRequest, root: Path) -> None:
+        dataset = Dataset.open(root)
+        cameras = [c.to_info() for c in dataset.cameras]
+        self._rig = codec.encode(rig_message(list(dataset.cameras)))
+        total = dataset.frames
+        self.status(request.run_id, "running", "sim", f"replaying {total} frames of {root}")
+        for k in range(total):
+            if self._stop_run.is_set():
+                self.status(request.run_id, "failed", "sim", "stopped on request")
+                return
+            rgb = np.stack([dataset.rgb(c.id, k) for c in dataset.cameras])
+            depth = np.stack([depth_to_mm(np.nan_to_num(dataset.depth(c.id, k))) for c in dataset.cameras])
+            self._publish(request, cameras, k, total, k < request.static_frames, rgb, depth)
+            time.sleep(0.001)  # let the consumer keep up; frames are dropped, never queued
+        self.status(request.run_id, "done", "sim", f"replayed {total} frames")
+
+    def close(self) -> None:
+        self._stop_run.set()
+        if self._worker is not None:
+            self._worker.join(timeout=10)
+        for q in self._queryables:
+            q.undeclare()
+        self._frames.undeclare()
+        self.status.close()

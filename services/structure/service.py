@@ -1,0 +1,92 @@
+"""The structure service's handlers: learn from each run's track set, keep the model on disk, publish it.
+
+A failed learning run is reported on ``obik/run/status/structure`` and leaves the last good model in place,
+on disk and on the bus.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import zenoh
+
+from services.structure.learn import LearnConfig, learn
+from services.structure.model import (
+    Model,
+    ModelError,
+    build_model,
+    figures_arrays,
+    load_model,
+    save_model,
+    sidecar_bytes,
+)
+from services.structure.settings import StructureSettings
+from shared import codec, topics
+from shared.messages import ModelMessage, TrackSet
+from shared.models import ModelPublisher
+from shared.rig import Camera
+from shared.runs import StatusReporter
+from shared.tracks import Tracks3D
+
+log = logging.getLogger(__name__)
+
+
+def model_message(model: Model, sidecar: bytes) -> ModelMessage:
+    return ModelMessage(model=model.doc, sidecar=sidecar)
+
+
+class StructureService:
+    def __init__(self, session: zenoh.Session, settings: StructureSettings, stop: threading.Event) -> None:
+        self.settings = settings
+        self.status = StatusReporter(session, "structure")
+        self.models = ModelPublisher(session)
+        self._stop = stop
+        self._sub = session.declare_subscriber(topics.TRACKS, zenoh.handlers.FifoChannel(8))
+        try:
+            model = load_model(settings.model_dir)
+            self.models.publish(model_message(model, sidecar_bytes(settings.model_dir, model)))
+            log.info("serving the model %s from %s", model.version, settings.model_dir)
+        except ModelError as exc:
+            log.info("no model yet (%s)", exc)
+        self._worker = threading.Thread(target=self._drain, name="structure-tracks", daemon=True)
+        self._worker.start()
+
+    def _drain(self) -> None:
+        while not self._stop.is_set():
+            sample = self._sub.try_recv()
+            if sample is None:
+                self._stop.wait(0.05)
+                continue
+            try:
+                self.learn(codec.decode(sample.payload.to_bytes(), TrackSet))
+            except codec.CodecError as exc:
+                log.warning("dropping a bad track set: %s", exc)
+
+    def learn(self, msg: TrackSet) -> Model | None:
+        self.status(msg.run_id, "running", "structure", "learning")
+        try:
+            cameras = [Camera.from_info(c) for c in msg.cameras]
+            tracks = Tracks3D.create(
+                msg.points, msg.visible, msg.camera, msg.uv, msg.descriptors, tuple(c.id for c in cameras)
+            )
+            config = LearnConfig(clustering=self.settings.clustering, gamma=self.settings.gamma)
+            learned = learn(tracks, config, cameras=cameras, static_frames=msg.static_frames)
+            model = build_model(learned, tracks.select_frames(range(msg.static_frames, tracks.frames)), cameras)
+            reference = {c.id: (msg.reference_rgb[i], msg.reference_depth_mm[i]) for i, c in enumerate(cameras)}
+            model = save_model(self.settings.model_dir, model, reference, figures_arrays(learned))
+            self.models.publish(model_message(model, sidecar_bytes(self.settings.model_dir, model)))
+        except ValueError as exc:
+            self.status(msg.run_id, "failed", "structure", str(exc))
+            return None
+        joints = ", ".join(f"{j['name']} {j['type']}" for j in model.doc["joints"])
+        self.status(
+            msg.run_id, "done", "structure", f"model {model.version}: {len(model.doc['bodies'])} bodies; {joints}"
+        )
+        return model
+
+    def close(self) -> None:
+        self._worker.join(timeout=60)
+        self._sub.undeclare()
+        self.models.close()
+        self.status.close()

@@ -1,0 +1,141 @@
+"""The tracker service's handlers: record a run's frame sets as they arrive (the dataset layout, in the work
+directory), and when the run ends track it offline (forward and backward passes need the whole sequence), lift
+and fuse, and publish the track set for the structure service.
+
+Frames arrive on ``obik/sim/frames`` through a FIFO channel drained by a worker thread (callbacks must not
+block); dropped frames simply leave the recording shorter.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from services.tracker.pipeline import TrackConfig, track_dataset
+from services.tracker.settings import TrackerSettings
+from shared import codec, topics
+from shared.dataset import Dataset, depth_to_mm, frame_name, write_depth, write_rgb
+from shared.messages import CameraInfo, FrameSet, TrackSet
+from shared.rig import Camera, save_rig
+from shared.runs import StatusReporter
+
+log = logging.getLogger(__name__)
+POLL_S = 0.02
+
+
+@dataclass
+class Recording:
+    run_id: str
+    root: Path
+    cameras: list[CameraInfo]
+    frames: int = 0
+    static_frames: int = 0
+    pending: list[Future[None]] = field(default_factory=list)
+
+
+class TrackerService:
+    def __init__(self, session: zenoh.Session, settings: TrackerSettings, stop: threading.Event) -> None:
+        self.settings = settings
+        self.status = StatusReporter(session, "tracker")
+        self._stop = stop
+        self._tracks = session.declare_publisher(
+            topics.TRACKS, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+        )
+        self._sub = session.declare_subscriber(topics.SIM_FRAMES, zenoh.handlers.FifoChannel(512))
+        self._writer = ThreadPoolExecutor(max_workers=2)
+        self._worker = threading.Thread(target=self._drain, name="tracker-frames", daemon=True)
+        self._worker.start()
+
+    def _drain(self) -> None:
+        current: Recording | None = None
+        idle = 0.0
+        while not self._stop.is_set():
+            sample = self._sub.try_recv()
+            if sample is None:
+                self._stop.wait(POLL_S)
+                idle += POLL_S
+                if current is not None and idle > self.settings.idle_timeout_s:
+                    self._finish(current, "(its last frames were lost)")
+                    current = None
+                continue
+            idle = 0.0
+            try:
+                frame = codec.decode(sample.payload.to_bytes(), FrameSet)
+            except codec.CodecError as exc:
+                log.warning("dropping a bad frame set: %s", exc)
+                continue
+            if current is None or current.run_id != frame.run_id:
+                if current is not None:
+                    self._finish(current, "(cut short by a new run)")
+                current = self._start(frame)
+            self._record(current, frame)
+            if frame.last:
+                self._finish(current)
+                current = None
+
+    def _start(self, frame: FrameSet) -> Recording:
+        root = self.settings.work_dir / frame.run_id
+        shutil.rmtree(root, ignore_errors=True)
+        cams = [Camera.from_info(c) for c in frame.cameras]
+        for c in cams:
+            (root / c.id / "rgb").mkdir(parents=True)
+            (root / c.id / "depth").mkdir(parents=True)
+        save_rig(root / "rig.yaml", cams)
+        self.status(frame.run_id, "running", "tracker", f"recording {frame.total} frames")
+        return Recording(frame.run_id, root, list(frame.cameras))
+
+    def _record(self, rec: Recording, frame: FrameSet) -> None:
+        name = frame_name(rec.frames)
+        for i, cam in enumerate(rec.cameras):
+            rec.pending.append(self._writer.submit(write_rgb, rec.root / cam.id / "rgb" / name, np.array(frame.rgb[i])))
+            rec.pending.append(
+                self._writer.submit(write_depth, rec.root / cam.id / "depth" / name, np.array(frame.depth_mm[i]))
+            )
+        rec.frames += 1
+        rec.static_frames += frame.segment == "static"
+
+    def _finish(self, rec: Recording, note: str = "") -> None:
+        for f in rec.pending:
+            f.result()
+        rec.pending.clear()
+        try:
+            if rec.frames <= rec.static_frames:
+                raise ValueError(f"the run has {rec.frames} frames, {rec.static_frames} of them static: no motion")
+            self.status(rec.run_id, "running", "tracker", f"tracking {rec.frames} frames {note}".strip())
+            dataset = Dataset.open(rec.root)
+            k = rec.static_frames  # the first motion frame is the reference: queries go where things move
+            config = TrackConfig(
+                backend=self.settings.backend, points_per_camera=self.settings.points_per_camera, ref_frame=k
+            )
+            tracks = track_dataset(dataset, config)
+            msg = TrackSet(
+                run_id=rec.run_id,
+                static_frames=k,
+                cameras=rec.cameras,
+                points=tracks.points,
+                visible=tracks.visible,
+                camera=tracks.camera,
+                descriptors=tracks.descriptors,
+                uv=tracks.uv,
+                reference_rgb=np.stack([dataset.rgb(c.id, k) for c in rec.cameras]),
+                reference_depth_mm=np.stack([depth_to_mm(dataset.depth(c.id, k)) for c in rec.cameras]),
+            )
+            self._tracks.put(codec.encode(msg))
+            self.status(rec.run_id, "done", "tracker", f"{tracks.count} tracks over {tracks.frames} frames")
+        except Exception as exc:  # a failed run is reported; the service goes on
+            log.exception("tracking run %s failed", rec.run_id)
+            self.status(rec.run_id, "failed", "tracker", str(exc))
+
+    def close(self) -> None:
+        self._worker.join(timeout=30)
+        self._writer.shutdown()
+        self._sub.undeclare()
+        self._tracks.undeclare()
+        self.status.close()

@@ -1,0 +1,88 @@
+"""A learning run over a real local stack: sim -> tracker -> structure on a Python Zenoh router on 127.0.0.1;
+the model reaches late joiners on ``obik/model`` and answers ``obik/model/latest``; a bad request fails with a
+reason on the bus and does not replace the model."""
+
+import queue
+import time
+
+import numpy as np
+import pytest
+import zenoh
+import zenoh.ext
+
+from services import stack
+from shared import codec, topics
+from shared.bus import BusSettings, open_session
+from shared.messages import LearnRequest, ModelMessage, RunStatus
+from shared.models import fetch_latest
+from tests.conftest import free_port
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+def _run(session, request: LearnRequest, deadline_s: float = 300.0) -> list[RunStatus]:
+    events: queue.Queue = queue.Queue()
+    sub = session.declare_subscriber(
+        topics.RUN_STATUS_ALL, lambda s: events.put(codec.decode(s.payload.to_bytes(), RunStatus))
+    )
+    try:
+        (reply,) = list(session.get(topics.SIM_CONTROL, payload=codec.encode(request), timeout=10.0))
+        assert reply.ok is not None
+        seen = []
+        end = time.monotonic() + deadline_s
+        while time.monotonic() < end:
+            try:
+                ev = events.get(timeout=1.0)
+            except queue.Empty:
+                continue
+            if ev.run_id != request.run_id:
+                continue
+            seen.append(ev)
+            if ev.state == "failed" or (ev.service == "structure" and ev.state == "done"):
+                return seen
+        raise AssertionError(f"run {request.run_id} did not finish: {seen}")
+    finally:
+        sub.undeclare()
+
+
+def test_learning_run_over_the_bus(tmp_path):
+    cfg = stack.StackConfig(run_dir=tmp_path / "stack", port=free_port(), timeout_s=30)
+    env = {
+        "SIM_WIDTH": "320",
+        "SIM_HEIGHT": "240",
+        "TRACKER_POINTS_PER_CAMERA": "300",
+        "TRACKER_WORK_DIR": str(tmp_path / "runs"),
+        "STRUCTURE_MODEL_DIR": str(tmp_path / "model"),
+    }
+    stack.up(cfg, env)
+    try:
+        with open_session(BusSettings(connect=[cfg.endpoint])) as session:
+            events = _run(
+                session, LearnRequest(run_id="run1", trajectory="single:shoulder_lift", frames=50, static_frames=12)
+            )
+            assert events[-1].service == "structure" and events[-1].state == "done", events
+            model = fetch_latest(session)
+            assert model is not None
+            joints = model.model["joints"]
+            assert len(model.model["bodies"]) >= 2 and joints and joints[0]["type"] == "revolute"
+            # the true shoulder_lift axis at the home pose (pan 0.3 rad): horizontal, perpendicular to the pan direction
+            axis = np.asarray(joints[0]["axis"])
+            assert abs(axis[2]) < 0.05 and abs(abs(axis @ [-np.sin(0.3), np.cos(0.3), 0.0]) - 1) < 0.01
+
+            # a late joiner gets the latest model from the advanced publisher's cache
+            got: queue.Queue = queue.Queue()
+            sub = zenoh.ext.declare_advanced_subscriber(
+                session,
+                topics.MODEL,
+                lambda s: got.put(codec.decode(s.payload.to_bytes(), ModelMessage)),
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+            )
+            assert got.get(timeout=10).model["version"] == model.model["version"]
+            sub.undeclare()
+
+            # a bad request fails with a reason, and the model stays
+            events = _run(session, LearnRequest(run_id="run2", trajectory="single:knee", frames=20))
+            assert events[-1].state == "failed" and "knee" in events[-1].message
+            assert fetch_latest(session).model["version"] == model.model["version"]
+    finally:
+        stack.down(cfg)

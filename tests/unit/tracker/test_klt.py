@@ -1,0 +1,100 @@
+"""The klt backend on small synthetic sequences with known answers."""
+
+import cv2
+import numpy as np
+import pytest
+
+from services.tracker.interface import TrackerError
+from services.tracker.klt import KltTracker
+from services.tracker.queries import select_queries
+
+
+def texture(rng, h, w, blob=3.0):
+    """Random blobs, smooth enough for sub-pixel tracking."""
+    img = rng.random((h, w)).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), blob)
+    img = (img - img.min()) / (img.max() - img.min())
+    return (img * 255).astype(np.uint8)
+
+
+def moving_patch(rng, frames=20, shift=(1.3, 0.7), size=(160, 200)):
+    """A textured patch translating over a textured static background by ``shift`` px per frame: the exact
+    motion of every point on it is known."""
+    h, w = size
+    bg = texture(rng, h, w, 2.0)
+    patch = texture(rng, 60, 60, 2.0)
+    out = []
+    for k in range(frames):
+        img = bg.copy().astype(np.float32)
+        x0, y0 = 40 + shift[0] * k, 40 + shift[1] * k
+        M = np.float32([[1, 0, x0], [0, 1, y0]])
+        warped = cv2.warpAffine(patch.astype(np.float32), M, (w, h), flags=cv2.INTER_LINEAR)
+        mask = cv2.warpAffine(np.ones((60, 60), np.float32), M, (w, h), flags=cv2.INTER_LINEAR)
+        img = img * (1 - mask) + warped * mask
+        out.append(np.repeat(np.clip(img, 0, 255).astype(np.uint8)[..., None], 3, axis=2))
+    return np.stack(out)
+
+
+def test_moving_patch_is_tracked_within_half_a_pixel(rng):
+    frames = moving_patch(rng)
+    queries = np.array([[60.0, 60.0], [75.5, 62.25], [88.0, 85.0], [55.0, 90.0]], np.float32)  # inside the patch
+    tracks = KltTracker().track(frames, queries)
+    k = np.arange(len(frames))[:, None]
+    truth = queries[None] + np.stack([1.3 * k, 0.7 * k], -1)
+    assert tracks.visible.all()
+    assert np.abs(tracks.uv - truth).max() < 0.5
+    assert tracks.descriptors.shape == (4, 32)
+
+
+def test_occluded_points_are_flagged_and_reidentified(rng):
+    h, w, T = 160, 200, 30
+    scene = texture(rng, h, w, 2.0)
+    occluder = texture(rng, 80, 40, 2.0)
+    frames = []
+    for k in range(T):
+        img = scene.copy()
+        x = int(-40 + 10 * k)  # an occluder sweeping left to right across the image
+        lo, hi = max(x, 0), min(x + 40, w)
+        if hi > lo:
+            img[40:120, lo:hi] = occluder[:, lo - x : hi - x]
+        frames.append(np.repeat(img[..., None], 3, axis=2))
+    frames = np.stack(frames)
+    queries = np.array([[100.0, 80.0], [101.5, 70.0], [150.0, 60.0]], np.float32)
+    tracks = KltTracker().track(frames, queries)
+    for i, (u, _) in enumerate(queries):
+        covered = np.array([max(-40 + 10 * k, 0) - 6 <= u <= -40 + 10 * k + 40 + 6 for k in range(T)])
+        strictly = np.array([-40 + 10 * k + 3 <= u <= -40 + 10 * k + 37 for k in range(T)])
+        assert not tracks.visible[strictly, i].any(), f"query {i} visible while hidden"
+        after = np.flatnonzero(~covered & (np.arange(T) > np.flatnonzero(covered).max()))
+        assert tracks.visible[after, i].mean() > 0.9, f"query {i} not re-identified"
+        assert np.abs(tracks.uv[after][tracks.visible[after, i], i] - queries[i]).max() < 0.5
+
+
+def test_queries_spread_over_the_image_and_respect_the_mask(rng):
+    frames = moving_patch(rng, frames=3)
+    mask = np.zeros(frames.shape[1:3], bool)
+    mask[:, 100:] = True
+    q, desc = select_queries(frames, 50, mask=mask)
+    assert 20 <= len(q) <= 50 and desc.shape == (len(q), 32)
+    assert (q[:, 0] >= 100 - 1).all()
+    d = np.linalg.norm(q[:, None] - q[None], axis=2) + np.eye(len(q)) * 1e9
+    assert d.min() >= 3.0  # grid suppression: no two queries on top of each other
+
+
+@pytest.mark.parametrize(
+    ("frames", "match"),
+    [
+        (np.zeros((0, 64, 64, 3), np.uint8), "empty sequence"),
+        (np.zeros((3, 64, 64), np.uint8), "must be \\(T, H, W, 3\\)"),
+        (np.zeros((3, 64, 64, 3), np.float32), "uint8"),
+    ],
+)
+def test_bad_frames_are_refused(frames, match):
+    with pytest.raises(TrackerError, match=match):
+        KltTracker().track(frames, np.array([[10.0, 10.0]]))
+
+
+def test_featureless_image_is_refused():
+    flat = np.full((4, 64, 64, 3), 128, np.uint8)
+    with pytest.raises(TrackerError, match="featureless"):
+        select_queries(flat, 100)
