@@ -11,6 +11,8 @@ import zenoh
 import zenoh.ext
 
 from services import stack
+from services.sim.recorder import record
+from services.sim.simulator import SimConfig, Simulation
 from shared import codec, topics
 from shared.bus import BusSettings, open_session
 from shared.messages import LearnRequest, ModelMessage, RunStatus
@@ -84,5 +86,13 @@ def test_learning_run_over_the_bus(tmp_path):
             events = _run(session, LearnRequest(run_id="run2", trajectory="single:knee", frames=20))
             assert events[-1].state == "failed" and "knee" in events[-1].message
             assert fetch_latest(session).model["version"] == model.model["version"]
+
+            # a recorded dataset replays through the same pipeline (a user's real recording would)
+            root = record(Simulation.prepare(SimConfig(trajectory="single:elbow", frames=45, width=320, height=240)), tmp_path / "rec")
+            events = _run(session, LearnRequest(run_id="run3", dataset=str(root), static_frames=0))
+            assert events[-1].service == "structure" and events[-1].state == "done", events
+            replayed = fetch_latest(session)
+            assert replayed.model["version"] != model.model["version"]
+            assert any(j["type"] == "revolute" for j in replayed.model["joints"])
     finally:
         stack.down(cfg)
