@@ -100,10 +100,12 @@ def _trim(
             bad |= keep & (missing > max_missing)
         if not bad.any():
             break
-        worst = int(np.argmin(np.where(bad, slack - 1e6 * (deg < min_links), np.inf)))
+        # the worst first; when many fail, a tenth of them at a time (the classic one-by-one is O(N^2))
+        score = np.where(bad, slack - 1e6 * (deg < min_links), np.inf)
+        worst = np.argsort(score)[: max(1, int(bad.sum()) // 10)]
         keep[worst] = False
-        deg -= sub[:, worst]
-        seen -= known[:, worst]
+        deg -= sub[:, worst].sum(1)
+        seen -= known[:, worst].sum(1)
     return members[keep]
 
 

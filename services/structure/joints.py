@@ -171,14 +171,13 @@ def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tol
     a_pri, d, r = _fit_prismatic(R, t, X, _robust(r)[1])
     residuals["prismatic"] = _robust(r)[0]
 
-    icr = []
-    for Rk, tk, th in zip(R, t, np.abs(theta), strict=True):
-        if th > MIN_ICR_ANGLE:
-            ck = np.linalg.lstsq(Rk - np.eye(3), -tk, rcond=None)[0]
-            icr.append(ck - a_rev * np.dot(ck, a_rev))
-    icr_spread = (
-        np.linalg.svd(np.array(icr) - np.mean(icr, 0), compute_uv=False) / np.sqrt(len(icr)) if len(icr) >= 3 else nan3
-    )
+    turned = np.abs(theta) > MIN_ICR_ANGLE
+    if turned.sum() >= 3:  # instantaneous centres, (R_k - I) c_k = -t_k, each taken on the plane normal to the axis
+        centres = np.einsum("kij,kj->ki", np.linalg.pinv(R[turned] - np.eye(3)), -t[turned])
+        centres -= np.outer(centres @ a_rev, a_rev)
+        icr_spread = np.linalg.svd(centres - centres.mean(0), compute_uv=False) / np.sqrt(len(centres))
+    else:
+        icr_spread = nan3
 
     limit = fit_tolerance * noise + 0.001
 

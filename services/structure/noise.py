@@ -49,14 +49,16 @@ class NoiseModel:
     def pair_sigma(self, reference_points: np.ndarray) -> np.ndarray:
         """(N, N) expected deviation of a rigid pair's distance, from the pair directions in ``reference_points``
         (N, 3) (isotropic where a point is unknown)."""
-        p = np.nan_to_num(np.asarray(reference_points, np.float64))
-        u = p[None, :, :] - p[:, None, :]
+        p = np.nan_to_num(np.asarray(reference_points, np.float32))
+        u = p[None, :, :] - p[:, None, :]  # u[i, j] points from i to j
         norm = np.linalg.norm(u, axis=-1, keepdims=True)
-        u = np.where(norm > 1e-9, u / np.maximum(norm, 1e-12), 1 / np.sqrt(3))
-        # u^T C_i u + u^T C_j u, without forming (N, N, 3, 3)
-        ci = np.einsum("ijk,ikl,ijl->ij", u, self.cov, u)
-        cj = np.einsum("ijk,jkl,ijl->ij", u, self.cov, u)
-        return np.sqrt(np.maximum(ci + cj, 2 * FLOOR_M**2)).astype(np.float32)
+        u = np.where(norm > 1e-9, u / np.maximum(norm, 1e-12), np.float32(1 / np.sqrt(3)))
+        # u^T C u = |L^T u|^2 with C = L L^T: batched matrix products instead of an (N, N, 3, 3) tensor
+        L = np.linalg.cholesky(self.cov + np.eye(3) * 1e-12).astype(np.float32)
+        vi = np.matmul(u, L)  # row i uses L_i
+        vj = np.matmul(np.swapaxes(u, 0, 1), L)  # row j uses L_j
+        var = np.square(vi).sum(-1) + np.square(vj).sum(-1).T
+        return np.sqrt(np.maximum(var, 2 * FLOOR_M**2)).astype(np.float32)
 
 
 def _robust_cov(d: np.ndarray) -> np.ndarray:

@@ -88,7 +88,10 @@ def test_learning_run_over_the_bus(tmp_path):
             assert fetch_latest(session).model["version"] == model.model["version"]
 
             # a recorded dataset replays through the same pipeline (a user's real recording would)
-            root = record(Simulation.prepare(SimConfig(trajectory="single:elbow", frames=45, width=320, height=240)), tmp_path / "rec")
+            root = record(
+                Simulation.prepare(SimConfig(trajectory="single:elbow", frames=45, width=320, height=240)),
+                tmp_path / "rec",
+            )
             events = _run(session, LearnRequest(run_id="run3", dataset=str(root), static_frames=0))
             assert events[-1].service == "structure" and events[-1].state == "done", events
             replayed = fetch_latest(session)
