@@ -31,6 +31,8 @@ import numpy as np
 from services.tracker.interface import TrackerError, Tracks2D, check_frames
 from services.tracker.queries import describe, gray
 
+RECENT = 5  # frames: lost tracks are also re-identified against the frame they were last seen in, this recently
+
 
 @dataclass(frozen=True)
 class KltConfig:
@@ -116,43 +118,37 @@ class KltTracker:
         return np.argsort(d, axis=1)[:, :k]
 
     def _follow(
-        self,
-        src: np.ndarray,
-        dst: np.ndarray,
-        p0: np.ndarray,
-        init: np.ndarray | None = None,
-        levels: int | None = None,
+        self, src: np.ndarray, dst: np.ndarray, p0: np.ndarray, init: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """LK from image ``src`` to ``dst`` with the forward-backward check: positions (N, 2) and ok (N,)."""
+        """LK from image ``src`` to ``dst`` with the forward-backward check: positions (N, 2), ok (N,)."""
         if len(p0) == 0:
             return p0.copy(), np.zeros(0, bool)
-        lk = dict(self._lk)
-        if levels is not None:
-            lk["maxLevel"] = levels
         p0r = p0.astype(np.float32).reshape(-1, 1, 2)
         if init is None:
-            p1, st1, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0r, None, **lk)  # type: ignore[call-overload]
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0r, None, **self._lk)  # type: ignore[call-overload]
         else:
             guess = init.astype(np.float32).reshape(-1, 1, 2).copy()
-            p1, st1, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0r, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)  # type: ignore[call-overload]
-        back, st2, _ = cv2.calcOpticalFlowPyrLK(dst, src, p1, p0r.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)  # type: ignore[call-overload]
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0r, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)  # type: ignore[call-overload]
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(
+            dst, src, p1, p0r.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk
+        )  # type: ignore[call-overload]
         p1 = p1.reshape(-1, 2)
         fb = np.linalg.norm(back.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
         ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.config.fb_max) & self._inside(p1, src.shape)
         return p1, ok
 
     def _step(
-        self, src_img: np.ndarray, dst_img: np.ndarray, idx: np.ndarray, p0: np.ndarray, init: np.ndarray | None = None
+        self, frames: list[np.ndarray], a: int, b: int, idx: np.ndarray, p0: np.ndarray, init: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Follow tracks ``idx`` from ``p0`` in ``src_img`` to ``dst_img`` with both checks; the accepted
+        """Follow tracks ``idx`` from ``p0`` in frame ``a`` to frame ``b`` with both checks; the accepted
         indices and their positions."""
-        p1, ok = self._follow(src_img, dst_img, p0, init)
+        p1, ok = self._follow(frames[a], frames[b], p0, init)
         if init is not None:
             ok &= np.linalg.norm(p1 - init, axis=1) < self.config.reid_shift
         if not ok.any():
             return idx[:0], p1[:0]
         idx, p0, p1 = idx[ok], p0[ok], p1[ok]
-        good = _ncc(self._patches(src_img, p0), self._patches(dst_img, p1)) >= self.config.ncc_min
+        good = _ncc(self._patches(frames[a], p0), self._patches(frames[b], p1)) >= self.config.ncc_min
         return idx[good], p1[good]
 
     def _local_affine(
@@ -228,7 +224,7 @@ class KltTracker:
         prev = ref
         for k in order:
             live = np.flatnonzero(vis[prev])
-            idx, pts = self._step(grays[prev], grays[k], live, uv[prev, live])
+            idx, pts = self._step(grays, prev, k, live, uv[prev, live])
             if len(idx):
                 uv[k, idx], vis[k, idx] = pts, True
                 self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
@@ -237,13 +233,17 @@ class KltTracker:
                 pred = self._predict(np.full(len(lost), k), lost, last_seen[lost], uv, vis, neighbours)
                 # first against the reference frame (a clean view of the point), then against the frame it was
                 # last seen in (closer in appearance when the body has turned since the reference frame)
-                idx, pts = self._step(grays[ref], grays[k], lost, uv[ref, lost], init=pred)
+                idx, pts = self._step(grays, ref, k, lost, uv[ref, lost], init=pred)
                 uv[k, idx], vis[k, idx] = pts, True
                 self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
-                still = ~vis[k, lost]
+                still = (
+                    ~vis[k, lost] & (last_seen[lost] >= k - RECENT)
+                    if k > ref
+                    else ~vis[k, lost] & (last_seen[lost] <= k + RECENT)
+                )
                 for src in np.unique(last_seen[lost[still]]):
                     sel = still & (last_seen[lost] == src)
-                    idx, pts = self._step(grays[src], grays[k], lost[sel], uv[src, lost[sel]], init=pred[sel])
+                    idx, pts = self._step(grays, int(src), k, lost[sel], uv[src, lost[sel]], init=pred[sel])
                     uv[k, idx], vis[k, idx] = pts, True
                     self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
             last_seen[vis[k]] = k
@@ -306,7 +306,7 @@ class KltTracker:
                 dst = src + step
                 idx = np.flatnonzero(vis[src] & ~vis[dst])
                 if len(idx):
-                    idx, pts = self._step(grays[src], grays[dst], idx, uv[src, idx])
+                    idx, pts = self._step(grays, src, dst, idx, uv[src, idx])
                     uv[dst, idx], vis[dst, idx] = pts, True
                     self._verify(grays[dst], dst, idx, uv, vis, ref, reference, neighbours)
 
