@@ -192,51 +192,21 @@ def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tol
         kind = "prismatic"
     else:
         kind = "none"
+    axis, point, residual = a_rev, None, residuals["rigid"]
     if kind == "revolute":
-        values[k] = theta
-        return JointFit(
-            parent,
-            child,
-            kind,
-            a_rev,
-            c,
-            values,
-            residuals["revolute"],
-            noise,
-            residuals,
-            rot_sv,
-            trans_sv,
-            rot_dof,
-            trans_dof,
-            icr_spread,
-        )
-    if kind == "prismatic":
-        values[k] = d
-        return JointFit(
-            parent,
-            child,
-            kind,
-            a_pri,
-            None,
-            values,
-            residuals["prismatic"],
-            noise,
-            residuals,
-            rot_sv,
-            trans_sv,
-            rot_dof,
-            trans_dof,
-            icr_spread,
-        )
-    best = min(residuals["revolute"], residuals["prismatic"]) if kind == "none" else residuals["rigid"]
+        values[k], point, residual = theta, c, residuals["revolute"]
+    elif kind == "prismatic":
+        values[k], axis, residual = d, a_pri, residuals["prismatic"]
+    elif kind == "none":
+        residual = min(residuals["revolute"], residuals["prismatic"])
     return JointFit(
         parent,
         child,
         kind,
-        a_rev,
-        None,
+        axis,
+        point,
         values,
-        best,
+        residual,
         noise,
         residuals,
         rot_sv,

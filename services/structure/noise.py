@@ -15,6 +15,7 @@ unit vector between the two points in the reference frame.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,11 +66,12 @@ def _robust_cov(d: np.ndarray) -> np.ndarray:
     """Covariance (N, 3, 3) of samples ``d`` (S, N, 3) with NaN rows missing, after dropping samples beyond
     3 robust deviations of their track's norm (outliers: mismatches, re-identification jumps)."""
     norm = np.linalg.norm(d, axis=-1)
-    with np.errstate(all="ignore"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # tracks never seen: NaN, replaced by the caller
         med = np.nanmedian(norm, axis=0)
         mad = np.nanmedian(np.abs(norm - med), axis=0)
-    keep = np.isfinite(norm) & (norm <= med + 3 * MAD_TO_SIGMA * mad + 1e-9)
-    x = np.where(keep[..., None], d - np.nanmean(np.where(keep[..., None], d, np.nan), axis=0), 0.0)
+        keep = np.isfinite(norm) & (norm <= med + 3 * MAD_TO_SIGMA * mad + 1e-9)
+        x = np.where(keep[..., None], d - np.nanmean(np.where(keep[..., None], d, np.nan), axis=0), 0.0)
     count = np.maximum(keep.sum(0), 1)
     return np.einsum("sni,snj->nij", x, x) / count[:, None, None]
 
