@@ -79,16 +79,16 @@ def add_generated_textures(spec: mujoco.MjSpec, rng: np.random.Generator) -> int
             else mujoco.mjtTexture.mjTEXTURE_2D,
             builtin=mujoco.mjtBuiltin.mjBUILTIN_FLAT,
             mark=mujoco.mjtMark.mjMARK_RANDOM,
-            random=0.25,
+            random=0.35,
             rgb1=base,
             markrgb=mark,
-            width=256,
-            height=256,
+            width=20,  # coarse texels: blobs of a few pixels that trackers can follow, not sub-pixel speckle
+            height=20,
         )
         mat = spec.add_material(name=f"obik_mat_{count}")
         mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
         if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
-            mat.texrepeat = [4, 4]
+            mat.texrepeat = [30, 30]
         geom.material = mat.name
         count += 1
     return count

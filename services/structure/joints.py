@@ -73,8 +73,9 @@ class JointFit:
 
     @property
     def cost(self) -> float:
-        """How well the joint explains the pair's motion, in units of the noise level (lower is better)."""
-        return self.residual / max(self.noise, 1e-6)
+        """The share of the pair's motion the joint leaves unexplained (its residual over the rigid model's;
+        lower is better). Scale-free, so a noisy body cannot look cheap."""
+        return self.residual / max(self.residuals.get("rigid", 0.0), 1e-9)
 
 
 def relative_motion(l: Body, m: Body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -94,6 +94,13 @@ def _body(tracks: Tracks3D, members: np.ndarray, ref: int, noise: float) -> tupl
     return Body(X[ok], poses), members[ok]
 
 
+def _stationary(world: Body, body: Body, frames: int, config: LearnConfig) -> bool:
+    """A body is stationary when it does not move relative to the world: the joint analysis finds it rigid, or
+    its keypoints move, as a set, no more than twice their own scatter about its poses (far, noisy bodies)."""
+    fit = analyse_pair(-1, 0, world, body, frames, config.fit_tolerance)
+    return fit.type == "rigid" or fit.residuals.get("rigid", np.inf) <= 2 * float(np.median(body.poses.residual))
+
+
 def _world(frames: int) -> Body:
     T = frames
     eye = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
@@ -150,10 +157,7 @@ def learn(
     if not bodies:
         raise LearnError("no rigid body found: no cluster has 3 tracks seen in the reference frame")
     world = _world(tracks.frames)
-    stationary = [
-        analyse_pair(-1, b, world, body, tracks.frames, config.fit_tolerance).type == "rigid"
-        for b, body in enumerate(bodies)
-    ]
+    stationary = [_stationary(world, body, tracks.frames, config) for body in bodies]
     if not any(stationary):
         raise LearnError("no stationary body: part of the scene must stay still in front of fixed cameras")
     if all(stationary):
@@ -178,10 +182,7 @@ def learn(
         labels = np.full(tracks.count, -1)
         for b, mem in enumerate(members):
             labels[mem] = b
-        stationary = [
-            analyse_pair(-1, b, world, body, tracks.frames, config.fit_tolerance).type == "rigid"
-            for b, body in enumerate(bodies)
-        ]
+        stationary = [_stationary(world, body, tracks.frames, config) for body in bodies]
     base = int(np.argmax([len(b.X) if st else -1 for b, st in zip(bodies, stationary, strict=True)]))
     fits = {
         (a, b): analyse_pair(a, b, bodies[a], bodies[b], tracks.frames, config.fit_tolerance)
