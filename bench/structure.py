@@ -71,11 +71,15 @@ def evaluate(root: Path, tracks: Tracks3D, config: LearnConfig) -> tuple[dict[st
 def section_paper(tmp: Path) -> dict[str, Any]:
     root = record(Simulation.prepare(SimConfig(trajectory="single:shoulder_lift", frames=100, seed=3)), tmp / "paper")
     tracks = track_dataset(Dataset.open(root), TrackConfig())
-    rows = {}
+    rows: dict[str, Any] = {}
     for gamma in (0.3, 0.5, 0.7, 0.9):
         qc = learn(tracks, LearnConfig(gamma=gamma))
-        rows[f"quasi_clique_gamma_{gamma}"] = qc.clustering.clusters
-    rows["complete_linkage"] = learn(tracks, LearnConfig(clustering="complete")).clustering.clusters
+        rows[f"quasi_clique_gamma_{gamma}"] = {
+            "clusters": qc.clustering.clusters,
+            "bodies_after_merging": len(qc.bodies),
+        }
+    cl = learn(tracks, LearnConfig(clustering="complete"))
+    rows["complete_linkage"] = {"clusters": cl.clustering.clusters, "bodies_after_merging": len(cl.bodies)}
     result, _, _ = evaluate(root, tracks, LearnConfig())
     rows["joints"] = result["joints"]
     return rows

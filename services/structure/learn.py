@@ -133,7 +133,8 @@ def learn(
     _check(tracks, config)
     ref = config.reference_frame
     s, n = pairwise_deviation(tracks.points, tracks.visible, noise.sigma, config.min_pair_frames)
-    q = dissimilarity(s, n, noise.pair_sigma(tracks.points[ref]), noise.dof)
+    reference = tracks.points[ref]
+    q = dissimilarity(s, n, lambda i, j: noise.pair_sigma(reference, i, j), noise.dof, noise.sigma_max)
     if config.clustering == "complete":
         clusters = cl.complete_linkage(q, config.threshold, config.min_body)
     elif config.clustering == "quasi-clique":
@@ -174,15 +175,22 @@ def learn(
             ):
                 pairs.append((a, b))
     group = union_rigid(len(bodies), pairs)
+    if group.max() + 1 < len(bodies):  # pose again only the groups that merged
+        merged_bodies, merged_members, merged_stationary = [], [], []
+        for g in range(group.max() + 1):
+            parts = np.flatnonzero(group == g)
+            if len(parts) == 1:
+                got: tuple[Body, np.ndarray] | None = (bodies[parts[0]], members[parts[0]])
+            else:
+                got = _body(tracks, np.sort(np.concatenate([members[b] for b in parts])), ref, level)
+            if got is not None:
+                merged_bodies.append(got[0])
+                merged_members.append(got[1])
+                merged_stationary.append(any(stationary[b] for b in parts))
+        bodies, members, stationary = merged_bodies, merged_members, merged_stationary
     labels = np.full(tracks.count, -1)
     for b, mem in enumerate(members):
-        labels[mem] = group[b]
-    if group.max() + 1 < len(bodies):
-        bodies, members = make_bodies(labels)
-        labels = np.full(tracks.count, -1)
-        for b, mem in enumerate(members):
-            labels[mem] = b
-        stationary = [_stationary(world, body, tracks.frames, config) for body in bodies]
+        labels[mem] = b
     base = int(np.argmax([len(b.X) if st else -1 for b, st in zip(bodies, stationary, strict=True)]))
     fits = {
         (a, b): analyse_pair(a, b, bodies[a], bodies[b], tracks.frames, config.fit_tolerance)

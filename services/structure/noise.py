@@ -47,19 +47,20 @@ class NoiseModel:
             np.where(larger[:, None, None], other.cov, self.cov), self.dof, f"{self.source}+{other.source}"
         )
 
-    def pair_sigma(self, reference_points: np.ndarray) -> np.ndarray:
-        """(N, N) expected deviation of a rigid pair's distance, from the pair directions in ``reference_points``
-        (N, 3) (isotropic where a point is unknown)."""
-        p = np.nan_to_num(np.asarray(reference_points, np.float32))
-        u = p[None, :, :] - p[:, None, :]  # u[i, j] points from i to j
+    @property
+    def sigma_max(self) -> np.ndarray:
+        """(N,) the largest standard deviation of each track in any direction, metres."""
+        return np.sqrt(np.linalg.eigvalsh(self.cov)[:, -1])
+
+    def pair_sigma(self, reference_points: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Expected deviation (K,) of the distances of rigid pairs (i[k], j[k]), from their directions in
+        ``reference_points`` (N, 3) (isotropic where a point is unknown)."""
+        p = np.nan_to_num(np.asarray(reference_points, np.float64))
+        u = p[j] - p[i]
         norm = np.linalg.norm(u, axis=-1, keepdims=True)
-        u = np.where(norm > 1e-9, u / np.maximum(norm, 1e-12), np.float32(1 / np.sqrt(3)))
-        # u^T C u = |L^T u|^2 with C = L L^T: batched matrix products instead of an (N, N, 3, 3) tensor
-        L = np.linalg.cholesky(self.cov + np.eye(3) * 1e-12).astype(np.float32)
-        vi = np.matmul(u, L)  # row i uses L_i
-        vj = np.matmul(np.swapaxes(u, 0, 1), L)  # row j uses L_j
-        var = np.square(vi).sum(-1) + np.square(vj).sum(-1).T
-        return np.sqrt(np.maximum(var, 2 * FLOOR_M**2)).astype(np.float32)
+        u = np.where(norm > 1e-9, u / np.maximum(norm, 1e-12), 1 / np.sqrt(3))
+        var = np.einsum("ka,kab,kb->k", u, self.cov[i], u) + np.einsum("ka,kab,kb->k", u, self.cov[j], u)
+        return np.sqrt(np.maximum(var, 2 * FLOOR_M**2))
 
 
 def _robust_cov(d: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ many digits) and keeps the screened value; only the others pay for the exact sta
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
@@ -133,15 +134,30 @@ def pairwise_deviation(
     return s, cnt
 
 
-def dissimilarity(s: np.ndarray, n: np.ndarray, s0: np.ndarray, n_noise: int) -> np.ndarray:
-    """q (N, N) float32 in [0, 1]: ``CDF_F(s^2 / s0^2; n - 1, n_noise - 1)`` where ``s0`` (N, N) is the rigid
-    pairs' expected deviation; 1 where a pair is unmeasured; 0 on the diagonal."""
-    iu = np.triu_indices(len(s), 1)
-    si, ni, s0i = s[iu].astype(np.float64), n[iu], s0[iu]
-    F = np.square(si) / np.maximum(np.square(s0i), 1e-18)
-    q_upper = np.ones(len(si))
+def dissimilarity(
+    s: np.ndarray,
+    n: np.ndarray,
+    s0: np.ndarray | Callable[[np.ndarray, np.ndarray], np.ndarray],
+    n_noise: int,
+    sigma_max: np.ndarray | None = None,
+) -> np.ndarray:
+    """q (N, N) float32 in [0, 1]: ``CDF_F(s^2 / s0^2; n - 1, n_noise - 1)``, 1 where a pair is unmeasured, 0 on
+    the diagonal. ``s0`` is the rigid pairs' expected deviation: an (N, N) array, or a function of the pairs'
+    indices (i, j) -> (K,) evaluated only where needed: with ``sigma_max`` (N,), the largest per-track deviation,
+    pairs whose F is beyond saturation even at the largest possible s0 get q = 1 without it."""
+    iu, ju = np.triu_indices(len(s), 1)
+    si = s[iu, ju].astype(np.float64)
+    need = np.isfinite(si)
+    if sigma_max is not None:
+        bound = np.square(sigma_max[iu]) + np.square(sigma_max[ju])
+        need &= np.square(si) < Q_SATURATED_F * bound
+    ii, jj = iu[need], ju[need]
+    s0k = s0(ii, jj) if callable(s0) else s0[ii, jj]
+    F = np.square(si[need]) / np.maximum(np.square(s0k), 1e-18)
+    qk = np.ones(len(F))
     finite = np.isfinite(F) & (F < Q_SATURATED_F)
-    q_upper[finite] = stats.f.cdf(F[finite], ni[finite] - 1, max(n_noise - 1, 1))
-    q = np.zeros(s.shape, np.float32)
-    q[iu] = q_upper
-    return q + q.T
+    qk[finite] = stats.f.cdf(F[finite], n[ii, jj][finite] - 1, max(n_noise - 1, 1))
+    q = np.ones(s.shape, np.float32)
+    q[ii, jj] = q[jj, ii] = qk
+    np.fill_diagonal(q, 0.0)
+    return q

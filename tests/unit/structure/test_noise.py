@@ -9,11 +9,14 @@ def test_pair_sigma_projects_both_covariances_on_the_pair_direction(rng):
     A = rng.normal(size=(12, 3, 3)) * 1e-3
     cov = A @ np.swapaxes(A, 1, 2)
     p = rng.normal(size=(12, 3))
-    s = NoiseModel(cov, 10, "test").pair_sigma(p)
-    for i, j in [(0, 1), (3, 7), (11, 2)]:
-        u = (p[j] - p[i]) / np.linalg.norm(p[j] - p[i])
-        assert s[i, j] == pytest.approx(np.sqrt(u @ cov[i] @ u + u @ cov[j] @ u), rel=1e-4)
-        assert s[i, j] == pytest.approx(s[j, i], rel=1e-6)
+    model = NoiseModel(cov, 10, "test")
+    i, j = np.array([0, 3, 11]), np.array([1, 7, 2])
+    s, s_swapped = model.pair_sigma(p, i, j), model.pair_sigma(p, j, i)
+    for k in range(3):
+        u = (p[j[k]] - p[i[k]]) / np.linalg.norm(p[j[k]] - p[i[k]])
+        assert s[k] == pytest.approx(np.sqrt(u @ cov[i[k]] @ u + u @ cov[j[k]] @ u), rel=1e-6)
+    np.testing.assert_allclose(s, s_swapped)
+    assert (s <= np.sqrt(model.sigma_max[i] ** 2 + model.sigma_max[j] ** 2) + 1e-12).all()
 
 
 def test_depth_like_noise_along_one_axis_is_seen_as_such(rng):
