@@ -37,7 +37,9 @@ from scipy.spatial.transform import Rotation
 from services.structure.rigid import BodyPoses
 
 MIN_ICR_ANGLE = np.deg2rad(2.0)
-EXPLAINED = 0.1  # a 1-DoF model leaving at most this share of the rigid model's residual fits
+EXPLAINED = 0.1  # a 1-DoF model leaving at most this share of the rigid model's residual fits ...
+MAX_UNEXPLAINED = 0.025  # ... as long as that is at most 2.5 cm
+MOST = 0.3  # a joint must explain at least 70% of a pair's motion
 RESIDUAL_FLOOR = 1e-4  # metres: no pose fit is trusted beyond a tenth of a millimetre
 
 
@@ -180,10 +182,12 @@ def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tol
     else:
         icr_spread = nan3
 
-    limit = fit_tolerance * noise + 0.001
+    limit = min(fit_tolerance * noise + 0.001, MAX_UNEXPLAINED)  # a body too noisy to tell is not a joint
 
-    def fits(model: str) -> bool:  # within the noise, or explaining all but a tenth of the motion
-        return residuals[model] <= max(limit, EXPLAINED * residuals["rigid"])
+    def fits(model: str) -> bool:
+        """Within the noise, or leaving a tenth of the motion up to a cap; and never leaving most of it."""
+        r = residuals[model]
+        return r <= max(limit, min(EXPLAINED * residuals["rigid"], MAX_UNEXPLAINED)) and r <= MOST * residuals["rigid"]
 
     if (rot_dof == 0 and trans_dof == 0) or residuals["rigid"] <= limit:
         kind = "rigid"
