@@ -101,6 +101,14 @@ def _stationary(world: Body, body: Body, frames: int, config: LearnConfig) -> bo
     return fit.type == "rigid" or fit.residuals.get("rigid", np.inf) <= 2 * float(np.median(body.poses.residual))
 
 
+def _fixed(body: Body) -> Body:
+    """The body with identity poses in every frame (its keypoints' scatter kept as the residual)."""
+    T = len(body.poses.valid)
+    eye = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
+    p = body.poses
+    return Body(body.X, BodyPoses(eye, np.zeros((T, 3)), np.ones(T, bool), p.residual, p.inliers))
+
+
 def _world(frames: int) -> Body:
     T = frames
     eye = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
@@ -192,6 +200,7 @@ def learn(
     for b, mem in enumerate(members):
         labels[mem] = b
     base = int(np.argmax([len(b.X) if st else -1 for b, st in zip(bodies, stationary, strict=True)]))
+    bodies[base] = _fixed(bodies[base])  # the cameras are fixed: a stationary body's pose is known exactly
     fits = {
         (a, b): analyse_pair(a, b, bodies[a], bodies[b], tracks.frames, config.fit_tolerance)
         for a in range(len(bodies))
