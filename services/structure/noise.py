@@ -4,7 +4,8 @@ the noise of a pair's distance depends on the pair's direction: ``s0_ij^2 = u^T 
 unit vector between the two points in the reference frame.
 
 - **From static frames of the same tracks** (a learning run over the bus plays a static segment first and the
-  tracker follows it into the motion): each track's covariance over the static frames.
+  tracker follows it into the motion): each track's covariance over the static frames, raised to the track's
+  jitter in motion where that is larger (tracking a moving point adds noise that standing still does not show).
 - **From a separate static recording** (``--static``, what the paper does): the static tracks' deviations as a
   function of depth, ``sigma(z) = a + b z^2`` fitted robustly (the shape of the sensor model of Nguyen et al.),
   carried over to the learning tracks as an isotropic covariance at their depth.

@@ -10,8 +10,9 @@ Tracks whose patch still matches the reference frame closely (NCC >= ``anchor_nc
 from the reference frame, which removes the drift that frame-to-frame tracking accumulates.
 
 Lost tracks are re-identified: each frame, a lost track's position is predicted from its last position moved
-like its nearest live neighbours, LK searches from there against the frame it was last seen in, and the result
-must pass the same forward-backward and appearance checks. (ORB descriptors were measured to separate the same
+like its nearest live neighbours, and LK searches from there, first against the reference frame (a clean view
+of the point), then, for tracks lost in the last ``RECENT`` frames, against the frame they were last seen in;
+the result must pass the same forward-backward and appearance checks. (ORB descriptors were measured to separate the same
 point from other points poorly on these textures under rotation, so re-identification matches patches, which
 the sub-pixel LK refinement needs anyway; the reference descriptors are still returned for the model.)
 
