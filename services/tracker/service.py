@@ -22,7 +22,7 @@ from services.tracker.pipeline import TrackConfig, track_dataset
 from services.tracker.settings import TrackerSettings
 from shared import codec, topics
 from shared.dataset import Dataset, depth_to_mm, frame_name, write_depth, write_rgb
-from shared.messages import CameraInfo, FrameSet, TrackSet
+from shared.messages import CameraInfo, FrameSet, RunStatus, TrackSet
 from shared.rig import Camera, save_rig
 from shared.runs import StatusReporter
 
@@ -49,15 +49,28 @@ class TrackerService:
             topics.TRACKS, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
         )
         self._sub = session.declare_subscriber(topics.SIM_FRAMES, zenoh.handlers.FifoChannel(512))
+        self._cancelled: set[str] = set()  # runs the simulator gave up on (stopped or failed): not tracked
+        self._sim_status = session.declare_subscriber(topics.run_status("sim"), self._on_sim_status)
         self._writer = ThreadPoolExecutor(max_workers=2)
         self._worker = threading.Thread(target=self._drain, name="tracker-frames", daemon=True)
         self._worker.start()
+
+    def _on_sim_status(self, sample: zenoh.Sample) -> None:
+        try:
+            status = codec.decode(sample.payload.to_bytes(), RunStatus)
+        except codec.CodecError:
+            return
+        if status.state == "failed":
+            self._cancelled.add(status.run_id)
 
     def _drain(self) -> None:
         current: Recording | None = None
         idle = 0.0
         while not self._stop.is_set():
             sample = self._sub.try_recv()
+            if current is not None and current.run_id in self._cancelled:
+                self._discard(current)
+                current = None
             if sample is None:
                 self._stop.wait(POLL_S)
                 idle += POLL_S
@@ -70,6 +83,8 @@ class TrackerService:
                 frame = codec.decode(sample.payload.to_bytes(), FrameSet)
             except codec.CodecError as exc:
                 log.warning("dropping a bad frame set: %s", exc)
+                continue
+            if frame.run_id in self._cancelled:
                 continue
             if current is None or current.run_id != frame.run_id:
                 if current is not None:
@@ -100,6 +115,12 @@ class TrackerService:
             )
         rec.frames += 1
         rec.static_frames += frame.segment == "static"
+
+    def _discard(self, rec: Recording) -> None:
+        for f in rec.pending:
+            f.result()
+        shutil.rmtree(rec.root, ignore_errors=True)
+        self.status(rec.run_id, "failed", "tracker", "the simulator gave up on the run: nothing tracked")
 
     def _finish(self, rec: Recording, note: str = "") -> None:
         for f in rec.pending:
@@ -136,6 +157,7 @@ class TrackerService:
     def close(self) -> None:
         self._worker.join(timeout=30)
         self._writer.shutdown()
+        self._sim_status.undeclare()
         self._sub.undeclare()
         self._tracks.undeclare()
         self.status.close()

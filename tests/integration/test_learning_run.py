@@ -87,6 +87,30 @@ def test_learning_run_over_the_bus(tmp_path):
             assert events[-1].state == "failed" and "knee" in events[-1].message
             assert fetch_latest(session).model["version"] == model.model["version"]
 
+            # a run can be stopped; the simulator says so, and a second start while one runs is refused
+            events: queue.Queue = queue.Queue()
+            sub = session.declare_subscriber(
+                topics.run_status("sim"), lambda s: events.put(codec.decode(s.payload.to_bytes(), RunStatus))
+            )
+            long_run = LearnRequest(run_id="long", frames=2000, static_frames=0)
+            (reply,) = list(session.get(topics.SIM_CONTROL, payload=codec.encode(long_run), timeout=10.0))
+            assert reply.ok is not None
+            (busy,) = list(
+                session.get(topics.SIM_CONTROL, payload=codec.encode(LearnRequest(run_id="other")), timeout=10.0)
+            )
+            assert busy.err is not None and "already in progress" in busy.err.payload.to_string()
+            stop = LearnRequest(run_id="long", action="stop")
+            (stopped,) = list(session.get(topics.SIM_CONTROL, payload=codec.encode(stop), timeout=10.0))
+            assert stopped.ok is not None
+            end = time.monotonic() + 60
+            while time.monotonic() < end:
+                ev = events.get(timeout=60)
+                if ev.run_id == "long" and ev.state != "running":
+                    break
+            assert ev.state == "failed" and "stopped" in ev.message
+            sub.undeclare()
+            assert fetch_latest(session).model["version"] == model.model["version"]  # a stopped run is not learned
+
             # a recorded dataset replays through the same pipeline (a user's real recording would)
             root = record(
                 Simulation.prepare(SimConfig(trajectory="single:elbow", frames=45, width=320, height=240)),
