@@ -35,13 +35,17 @@ class KinematicModel:
     points: np.ndarray  # (J, 3), zeros for prismatic joints
 
     def motion(self, j: int, q: float) -> np.ndarray:
+        """``M_j(q)`` (4, 4): the rotation by q about the revolute axis through its point (Rodrigues), or the
+        translation by q along the prismatic axis."""
         M = np.eye(4)
+        a = self.axes[j]
         if self.joint_types[j] == "revolute":
-            R = Rotation.from_rotvec(q * self.axes[j]).as_matrix()
+            K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+            R = np.eye(3) + np.sin(q) * K + (1.0 - np.cos(q)) * (K @ K)
             M[:3, :3] = R
             M[:3, 3] = self.points[j] - R @ self.points[j]
         else:
-            M[:3, 3] = q * self.axes[j]
+            M[:3, 3] = q * a
         return M
 
     def body_poses(self, q: np.ndarray) -> dict[int, np.ndarray]:
@@ -58,6 +62,10 @@ class Estimate:
     residual_mm: float  # RMS over the inlier keypoints
     bodies_seen: list[int]
     bodies_missing: list[int]
+
+
+def _spread(idx: np.ndarray, n: int) -> np.ndarray:
+    return idx if len(idx) <= n else idx[np.linspace(0, len(idx) - 1, n).astype(int)]
 
 
 def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray, q0: np.ndarray) -> np.ndarray:
@@ -82,11 +90,18 @@ def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray, q0: np.
 
 
 def estimate(
-    model: KinematicModel, Y: np.ndarray, seen: np.ndarray, q0: np.ndarray | None = None, scale: float = 0.01
+    model: KinematicModel,
+    Y: np.ndarray,
+    seen: np.ndarray,
+    q0: np.ndarray | None = None,
+    scale: float = 0.01,
+    per_body: int | None = None,
+    max_evaluations: int = 50,
 ) -> Estimate:
     """Joint values from observations ``Y`` (N, 3) world metres of the model's keypoints, ``seen`` (N,) bool.
     ``q0`` (J,) is a starting point (a previous frame's estimate, say); ``scale`` (m) is where the robust loss
-    stops trusting a residual."""
+    stops trusting a residual; ``per_body`` caps the keypoints each body contributes (evenly spread) and
+    ``max_evaluations`` the solver's work, for speed."""
     J = len(model.children)
     seen = seen & np.isfinite(Y).all(1) & (model.body >= 0)
     counts = {b: int(((model.body == b) & seen).sum()) for b in [model.base, *model.children]}
@@ -102,6 +117,8 @@ def estimate(
     q_init = _closed_form(model, Y, seen, q_init)
     use = seen & np.isin(model.body, visible_bodies)
     idx = np.flatnonzero(use)
+    if per_body is not None and len(idx):
+        idx = np.concatenate([_spread(idx[model.body[idx] == b], per_body) for b in visible_bodies])
     if J == 0 or not observable.any() or len(idx) == 0:
         return Estimate(np.where(observable, q_init, np.nan), float("nan"), sorted(visible_bodies), sorted(missing))
     Xh = np.c_[model.X[idx], np.ones(len(idx))]
@@ -119,7 +136,9 @@ def estimate(
             pred[sel] = (Xh[sel] @ T[int(b)].T)[:, :3]
         return (pred - Yi).ravel()
 
-    sol = least_squares(residuals, q_init[free], loss="soft_l1", f_scale=scale, method="trf", x_scale=1.0, max_nfev=50)
+    sol = least_squares(
+        residuals, q_init[free], loss="soft_l1", f_scale=scale, method="trf", x_scale=1.0, max_nfev=max_evaluations
+    )
     q = q_init.copy()
     q[free] = sol.x
     r = np.linalg.norm(sol.fun.reshape(-1, 3), axis=1)
