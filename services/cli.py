@@ -7,14 +7,12 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
+from services.errors import CliError
+
 EXIT_USAGE = 2
-
-
-class CliError(Exception):
-    """A user-facing error: printed as one line, exit code 2."""
 
 
 def _frames_range(text: str) -> tuple[int, int | None]:
@@ -38,13 +36,6 @@ def _positive_int(text: str) -> int:
     if value <= 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
     return value
-
-
-def _not_built(stage: str) -> Callable[[argparse.Namespace], int]:
-    def run(_args: argparse.Namespace) -> int:
-        raise CliError(f"the {stage} stage is not built yet")
-
-    return run
 
 
 def _cmd_sim_record(args: argparse.Namespace) -> int:
@@ -75,6 +66,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from services.demo import run_demo
 
     return run_demo(args)
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from services.api.serve import serve
+
+    return serve(args)
 
 
 def _stack_config(args: argparse.Namespace):
@@ -159,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--model", required=True, type=Path)
     srv.add_argument("--host", default="127.0.0.1")
     srv.add_argument("--port", type=int, default=8000)
-    srv.set_defaults(func=_not_built("HTTP gateway"))
+    srv.set_defaults(func=_cmd_serve)
 
     stk = sub.add_parser("stack", help="the services as local processes on a local router")
     stk.add_argument("action", choices=("up", "down", "status"))

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from services import stack
-from services.cli import CliError
+from services.errors import CliError
 from shared import codec, topics
 from shared.bus import BusSettings, open_session
 from shared.messages import LearnRequest, RunStatus

@@ -2,8 +2,12 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
 class ApiSettings(BaseSettings):
-    """Settings of the api service, from ``API_*`` environment variables."""
+    """Settings of the HTTP gateway, from ``API_*`` environment variables."""
 
     model_config = SettingsConfigDict(env_prefix="API_", frozen=True)
 
     log_level: str = "INFO"
+    host: str = "127.0.0.1"
+    port: int = 8000
+    api_key: str | None = None  # when set, every /v1 endpoint needs "Authorization: Bearer <key>"
+    max_body_bytes: int = 32 * 1024 * 1024

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from services.cli import CliError
+from services.errors import CliError
 from services.sim.recorder import record as record_dataset
 from services.sim.simulator import SimConfig, Simulation
 from shared.progress import Progress

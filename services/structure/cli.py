@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.cli import CliError
+from services.errors import CliError
 from services.structure.learn import LearnConfig
 from services.structure.learn import learn as learn_tracks
 from services.structure.model import build_model, figures_arrays, load_model, save_model

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from services.cli import CliError
+from services.errors import CliError
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset
 from shared.progress import Progress

@@ -1,0 +1,119 @@
+"""Gateway routes through TestClient: keypoint estimates against a synthetic mechanism, and bad requests."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from services.api.app import create_app
+from services.api.gateway import ModelHolder
+from services.api.settings import ApiSettings
+from services.structure.learn import learn
+from services.structure.model import build_model
+from tests.unit.structure.synthetic import Joint, chain
+
+
+@pytest.fixture(scope="module")
+def mechanism():
+    m = chain([Joint("revolute", (0, 0, 1), (0, 0, 0.15)), Joint("revolute", (0, 1, 0), (0, 0, 0.45), cycles=1.5)])
+    learned = learn(m.tracks)
+    return m, learned, build_model(learned, m.tracks, [])
+
+
+def client(model=None, **settings):
+    return TestClient(create_app(ApiSettings(**settings), ModelHolder(model)))
+
+
+def _points(m, k):
+    pts = m.tracks.points[k].astype(float)
+    return [None if not np.isfinite(p).all() else [float(x) for x in p] for p in pts]
+
+
+def test_health_and_readiness():
+    c = client()
+    assert c.get("/healthz").status_code == 200
+    r = c.get("/readyz")
+    assert r.status_code == 503 and r.headers["retry-after"] == "5"
+    assert c.get("/v1/model").json() == {"state": "none", "version": None}
+
+
+def test_keypoints_give_the_joint_values(mechanism):
+    m, learned, model = mechanism
+    c = client(model)
+    assert c.get("/readyz").status_code == 200
+    info = c.get("/v1/model").json()
+    assert info["state"] == "ready" and info["version"] == model.version and len(info["joints"]) == 2
+    k = 41
+    r = c.post("/v1/estimate/keypoints", json={"points": _points(m, k)})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["name"] == ["joint_1", "joint_2"] and body["type"] == ["revolute", "revolute"]
+    for i in range(2):
+        sign = 1.0 if np.nansum(learned.joint_values[:, i] * m.values[:, i]) >= 0 else -1.0
+        assert abs(sign * body["position"][i] - m.values[k, i]) < math.radians(0.3)
+    assert body["residual_mm"] < 3 and body["latency_ms"] > 0 and body["bodies_missing"] == []
+
+
+def test_unseen_bodies_are_reported_and_their_joints_null(mechanism):
+    m, _, model = mechanism
+    pts = _points(m, 10)
+    last = model.doc["chain"][-1]
+    pts = [None if model.kinematics.body[i] == last else p for i, p in enumerate(pts)]
+    body = client(model).post("/v1/estimate/keypoints", json={"points": pts}).json()
+    assert last in body["bodies_missing"] and body["position"][1] is None and body["position"][0] is not None
+
+
+BAD = [
+    ("wrong count", {"json": {"points": [[0, 0, 0]]}}, 422, "expected"),
+    ("not a triple", {"json": {"points": "WRONG_LEN"}}, 422, "expected [x, y, z]"),
+    ("NaN", {"json": {"points": "NAN"}}, 422, "finite"),
+    ("bad JSON", {"content": b"{not json", "headers": {"content-type": "application/json"}}, 422, ""),
+    ("missing field", {"json": {"pts": []}}, 422, "points"),
+    (
+        "wrong content type",
+        {"content": b"x=1", "headers": {"content-type": "application/x-www-form-urlencoded"}},
+        415,
+        "application/json",
+    ),
+    ("empty body", {"content": b"", "headers": {"content-type": "text/plain"}}, 415, "application/json"),
+    ("oversize", {"content": b"0" * 2048, "headers": {"content-type": "application/json"}}, 413, "over 1024 bytes"),
+]
+
+
+@pytest.mark.parametrize(("name", "kwargs", "status", "message"), BAD, ids=[b[0] for b in BAD])
+def test_bad_requests_get_a_4xx_naming_the_problem(mechanism, name, kwargs, status, message):
+    m, _, model = mechanism
+    pts = _points(m, 5)
+    if kwargs.get("json", {}).get("points") == "WRONG_LEN":
+        kwargs = {"json": {"points": [[0.0, 0.0]] + pts[1:]}}
+    if kwargs.get("json", {}).get("points") == "NAN":
+        kwargs = {
+            "content": json.dumps({"points": [[float("nan"), 0.0, 0.0]] + pts[1:]}).encode(),
+            "headers": {"content-type": "application/json"},
+        }
+    r = client(model, max_body_bytes=1024 if name == "oversize" else 32 << 20).post("/v1/estimate/keypoints", **kwargs)
+    assert r.status_code == status, r.text
+    assert message in json.dumps(r.json()["detail"])
+
+
+def test_no_model_is_503_with_retry_after(mechanism):
+    m, _, _ = mechanism
+    r = client().post("/v1/estimate/keypoints", json={"points": _points(m, 0)})
+    assert r.status_code == 503 and r.headers["retry-after"] == "5" and "no model" in r.json()["detail"]
+
+
+@pytest.mark.parametrize("header", [None, "Bearer wrong", "secret"])
+def test_api_key_guards_v1_but_not_health(mechanism, header):
+    _, _, model = mechanism
+    c = client(model, api_key="secret")
+    headers = {} if header is None else {"Authorization": header}
+    assert c.get("/v1/model", headers=headers).status_code == 401
+    assert c.post("/v1/estimate/keypoints", json={"points": []}, headers=headers).status_code == 401
+    assert c.get("/healthz").status_code == 200 and c.get("/readyz").status_code == 200
+    assert c.get("/v1/model", headers={"Authorization": "Bearer secret"}).status_code == 200
+
+
+def test_openapi_is_served():
+    assert "/v1/estimate/keypoints" in client().get("/openapi.json").json()["paths"]
