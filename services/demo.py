@@ -13,6 +13,7 @@ import contextlib
 import json
 import queue
 import shutil
+import socket
 import sys
 import time
 import uuid
@@ -128,6 +129,12 @@ def _report(model_dir: Path, held_out: Path) -> str:
     return "\n".join(out)
 
 
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 def run_demo(args: argparse.Namespace) -> int:
     from services.sim.recorder import record
     from services.sim.simulator import SimConfig, Simulation
@@ -136,7 +143,12 @@ def run_demo(args: argparse.Namespace) -> int:
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     cfg = stack.StackConfig(run_dir=out / "stack")
-    env = {"STRUCTURE_MODEL_DIR": str((out / "model").resolve()), "TRACKER_WORK_DIR": str((out / "runs").resolve())}
+    env = {
+        "STRUCTURE_MODEL_DIR": str((out / "model").resolve()),
+        "TRACKER_WORK_DIR": str((out / "runs").resolve()),
+        "API_MODEL_DIR": str((out / "api-model").resolve()),
+        "API_PORT": str(_free_port()),
+    }
     print(f"starting the local stack (logs in {cfg.run_dir}) ...", file=sys.stderr)
     try:
         stack.up(cfg, env)

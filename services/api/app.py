@@ -1,10 +1,11 @@
 """The HTTP gateway: ``create_app(settings, holder)``. Routes: ``GET /healthz``, ``GET /readyz``,
 ``GET /v1/model``, ``POST /v1/estimate/keypoints`` (JSON 3D keypoints). Errors are JSON ``{"detail": ...}``
-with a 4xx; the image endpoint, the bus and metrics are not built yet."""
+with a 4xx; the image endpoint and metrics are not built yet."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Annotated, Any
 
 import msgspec
@@ -15,6 +16,7 @@ from pydantic import BaseModel, Field
 from services.api.gateway import GatewayError, KeypointObservation, ModelHolder, estimate_keypoints
 from services.api.settings import ApiSettings
 from services.structure.model import Model
+from shared.messages import JointState
 
 
 class KeypointsRequest(BaseModel):
@@ -39,7 +41,11 @@ def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def create_app(settings: ApiSettings, holder: ModelHolder) -> FastAPI:
+def create_app(
+    settings: ApiSettings, holder: ModelHolder, publish: Callable[[JointState], None] | None = None
+) -> FastAPI:
+    """The gateway's routes over ``holder``'s current model; ``publish`` (the bus's ``obik/joints``) receives
+    every estimate."""
     app = FastAPI(title="obik gateway", version="0.1.0")
 
     @app.middleware("http")
@@ -91,6 +97,8 @@ def create_app(settings: ApiSettings, holder: ModelHolder) -> FastAPI:
             state = estimate_keypoints(model, KeypointObservation.parse(body.points, model))
         except GatewayError as exc:
             raise HTTPException(422, str(exc)) from exc
+        if publish is not None:
+            publish(state)
         out = msgspec.structs.asdict(state)
         out["position"] = [_finite(v) for v in state.position]
         out["residual_mm"] = _finite(state.residual_mm)

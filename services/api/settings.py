@@ -1,3 +1,5 @@
+from pathlib import Path
+
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -11,3 +13,4 @@ class ApiSettings(BaseSettings):
     port: int = 8000
     api_key: str | None = None  # when set, every /v1 endpoint needs "Authorization: Bearer <key>"
     max_body_bytes: int = 32 * 1024 * 1024
+    model_dir: Path = Path(".obik/api-model")  # the model served, persisted so that a restart serves it without a bus

@@ -2,8 +2,10 @@
 the model reaches late joiners on ``obik/model`` and answers ``obik/model/latest``; a bad request fails with a
 reason on the bus and does not replace the model."""
 
+import json
 import queue
 import time
+import urllib.request
 
 import numpy as np
 import pytest
@@ -13,13 +15,22 @@ import zenoh.ext
 from services import stack
 from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
+from services.structure.model import model_from_files
 from shared import codec, topics
 from shared.bus import BusSettings, open_session
 from shared.messages import LearnRequest, ModelMessage, RunStatus
 from shared.models import fetch_latest
-from tests.conftest import free_port
+from tests.conftest import free_port, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+def _json(url: str) -> dict:
+    try:
+        with urllib.request.urlopen(url, timeout=2) as r:
+            return json.loads(r.read())
+    except OSError:
+        return {}
 
 
 def _run(session, request: LearnRequest, deadline_s: float = 300.0) -> list[RunStatus]:
@@ -49,12 +60,15 @@ def _run(session, request: LearnRequest, deadline_s: float = 300.0) -> list[RunS
 
 def test_learning_run_over_the_bus(tmp_path):
     cfg = stack.StackConfig(run_dir=tmp_path / "stack", port=free_port(), timeout_s=30)
+    api_port = free_port()
     env = {
         "SIM_WIDTH": "320",
         "SIM_HEIGHT": "240",
         "TRACKER_POINTS_PER_CAMERA": "300",
         "TRACKER_WORK_DIR": str(tmp_path / "runs"),
         "STRUCTURE_MODEL_DIR": str(tmp_path / "model"),
+        "API_PORT": str(api_port),
+        "API_MODEL_DIR": str(tmp_path / "api-model"),
     }
     stack.up(cfg, env)
     try:
@@ -65,6 +79,26 @@ def test_learning_run_over_the_bus(tmp_path):
             assert events[-1].service == "structure" and events[-1].state == "done", events
             model = fetch_latest(session)
             assert model is not None
+            # the gateway picks the model up from the bus and persists it
+            api = f"http://127.0.0.1:{api_port}"
+            assert wait_for(lambda: _json(api + "/v1/model").get("version") == model.model["version"], 20)
+            # an estimate at the reference configuration (the keypoints where the model saw them) is all zeros,
+            # and the same estimate arrives on obik/joints
+            joints: queue.Queue = queue.Queue()
+            jsub = session.declare_subscriber(topics.JOINTS, lambda s: joints.put(json.loads(s.payload.to_bytes())))
+            X = model_from_files(dict(model.model), model.sidecar).kinematics.X
+            points = [[float(v) for v in x] if np.isfinite(x).all() else None for x in X]
+            req = urllib.request.Request(
+                api + "/v1/estimate/keypoints",
+                data=json.dumps({"points": points}).encode(),
+                headers={"content-type": "application/json"},
+            )
+            with urllib.request.urlopen(req, timeout=10) as r:
+                answer = json.loads(r.read())
+            assert max(abs(v) for v in answer["position"] if v is not None) < 1e-3
+            published = joints.get(timeout=10)
+            assert published["position"] == answer["position"] and published["model_version"] == model.model["version"]
+            jsub.undeclare()
             joints = model.model["joints"]
             assert len(model.model["bodies"]) >= 2 and joints and joints[0]["type"] == "revolute"
             # the true shoulder_lift axis at the home pose (pan 0.3 rad): horizontal, perpendicular to the pan direction
@@ -123,3 +157,15 @@ def test_learning_run_over_the_bus(tmp_path):
             assert any(j["type"] == "revolute" for j in replayed.model["joints"])
     finally:
         stack.down(cfg)
+    # restarted without a bus, the gateway still serves the persisted model
+    from fastapi.testclient import TestClient
+
+    from services.api.app import create_app
+    from services.api.bus import load_persisted
+    from services.api.gateway import ModelHolder
+    from services.api.settings import ApiSettings
+
+    holder = ModelHolder()
+    load_persisted(tmp_path / "api-model", holder)
+    served = TestClient(create_app(ApiSettings(), holder)).get("/v1/model").json()
+    assert served["state"] == "ready" and served["version"] == replayed.model["version"]

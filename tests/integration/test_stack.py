@@ -16,9 +16,13 @@ pytestmark = pytest.mark.integration
 PROCESSES = ["api", "router", "sim", "structure", "tracker"]
 
 
-def obik(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+def obik(*args: str, timeout: float = 60, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args], capture_output=True, text=True, timeout=timeout
+        [sys.executable, "-m", "services.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
     )
 
 
@@ -33,7 +37,7 @@ def _pid_running(pid: int) -> bool:
 def test_stack_up_status_kill_down(tmp_path):
     port = free_port()
     common = ["--run-dir", str(tmp_path / "run"), "--port", str(port)]
-    up = obik("stack", "up", *common)
+    up = obik("stack", "up", *common, env={"API_PORT": str(free_port()), "API_MODEL_DIR": str(tmp_path / "api")})
     assert up.returncode == 0, up.stderr
     pids = {int(p.read_text()) for p in (tmp_path / "run").glob("*.pid")}
     assert len(pids) == 5
