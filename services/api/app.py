@@ -1,22 +1,24 @@
 """The HTTP gateway: ``create_app(settings, holder)``. Routes: ``GET /healthz``, ``GET /readyz``,
-``GET /v1/model``, ``POST /v1/estimate/keypoints`` (JSON 3D keypoints). Errors are JSON ``{"detail": ...}``
-with a 4xx; the image endpoint and metrics are not built yet."""
+``GET /metrics`` (Prometheus), ``GET /v1/model``, ``POST /v1/estimate/keypoints`` (JSON 3D keypoints),
+``POST /v1/learn``. Errors are JSON ``{"detail": ...}`` with a 4xx (503 while no model or no bus); the image
+endpoint is not built yet."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Annotated, Any
+import uuid
+from typing import Annotated, Any, Protocol
 
 import msgspec
 from fastapi import Depends, FastAPI, Header, HTTPException, Request
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from pydantic import BaseModel, Field
 
 from services.api.gateway import GatewayError, KeypointObservation, ModelHolder, estimate_keypoints
 from services.api.settings import ApiSettings
 from services.structure.model import Model
-from shared.messages import JointState
+from shared.messages import JointState, LearnRequest, RunStatus
 
 
 class KeypointsRequest(BaseModel):
@@ -35,18 +37,36 @@ class EstimateResponse(BaseModel):
 
 
 KEYPOINTS = "/v1/estimate/keypoints"
+JSON_ROUTES = (KEYPOINTS, "/v1/learn")
 
 
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def create_app(
-    settings: ApiSettings, holder: ModelHolder, publish: Callable[[JointState], None] | None = None
-) -> FastAPI:
-    """The gateway's routes over ``holder``'s current model; ``publish`` (the bus's ``obik/joints``) receives
-    every estimate."""
+class LearnBody(BaseModel):
+    trajectory: str = "multisine"
+    frames: int = Field(150, gt=0, le=5000)
+    static_frames: int = Field(40, ge=0, le=1000)
+
+
+class Runs(Protocol):
+    """What the routes need of the bus: joint estimates out, learning runs started and followed."""
+
+    def publish(self, state: JointState) -> None: ...
+    def learning(self) -> RunStatus | None: ...
+    def last_failure(self) -> RunStatus | None: ...
+    def start_run(self, request: LearnRequest) -> str | None: ...
+
+
+def create_app(settings: ApiSettings, holder: ModelHolder, bus: Runs | None = None) -> FastAPI:
+    """The gateway's routes over ``holder``'s current model; with a ``bus``, estimates go out on
+    ``obik/joints`` and ``POST /v1/learn`` starts learning runs."""
     app = FastAPI(title="obik gateway", version="0.1.0")
+    registry = CollectorRegistry()
+    requests = Counter("obik_requests_total", "HTTP requests", ["route", "status"], registry=registry)
+    latency = Histogram("obik_estimate_seconds", "estimate latency", registry=registry)
+    version = Gauge("obik_model_info", "the model served (label: version)", ["version"], registry=registry)
 
     @app.middleware("http")
     async def limits(request: Request, call_next: Any) -> Any:
@@ -54,11 +74,12 @@ def create_app(
         if size is not None and size.isdigit() and int(size) > settings.max_body_bytes:
             return JSONResponse({"detail": f"request body over {settings.max_body_bytes} bytes"}, status_code=413)
         kind = request.headers.get("content-type", "")
-        if request.method == "POST" and request.url.path == KEYPOINTS and not kind.startswith("application/json"):
-            return JSONResponse(
-                {"detail": f"{KEYPOINTS} takes application/json, not {kind or 'nothing'}"}, status_code=415
-            )
-        return await call_next(request)
+        path = request.url.path
+        if request.method == "POST" and path in JSON_ROUTES and not kind.startswith("application/json"):
+            return JSONResponse({"detail": f"{path} takes application/json, not {kind or 'nothing'}"}, status_code=415)
+        response = await call_next(request)
+        requests.labels(path, str(response.status_code)).inc()
+        return response
 
     def authorised(authorization: Annotated[str | None, Header()] = None) -> None:
         if settings.api_key is None:
@@ -83,12 +104,44 @@ def create_app(
             return JSONResponse({"detail": "no model loaded"}, status_code=503, headers={"Retry-After": "5"})
         return JSONResponse({"status": "ready", "version": model.version})
 
+    @app.get("/metrics")
+    def metrics() -> Response:
+        model = holder.get()
+        if model is not None:
+            version.labels(model.version).set(1)
+        return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
+
     @app.get("/v1/model", dependencies=[Depends(authorised)])
     def get_model() -> dict[str, Any]:
         model = holder.get()
+        run = bus.learning() if bus is not None else None
+        failure = bus.last_failure() if bus is not None else None
+        extra: dict[str, Any] = {}
+        if run is not None:
+            extra["run"] = {"run_id": run.run_id, "service": run.service, "stage": run.stage, "message": run.message}
+        if failure is not None:
+            extra["last_failure"] = {"run_id": failure.run_id, "service": failure.service, "message": failure.message}
+        if run is not None:
+            return {"state": "learning", "version": model.version if model else None, **extra}
         if model is None:
-            return {"state": "none", "version": None}
-        return {"state": "ready", **model.doc}
+            return {"state": "none", "version": None, **extra}
+        return {"state": "ready", **model.doc, **extra}
+
+    @app.post("/v1/learn", dependencies=[Depends(authorised)], status_code=202)
+    def start_learning(body: LearnBody) -> dict[str, str]:
+        if bus is None:
+            raise HTTPException(503, "no bus: this gateway serves a model from disk and cannot learn")
+        if (run := bus.learning()) is not None:
+            raise HTTPException(409, f"run {run.run_id} is still learning")
+        run_id = uuid.uuid4().hex[:8]
+        why = bus.start_run(
+            LearnRequest(
+                run_id=run_id, trajectory=body.trajectory, frames=body.frames, static_frames=body.static_frames
+            )
+        )
+        if why is not None:
+            raise HTTPException(409 if "already" in why else 503, why)
+        return {"run_id": run_id}
 
     @app.post(KEYPOINTS, dependencies=[Depends(authorised)], response_model=EstimateResponse)
     def estimate(body: KeypointsRequest) -> dict[str, Any]:
@@ -97,8 +150,9 @@ def create_app(
             state = estimate_keypoints(model, KeypointObservation.parse(body.points, model))
         except GatewayError as exc:
             raise HTTPException(422, str(exc)) from exc
-        if publish is not None:
-            publish(state)
+        latency.observe(state.latency_ms / 1000)
+        if bus is not None:
+            bus.publish(state)
         out = msgspec.structs.asdict(state)
         out["position"] = [_finite(v) for v in state.position]
         out["residual_mm"] = _finite(state.residual_mm)

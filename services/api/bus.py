@@ -17,7 +17,7 @@ import zenoh.ext
 from services.api.gateway import ModelHolder
 from services.structure.model import ModelError, load_model, model_from_files
 from shared import codec, topics
-from shared.messages import JointState, ModelMessage
+from shared.messages import JointState, LearnRequest, ModelMessage, RunStatus
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +57,10 @@ class GatewayBus:
             history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
         )
         self._joints = session.declare_publisher(topics.JOINTS)
+        self._session = session
+        self._runs: dict[str, RunStatus] = {}  # the last status of each run, by run id
+        self._runs_lock = threading.Lock()
+        self._status = session.declare_subscriber(topics.RUN_STATUS_ALL, self._on_status)
         self._worker = threading.Thread(target=self._drain, name="gateway-models", daemon=True)
         self._worker.start()
 
@@ -79,11 +83,47 @@ class GatewayBus:
             self.holder.swap(model)
             log.info("now serving model %s", model.version)
 
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            status = codec.decode(sample.payload.to_bytes(), RunStatus)
+        except codec.CodecError:
+            return
+        with self._runs_lock:
+            self._runs[status.run_id] = status
+
+    def learning(self) -> RunStatus | None:
+        """The status of a run in progress, if any: started and not yet done by the structure service or failed."""
+        with self._runs_lock:
+            for status in self._runs.values():
+                finished = status.state == "failed" or (status.service == "structure" and status.state == "done")
+                if not finished:
+                    return status
+        return None
+
+    def last_failure(self) -> RunStatus | None:
+        with self._runs_lock:
+            failed = [s for s in self._runs.values() if s.state == "failed"]
+        return failed[-1] if failed else None
+
+    def start_run(self, request: LearnRequest) -> str | None:
+        """Ask the simulator for a learning run; None when it accepted, else its reason."""
+        replies = list(self._session.get(topics.SIM_CONTROL, payload=codec.encode(request), timeout=5.0))
+        if not replies:
+            return "no simulator on the bus"
+        if replies[0].ok is None:
+            return replies[0].err.payload.to_string() if replies[0].err else "the simulator refused"
+        with self._runs_lock:
+            self._runs[request.run_id] = RunStatus(
+                run_id=request.run_id, service="api", state="running", stage="requested"
+            )
+        return None
+
     def publish(self, state: JointState) -> None:
         self._joints.put(codec.encode(state))
 
     def close(self) -> None:
         self._stop.set()
         self._worker.join(timeout=5)
+        self._status.undeclare()
         self._models.undeclare()
         self._joints.undeclare()

@@ -24,7 +24,7 @@ class _Gateway:
         holder = ModelHolder()
         load_persisted(settings.model_dir, holder)
         self.bus = GatewayBus(session, holder, settings.model_dir)
-        app = create_app(settings, holder, self.bus.publish)
+        app = create_app(settings, holder, self.bus)
         self.server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning"))
         self.thread = threading.Thread(target=self.server.run, name="uvicorn", daemon=True)
         self.thread.start()

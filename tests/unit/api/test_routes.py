@@ -117,3 +117,67 @@ def test_api_key_guards_v1_but_not_health(mechanism, header):
 
 def test_openapi_is_served():
     assert "/v1/estimate/keypoints" in client().get("/openapi.json").json()["paths"]
+
+
+class FakeBus:
+    """A hand-written stand-in for the gateway's bus side."""
+
+    def __init__(self, refuse: str | None = None) -> None:
+        self.published = []
+        self.started = []
+        self.refuse = refuse
+        self.running = None
+
+    def publish(self, state):
+        self.published.append(state)
+
+    def learning(self):
+        return self.running
+
+    def last_failure(self):
+        return None
+
+    def start_run(self, request):
+        if self.refuse:
+            return self.refuse
+        self.started.append(request)
+        from shared.messages import RunStatus
+
+        self.running = RunStatus(
+            run_id=request.run_id, service="sim", state="running", stage="sim", message="rendering"
+        )
+        return None
+
+
+def test_learn_starts_a_run_and_the_model_says_learning(mechanism):
+    _, _, model = mechanism
+    bus = FakeBus()
+    c = TestClient(create_app(ApiSettings(), ModelHolder(model), bus))
+    r = c.post("/v1/learn", json={"trajectory": "sequential", "frames": 80})
+    assert r.status_code == 202
+    run_id = r.json()["run_id"]
+    assert bus.started[0].run_id == run_id and bus.started[0].frames == 80 and bus.started[0].static_frames == 40
+    info = c.get("/v1/model").json()
+    assert info["state"] == "learning" and info["run"]["run_id"] == run_id and info["version"] == model.version
+    assert c.post("/v1/learn", json={}).status_code == 409
+    assert c.post("/v1/learn", json={"frames": 0}).status_code == 422
+
+
+def test_learn_needs_a_bus_and_a_willing_simulator(mechanism):
+    _, _, model = mechanism
+    assert client(model).post("/v1/learn", json={}).status_code == 503
+    c = TestClient(create_app(ApiSettings(), ModelHolder(model), FakeBus(refuse="no simulator on the bus")))
+    r = c.post("/v1/learn", json={})
+    assert r.status_code == 503 and "no simulator" in r.json()["detail"]
+
+
+def test_estimates_are_published_and_counted(mechanism):
+    m, _, model = mechanism
+    bus = FakeBus()
+    c = TestClient(create_app(ApiSettings(), ModelHolder(model), bus))
+    assert c.post("/v1/estimate/keypoints", json={"points": _points(m, 3)}).status_code == 200
+    assert len(bus.published) == 1 and bus.published[0].model_version == model.version
+    text = c.get("/metrics").text
+    assert 'obik_requests_total{route="/v1/estimate/keypoints",status="200"} 1.0' in text
+    assert f'obik_model_info{{version="{model.version}"}} 1.0' in text
+    assert "obik_estimate_seconds_count 1.0" in text
