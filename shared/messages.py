@@ -103,6 +103,7 @@ class ModelMessage(msgspec.Struct, frozen=True):
 
     model: dict[str, Any]
     sidecar: bytes = b""
+    reference: dict[str, bytes] = {}  # PNG files of the reference frame: "<camera_id>_rgb", "<camera_id>_depth"
 
 
 MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (

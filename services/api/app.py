@@ -1,21 +1,34 @@
 """The HTTP gateway: ``create_app(settings, holder)``. Routes: ``GET /healthz``, ``GET /readyz``,
 ``GET /metrics`` (Prometheus), ``GET /v1/model``, ``POST /v1/estimate/keypoints`` (JSON 3D keypoints),
-``POST /v1/learn``. Errors are JSON ``{"detail": ...}`` with a 4xx (503 while no model or no bus); the image
-endpoint is not built yet."""
+``POST /v1/estimate`` (multipart image sets), ``POST /v1/learn``. Errors are JSON ``{"detail": ...}`` with a 4xx
+(503 while no model, no bus, or too many estimates in flight). CPU-bound estimation runs in the thread pool,
+so the health endpoints stay responsive."""
 
 from __future__ import annotations
 
 import math
+import threading
 import uuid
 from typing import Annotated, Any, Protocol
 
 import msgspec
+import numpy as np
 from fastapi import Depends, FastAPI, Header, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from pydantic import BaseModel, Field
+from starlette.concurrency import run_in_threadpool
 
-from services.api.gateway import GatewayError, KeypointObservation, ModelHolder, estimate_keypoints
+from services.api.gateway import (
+    GatewayError,
+    KeypointObservation,
+    ModelHolder,
+    TooLarge,
+    WrongType,
+    decode_image_set,
+    estimate_images,
+    estimate_keypoints,
+)
 from services.api.settings import ApiSettings
 from services.structure.model import Model
 from shared.messages import JointState, LearnRequest, RunStatus
@@ -36,6 +49,7 @@ class EstimateResponse(BaseModel):
     bodies_missing: list[int]
 
 
+IMAGES = "/v1/estimate"
 KEYPOINTS = "/v1/estimate/keypoints"
 JSON_ROUTES = (KEYPOINTS, "/v1/learn")
 
@@ -75,6 +89,10 @@ def create_app(settings: ApiSettings, holder: ModelHolder, bus: Runs | None = No
             return JSONResponse({"detail": f"request body over {settings.max_body_bytes} bytes"}, status_code=413)
         kind = request.headers.get("content-type", "")
         path = request.url.path
+        if request.method == "POST" and path == IMAGES and not kind.startswith("multipart/form-data"):
+            return JSONResponse(
+                {"detail": f"{path} takes multipart/form-data, not {kind or 'nothing'}"}, status_code=415
+            )
         if request.method == "POST" and path in JSON_ROUTES and not kind.startswith("application/json"):
             return JSONResponse({"detail": f"{path} takes application/json, not {kind or 'nothing'}"}, status_code=415)
         response = await call_next(request)
@@ -143,13 +161,49 @@ def create_app(settings: ApiSettings, holder: ModelHolder, bus: Runs | None = No
             raise HTTPException(409 if "already" in why else 503, why)
         return {"run_id": run_id}
 
-    @app.post(KEYPOINTS, dependencies=[Depends(authorised)], response_model=EstimateResponse)
-    def estimate(body: KeypointsRequest) -> dict[str, Any]:
-        model = model_or_503()  # the request keeps this model even if a new one is swapped in meanwhile
+    in_flight = 0
+    in_flight_lock = threading.Lock()
+
+    @app.post(IMAGES, dependencies=[Depends(authorised)], response_model=EstimateResponse)
+    async def estimate_from_images(request: Request) -> dict[str, Any]:
+        """Multipart ``rgb_<camera_id>`` (PNG or JPEG) and ``depth_<camera_id>`` (16-bit PNG, mm) for some or
+        all of the model's cameras."""
+        nonlocal in_flight
+        served = holder.served()
+        if served is None:
+            raise HTTPException(503, "no model yet: learn one first", headers={"Retry-After": "5"})
+        form = await request.form(max_files=64, max_fields=64)
+        files = {}
+        for field, value in form.multi_items():
+            if isinstance(value, str):
+                raise HTTPException(422, f"field {field!r} must be a file")
+            files[field] = (await value.read(), value.content_type)
         try:
-            state = estimate_keypoints(model, KeypointObservation.parse(body.points, model))
+            images = decode_image_set(files, served.model, settings.max_file_bytes)
+        except TooLarge as exc:
+            raise HTTPException(413, str(exc)) from exc
+        except WrongType as exc:
+            raise HTTPException(415, str(exc)) from exc
         except GatewayError as exc:
             raise HTTPException(422, str(exc)) from exc
+        with in_flight_lock:
+            if in_flight >= settings.max_in_flight:
+                raise HTTPException(
+                    503, "busy: too many estimates in flight, retry shortly", headers={"Retry-After": "1"}
+                )
+            in_flight += 1
+        try:
+            q0 = holder.last(served.model.version)
+            state = await run_in_threadpool(estimate_images, served, images, q0)
+        except GatewayError as exc:
+            raise HTTPException(422, str(exc)) from exc
+        finally:
+            with in_flight_lock:
+                in_flight -= 1
+        holder.remember(served.model.version, np.array([p for p in state.position], float))
+        return _answer(state)
+
+    def _answer(state: JointState) -> dict[str, Any]:
         latency.observe(state.latency_ms / 1000)
         if bus is not None:
             bus.publish(state)
@@ -157,5 +211,14 @@ def create_app(settings: ApiSettings, holder: ModelHolder, bus: Runs | None = No
         out["position"] = [_finite(v) for v in state.position]
         out["residual_mm"] = _finite(state.residual_mm)
         return out
+
+    @app.post(KEYPOINTS, dependencies=[Depends(authorised)], response_model=EstimateResponse)
+    def estimate(body: KeypointsRequest) -> dict[str, Any]:
+        model = model_or_503()  # the request keeps this model even if a new one is swapped in meanwhile
+        try:
+            state = estimate_keypoints(model, KeypointObservation.parse(body.points, model))
+        except GatewayError as exc:
+            raise HTTPException(422, str(exc)) from exc
+        return _answer(state)
 
     return app

@@ -8,13 +8,14 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import threading
 from pathlib import Path
 
 import zenoh
 import zenoh.ext
 
-from services.api.gateway import ModelHolder
+from services.api.gateway import ModelHolder, read_references
 from services.structure.model import ModelError, load_model, model_from_files
 from shared import codec, topics
 from shared.messages import JointState, LearnRequest, ModelMessage, RunStatus
@@ -29,17 +30,26 @@ def persist(model_dir: Path, message: ModelMessage) -> None:
     sidecar = str(doc.get("sidecar") or f"keypoints-{doc['version']}.npz")
     doc["sidecar"] = sidecar
     (model_dir / sidecar).write_bytes(message.sidecar)
+    if message.reference:
+        ref_dir = model_dir / f"reference-{doc['version']}"
+        ref_dir.mkdir(exist_ok=True)
+        for name, png in message.reference.items():
+            (ref_dir / f"{Path(name).name}.png").write_bytes(png)
+        doc["reference"] = ref_dir.name
+    else:
+        doc.pop("reference", None)
     tmp = model_dir / ".model.json.tmp"
     tmp.write_text(json.dumps(doc))
     os.replace(tmp, model_dir / "model.json")
-    for old in model_dir.glob("keypoints-*.npz"):
-        if old.name != sidecar:
-            old.unlink()
+    for old in [*model_dir.glob("keypoints-*.npz"), *model_dir.glob("reference-*")]:
+        if old.name not in (sidecar, doc.get("reference")):
+            shutil.rmtree(old) if old.is_dir() else old.unlink()
 
 
 def load_persisted(model_dir: Path, holder: ModelHolder) -> None:
     try:
-        holder.swap(load_model(model_dir))
+        model = load_model(model_dir)
+        holder.swap(model, read_references(model, model_dir))
         log.info("serving the persisted model from %s", model_dir)
     except ModelError as exc:
         log.info("no persisted model (%s)", exc)
@@ -80,7 +90,8 @@ class GatewayBus:
             if current is not None and current.version == model.version:
                 continue
             persist(self.model_dir, message)
-            self.holder.swap(model)
+            model = load_model(self.model_dir)
+            self.holder.swap(model, read_references(model, self.model_dir))
             log.info("now serving model %s", model.version)
 
     def _on_status(self, sample: zenoh.Sample) -> None:

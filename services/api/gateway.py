@@ -7,30 +7,71 @@ import math
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
+import cv2
 import numpy as np
 
 from services.structure.estimator import estimate
 from services.structure.model import Model
+from services.tracker.klt import KltTracker
+from services.tracker.lift import LiftConfig, sample_depth, smooth_depth_mask
+from shared.dataset import depth_from_mm, read_rgb
+from shared.geometry import pixel_to_world, world_to_pixel
 from shared.messages import JointState
+from shared.rig import Camera, cameras_from_dicts
 
 
 class GatewayError(ValueError):
     """A request the model cannot answer; the message names the problem (an HTTP 422)."""
 
 
+@dataclass(frozen=True)
+class Served:
+    """A model with what estimating from images needs: each camera's reference frame (RGB) by camera id."""
+
+    model: Model
+    references: dict[str, np.ndarray]
+
+
+def read_references(model: Model, model_dir: Path) -> dict[str, np.ndarray]:
+    if "reference" not in model.doc:
+        return {}
+    ref_dir = Path(model_dir) / model.doc["reference"]
+    return {
+        cid: read_rgb(ref_dir / f"{cid}_rgb.png") for cid in model.camera_ids if (ref_dir / f"{cid}_rgb.png").exists()
+    }
+
+
 class ModelHolder:
-    def __init__(self, model: Model | None = None) -> None:
-        self._model = model
+    """The model served. A swap is atomic; a request keeps the snapshot it started with. It also remembers the
+    last estimate of each model, where estimating the next image set starts."""
+
+    def __init__(self, model: Model | None = None, references: dict[str, np.ndarray] | None = None) -> None:
+        self._served = None if model is None else Served(model, references or {})
+        self._last: dict[str, np.ndarray] = {}
         self._lock = threading.Lock()
 
     def get(self) -> Model | None:
         with self._lock:
-            return self._model
+            return None if self._served is None else self._served.model
 
-    def swap(self, model: Model) -> None:
+    def served(self) -> Served | None:
         with self._lock:
-            self._model = model
+            return self._served
+
+    def swap(self, model: Model, references: dict[str, np.ndarray] | None = None) -> None:
+        with self._lock:
+            self._served = Served(model, references or {})
+
+    def last(self, version: str) -> np.ndarray | None:
+        with self._lock:
+            return self._last.get(version)
+
+    def remember(self, version: str, positions: np.ndarray) -> None:
+        if np.isfinite(positions).all():
+            with self._lock:
+                self._last = {version: positions}
 
 
 @dataclass(frozen=True)
@@ -70,3 +111,114 @@ def estimate_keypoints(model: Model, obs: KeypointObservation) -> JointState:
         bodies_seen=est.bodies_seen,
         bodies_missing=est.bodies_missing,
     )
+
+
+def _guess(model: Model, camera: Camera, sel: np.ndarray, q0: np.ndarray | None) -> np.ndarray:
+    """Where the model puts its keypoints ``sel`` in ``camera`` at joint values ``q0`` (reference pixels without)."""
+    uv = model.uv[sel].astype(np.float64)
+    if q0 is None:
+        return uv
+    k = model.kinematics
+    poses = k.body_poses(q0)
+    out = uv.copy()
+    for b, T in poses.items():
+        on = k.body[sel] == b
+        if on.any():
+            p = k.X[sel][on] @ T[:3, :3].T + T[:3, 3]
+            proj, _ = world_to_pixel(camera.K, camera.T_world_cam, p)
+            out[on] = np.where(np.isfinite(proj), proj, uv[on])
+    return out
+
+
+def estimate_images(
+    served: Served, images: dict[str, tuple[np.ndarray, np.ndarray]], q0: np.ndarray | None
+) -> JointState:
+    """Joint values from one image set: ``images[camera_id]`` = (RGB (H, W, 3) uint8, depth (H, W) uint16 mm).
+    Each camera's model keypoints are found from the model's reference frame, starting where the model puts them
+    at ``q0`` (the last estimate), lifted with the depth, and the joints estimated from all cameras together."""
+    t = time.perf_counter()
+    model = served.model
+    cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])}
+    points = np.full((len(model.kinematics.X), 3), np.nan)
+    tracker = KltTracker()
+    for cid, (rgb, depth_mm) in images.items():
+        if cid not in served.references:
+            raise GatewayError(f"the model has no reference image of camera {cid!r}: it cannot estimate from images")
+        sel = np.flatnonzero(model.camera == model.camera_ids.index(cid))
+        if len(sel) == 0:
+            continue
+        cam = cameras[cid]
+        uv, vis = tracker.relocate(served.references[cid], rgb, model.uv[sel], _guess(model, cam, sel, q0))
+        depth = depth_from_mm(depth_mm)
+        d = sample_depth(depth, smooth_depth_mask(depth, LiftConfig()), uv)
+        ok = vis & np.isfinite(d)
+        points[sel[ok]] = pixel_to_world(cam.K, cam.T_world_cam, uv[ok], d[ok])
+    est = estimate(model.kinematics, points, np.isfinite(points).all(1), q0)
+    return JointState(
+        model_version=model.version,
+        name=model.joint_names,
+        position=[float(v) for v in est.positions],
+        type=model.joint_types,
+        residual_mm=est.residual_mm,
+        latency_ms=(time.perf_counter() - t) * 1000,
+        bodies_seen=est.bodies_seen,
+        bodies_missing=est.bodies_missing,
+    )
+
+
+class TooLarge(GatewayError):
+    """An uploaded file over the per-file limit (an HTTP 413)."""
+
+
+class WrongType(GatewayError):
+    """An uploaded file of a content type the gateway does not take (an HTTP 415)."""
+
+
+IMAGE_TYPES = {"rgb": ("image/png", "image/jpeg"), "depth": ("image/png",)}
+
+
+def decode_image_set(
+    files: dict[str, tuple[bytes, str | None]], model: Model, max_file_bytes: int
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``files[field] = (bytes, content type)`` with fields ``rgb_<camera_id>`` and ``depth_<camera_id>`` ->
+    per camera (RGB (H, W, 3) uint8, depth (H, W) uint16 mm), checked against the model's cameras."""
+    cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])}
+    pairs: dict[str, dict[str, tuple[bytes, str | None]]] = {}
+    for field, item in files.items():
+        kind, _, cid = field.partition("_")
+        if kind not in IMAGE_TYPES or not cid:
+            raise GatewayError(f"unexpected field {field!r}: send rgb_<camera_id> and depth_<camera_id> files")
+        if cid not in cameras:
+            raise GatewayError(f"unknown camera {cid!r}; the model has {sorted(cameras)}")
+        pairs.setdefault(cid, {})[kind] = item
+    if not pairs:
+        raise GatewayError("no images: send rgb_<camera_id> and depth_<camera_id> files for the model's cameras")
+    out = {}
+    for cid, got in pairs.items():
+        for kind in IMAGE_TYPES:
+            if kind not in got:
+                raise GatewayError(f"camera {cid}: {'rgb' if kind == 'depth' else 'depth'}_{cid} without {kind}_{cid}")
+        cam = cameras[cid]
+        decoded = {}
+        for kind, (data, ctype) in got.items():
+            if len(data) > max_file_bytes:
+                raise TooLarge(f"{kind}_{cid} is {len(data)} bytes, over the {max_file_bytes}-byte limit")
+            if ctype and ctype not in IMAGE_TYPES[kind]:
+                raise WrongType(f"{kind}_{cid} is {ctype}; it must be one of {', '.join(IMAGE_TYPES[kind])}")
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+            if img is None:
+                raise GatewayError(f"{kind}_{cid} is not a readable image")
+            if img.shape[:2] != (cam.height, cam.width):
+                raise GatewayError(
+                    f"{kind}_{cid} is {img.shape[1]}x{img.shape[0]}; camera {cid} is {cam.width}x{cam.height}"
+                )
+            decoded[kind] = img
+        rgb, depth = decoded["rgb"], decoded["depth"]
+        if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] not in (3, 4):
+            raise GatewayError(f"rgb_{cid} must be an 8-bit colour image, got {rgb.dtype} with shape {rgb.shape}")
+        if depth.dtype != np.uint16 or depth.ndim != 2:
+            raise GatewayError(
+                f"depth_{cid} must be a single-channel 16-bit PNG in millimetres, got {depth.dtype} {depth.shape}"
+            )
+        out[cid] = (cv2.cvtColor(rgb[..., :3], cv2.COLOR_BGR2RGB), depth)
+    return out

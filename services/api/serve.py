@@ -7,7 +7,7 @@ import argparse
 import uvicorn
 
 from services.api.app import create_app
-from services.api.gateway import ModelHolder
+from services.api.gateway import ModelHolder, read_references
 from services.api.settings import ApiSettings
 from services.errors import CliError
 from services.structure.model import ModelError, load_model
@@ -19,5 +19,10 @@ def serve(args: argparse.Namespace) -> int:
     except ModelError as exc:
         raise CliError(str(exc)) from exc
     settings = ApiSettings(host=args.host, port=args.port)
-    uvicorn.run(create_app(settings, ModelHolder(model)), host=settings.host, port=settings.port, log_level="warning")
+    uvicorn.run(
+        create_app(settings, ModelHolder(model, read_references(model, args.model))),
+        host=settings.host,
+        port=settings.port,
+        log_level="warning",
+    )
     return 0

@@ -13,4 +13,6 @@ class ApiSettings(BaseSettings):
     port: int = 8000
     api_key: str | None = None  # when set, every /v1 endpoint needs "Authorization: Bearer <key>"
     max_body_bytes: int = 32 * 1024 * 1024
+    max_file_bytes: int = 8 * 1024 * 1024
+    max_in_flight: int = 8  # estimates running or waiting; beyond it requests get 503 instead of growing latency
     model_dir: Path = Path(".obik/api-model")  # the model served, persisted so that a restart serves it without a bus

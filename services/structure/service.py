@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from pathlib import Path
 
 import zenoh
 
@@ -32,8 +33,13 @@ from shared.tracks import Tracks3D
 log = logging.getLogger(__name__)
 
 
-def model_message(model: Model, sidecar: bytes) -> ModelMessage:
-    return ModelMessage(model=model.doc, sidecar=sidecar)
+def model_message(model: Model, model_dir: Path) -> ModelMessage:
+    """The bus form of a saved model: model.json, its keypoints sidecar and its reference frame's PNGs."""
+    reference = {}
+    if "reference" in model.doc:
+        for png in sorted((model_dir / model.doc["reference"]).glob("*.png")):
+            reference[png.stem] = png.read_bytes()
+    return ModelMessage(model=model.doc, sidecar=sidecar_bytes(model_dir, model), reference=reference)
 
 
 class StructureService:
@@ -45,7 +51,7 @@ class StructureService:
         self._sub = session.declare_subscriber(topics.TRACKS, zenoh.handlers.FifoChannel(8))
         try:
             model = load_model(settings.model_dir)
-            self.models.publish(model_message(model, sidecar_bytes(settings.model_dir, model)))
+            self.models.publish(model_message(model, settings.model_dir))
             log.info("serving the model %s from %s", model.version, settings.model_dir)
         except ModelError as exc:
             log.info("no model yet (%s)", exc)
@@ -75,7 +81,7 @@ class StructureService:
             model = build_model(learned, tracks.select_frames(range(msg.static_frames, tracks.frames)), cameras)
             reference = {c.id: (msg.reference_rgb[i], msg.reference_depth_mm[i]) for i, c in enumerate(cameras)}
             model = save_model(self.settings.model_dir, model, reference, figures_arrays(learned))
-            self.models.publish(model_message(model, sidecar_bytes(self.settings.model_dir, model)))
+            self.models.publish(model_message(model, self.settings.model_dir))
         except ValueError as exc:
             self.status(msg.run_id, "failed", "structure", str(exc))
             return None

@@ -96,6 +96,24 @@ class KltTracker:
         self._guess_hidden(uv, vis, neighbours)
         return Tracks2D(uv=uv, visible=vis, descriptors=describe(grays[ref_frame], queries))
 
+    def relocate(
+        self, reference: np.ndarray, image: np.ndarray, queries: np.ndarray, guess: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Find the reference frame's points ``queries`` (N, 2) in a single new ``image`` (H, W, 3) uint8, starting
+        from ``guess`` (N, 2) (where a model predicts them): LK with the forward-backward check from the
+        reference frame, then the appearance check against the warped reference patch. Returns positions (N, 2)
+        float32 and visible (N,) bool."""
+        grays = [gray(reference), gray(image)]
+        queries = np.asarray(queries, np.float32).reshape(-1, 2)
+        n = len(queries)
+        uv = np.full((2, n, 2), np.nan, np.float32)
+        vis = np.zeros((2, n), bool)
+        uv[0], vis[0] = queries, True
+        idx, pts = self._step(grays, 0, 1, np.arange(n), queries, init=np.asarray(guess, np.float32).reshape(-1, 2))
+        uv[1, idx], vis[1, idx] = pts, True
+        self._verify(grays[1], 1, idx, uv, vis, 0, self._patches(grays[0], queries), self._neighbour_graph(queries))
+        return uv[1], vis[1]
+
     # -- building blocks --------------------------------------------------------------------------------
     def _patches(self, img: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """Bilinear patches (N, P, P) float32 of ``img`` centred on ``pts`` (N, 2)."""

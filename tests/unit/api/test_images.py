@@ -1,0 +1,116 @@
+"""`POST /v1/estimate` with rendered image sets (slow: renders, tracks and learns a small scene once)."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from services.api.app import create_app
+from services.api.gateway import ModelHolder, read_references
+from services.api.settings import ApiSettings
+from services.sim.recorder import record
+from services.sim.simulator import SimConfig, Simulation
+from services.structure import evaluate as ev
+from services.structure.learn import learn
+from services.structure.model import build_model, load_model, save_model
+from services.tracker.pipeline import TrackConfig, track_dataset
+from shared.dataset import Dataset, depth_to_mm, frame_name
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("img")
+    root = record(
+        Simulation.prepare(SimConfig(trajectory="single:shoulder_lift", frames=80, width=320, height=240, seed=3)),
+        tmp / "ds",
+    )
+    ds = Dataset.open(root)
+    tracks = track_dataset(ds, TrackConfig(points_per_camera=400))
+    learned = learn(tracks)
+    reference = {c.id: (ds.rgb(c.id, 0), depth_to_mm(np.nan_to_num(ds.depth(c.id, 0)))) for c in ds.cameras}
+    save_model(tmp / "model", build_model(learned, tracks, list(ds.cameras)), reference)
+    model = load_model(tmp / "model")
+    return ds, model, read_references(model, tmp / "model"), json.loads((root / "ground_truth.json").read_text())
+
+
+def _files(ds, k, cams=None):
+    files = {}
+    for c in ds.cameras if cams is None else cams:
+        files[f"rgb_{c.id}"] = (f"{c.id}.png", (ds.root / c.id / "rgb" / frame_name(k)).read_bytes(), "image/png")
+        files[f"depth_{c.id}"] = (f"{c.id}_d.png", (ds.root / c.id / "depth" / frame_name(k)).read_bytes(), "image/png")
+    return files
+
+
+def test_image_sets_give_the_joint_values(served):
+    ds, model, refs, doc = served
+    c = TestClient(create_app(ApiSettings(), ModelHolder(model, refs)))
+    truths = [t for t in ev.truth_from_ground_truth(doc) if t.name == "shoulder_lift"]  # the joint that moves
+    ((i, truth),) = ev.match_by_geometry(model.doc["joints"], truths).items()
+    sign = 1.0 if np.dot(model.doc["joints"][i]["axis"], truth.axis) >= 0 else -1.0
+    errors = []
+    for k in range(1, 11):  # a controller posting frames in sequence, from near the reference configuration
+        r = c.post("/v1/estimate", files=_files(ds, k))
+        assert r.status_code == 200, r.text
+        value = r.json()["position"][i]
+        errors.append(np.inf if value is None else abs(sign * value - truth.values[k]))
+    assert np.degrees(np.median(errors)) < 0.5
+    assert np.isfinite(errors).mean() >= 0.8
+    # a subset of the cameras still answers
+    c = TestClient(create_app(ApiSettings(), ModelHolder(model, refs)))
+    r = c.post("/v1/estimate", files=_files(ds, 2, ds.cameras[:2]))
+    assert r.status_code == 200
+    assert abs(sign * r.json()["position"][i] - truth.values[2]) < np.deg2rad(0.5)
+
+
+def _png(img):
+    return cv2.imencode(".png", img)[1].tobytes()
+
+
+def test_bad_image_requests(served):
+    ds, model, refs, _ = served
+    c = TestClient(create_app(ApiSettings(max_file_bytes=2_000_000), ModelHolder(model, refs)))
+    cam = ds.cameras[0].id
+    good = _files(ds, 3, ds.cameras[:1])
+    cases = [
+        (
+            {"rgb_" + cam: ("a.png", b"not a png", "image/png"), "depth_" + cam: good["depth_" + cam]},
+            422,
+            "not a readable image",
+        ),
+        (
+            {
+                "rgb_" + cam: good["rgb_" + cam],
+                "depth_" + cam: ("d.png", _png(np.zeros((240, 320), np.uint8)), "image/png"),
+            },
+            422,
+            "16-bit",
+        ),
+        (
+            {
+                "rgb_" + cam: ("a.png", _png(np.zeros((100, 100, 3), np.uint8)), "image/png"),
+                "depth_" + cam: good["depth_" + cam],
+            },
+            422,
+            "320x240",
+        ),
+        ({"rgb_" + cam: good["rgb_" + cam]}, 422, f"without depth_{cam}"),
+        ({"rgb_nope": good["rgb_" + cam], "depth_nope": good["depth_" + cam]}, 422, "unknown camera 'nope'"),
+        (
+            {"rgb_" + cam: ("a.txt", b"hello", "text/plain"), "depth_" + cam: good["depth_" + cam]},
+            415,
+            "must be one of",
+        ),
+        ({"rgb_" + cam: ("a.png", b"0" * 2_100_000, "image/png"), "depth_" + cam: good["depth_" + cam]}, 413, "limit"),
+    ]
+    for files, status, message in cases:
+        r = c.post("/v1/estimate", files=files)
+        assert r.status_code == status and message in r.json()["detail"], (status, r.text)
+    r = c.post("/v1/estimate", content=b"", headers={"content-type": "multipart/form-data; boundary=x"})
+    assert r.status_code == 422 and "no images" in r.json()["detail"]
+    r = c.post("/v1/estimate", json={"rgb": 1})
+    assert r.status_code == 415
+    assert TestClient(create_app(ApiSettings(), ModelHolder())).post("/v1/estimate", files=good).status_code == 503
