@@ -30,6 +30,7 @@ bench: setup
 	$(BIN)/python -m bench.sim_speed
 	$(BIN)/python -m bench.tracker
 	$(BIN)/python -m bench.structure
+	$(BIN)/python -m bench.api
 
 clean:
 	rm -rf $(VENV) .obik .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,96 @@
+"""Gateway benchmark: server-side latency of ``POST /v1/estimate`` for 3 cameras at 640x480 (PNG), one client
+posting a held-out sequence in order, and estimates per second with 4 concurrent clients, through real uvicorn
+on 127.0.0.1. Also the joint error of those estimates against the simulator's ground truth.
+Run: ``python -m bench.api`` (records and learns a UR5 multisine model first)."""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import tempfile
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import httpx
+import numpy as np
+import uvicorn
+
+from bench.report import emit
+from services.api.app import create_app
+from services.api.gateway import ModelHolder, read_references
+from services.api.settings import ApiSettings
+from services.sim.recorder import record
+from services.sim.simulator import SimConfig, Simulation
+from services.structure import evaluate as ev
+from services.structure.learn import learn
+from services.structure.model import build_model, load_model, save_model
+from services.tracker.pipeline import TrackConfig, track_dataset
+from shared.dataset import Dataset, depth_to_mm, frame_name
+from tests.conftest import free_port
+
+
+def files(ds: Dataset, k: int) -> dict:
+    out = {}
+    for c in ds.cameras:
+        out[f"rgb_{c.id}"] = ("rgb.png", (ds.root / c.id / "rgb" / frame_name(k)).read_bytes(), "image/png")
+        out[f"depth_{c.id}"] = ("depth.png", (ds.root / c.id / "depth" / frame_name(k)).read_bytes(), "image/png")
+    return out
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        ds = Dataset.open(record(Simulation.prepare(SimConfig(frames=150, seed=1)), tmp / "learn"))
+        tracks = track_dataset(ds, TrackConfig())
+        reference = {c.id: (ds.rgb(c.id, 0), depth_to_mm(np.nan_to_num(ds.depth(c.id, 0)))) for c in ds.cameras}
+        save_model(tmp / "model", build_model(learn(tracks), tracks, list(ds.cameras)), reference)
+        model = load_model(tmp / "model")
+        held = Dataset.open(record(Simulation.prepare(SimConfig(frames=40, seed=2)), tmp / "held"))
+        port = free_port()
+        app = create_app(ApiSettings(), ModelHolder(model, read_references(model, tmp / "model")))
+        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+        threading.Thread(target=server.run, daemon=True).start()
+        while not server.started:
+            time.sleep(0.05)
+        url = f"http://127.0.0.1:{port}/v1/estimate"
+        with httpx.Client(timeout=30) as client:
+            answers = [client.post(url, files=files(held, k)).json() for k in range(held.frames)]
+        latency = [a["latency_ms"] for a in answers]
+        truths = ev.truth_from_ground_truth(json.loads((held.root / "ground_truth.json").read_text()))
+        matched = ev.match_by_geometry(model.doc["joints"], truths)
+        est = np.array([[np.nan if v is None else v for v in a["position"]] for a in answers])
+        errors = np.concatenate(
+            [np.degrees(ev.value_error(t.values, est[:, i])) for i, t in matched.items()] or [[np.nan]]
+        )
+
+        def post(k: int) -> None:
+            with httpx.Client(timeout=30) as c:
+                c.post(url, files=files(held, k))
+
+        t = time.perf_counter()
+        with ThreadPoolExecutor(4) as pool:
+            list(pool.map(post, [k % held.frames for k in range(40)]))
+        rate = 40 / (time.perf_counter() - t)
+        server.should_exit = True
+    emit(
+        "api",
+        {
+            "cameras": 3,
+            "image": "640x480 png",
+            "latency_ms_p50": statistics.median(latency),
+            "latency_ms_p95": float(np.percentile(latency, 95)),
+            "estimates_per_s_4_clients": rate,
+            "joints_matched": len(matched),
+            "held_out_joint_error_deg_median": float(np.nanmedian(errors)),
+            "held_out_not_estimated_share": float(np.isnan(errors).mean()),
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
