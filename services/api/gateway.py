@@ -69,8 +69,12 @@ class ModelHolder:
             return self._last.get(version)
 
     def remember(self, version: str, positions: np.ndarray) -> None:
-        if np.isfinite(positions).all():
-            with self._lock:
+        """Keep ``positions`` as the start of the next estimate; joints it could not see keep their last value."""
+        with self._lock:
+            previous = self._last.get(version)
+            if previous is not None:
+                positions = np.where(np.isfinite(positions), positions, previous)
+            if np.isfinite(positions).all():
                 self._last = {version: positions}
 
 
