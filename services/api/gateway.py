@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.structure.estimator import estimate
+from services.structure.estimator import Estimate, estimate
 from services.structure.model import Model
 from services.tracker.klt import KltTracker
 from services.tracker.lift import LiftConfig, sample_depth, smooth_depth_mask
@@ -102,19 +102,24 @@ class KeypointObservation:
         return cls(pts, np.isfinite(pts).all(1))
 
 
-def estimate_keypoints(model: Model, obs: KeypointObservation) -> JointState:
-    t = time.perf_counter()
-    est = estimate(model.kinematics, obs.points, obs.seen)
+def joint_state(model: Model, est: Estimate, started: float) -> JointState:
+    """The JointState answer of an estimate that began at ``started`` (``time.perf_counter()``)."""
     return JointState(
         model_version=model.version,
         name=model.joint_names,
         position=[float(v) for v in est.positions],
         type=model.joint_types,
         residual_mm=est.residual_mm,
-        latency_ms=(time.perf_counter() - t) * 1000,
+        latency_ms=(time.perf_counter() - started) * 1000,
         bodies_seen=est.bodies_seen,
         bodies_missing=est.bodies_missing,
     )
+
+
+def estimate_keypoints(model: Model, obs: KeypointObservation) -> JointState:
+    t = time.perf_counter()
+    est = estimate(model.kinematics, obs.points, obs.seen)
+    return joint_state(model, est, t)
 
 
 def _guess(model: Model, camera: Camera, sel: np.ndarray, q0: np.ndarray | None) -> np.ndarray:
@@ -158,16 +163,7 @@ def estimate_images(
         ok = vis & np.isfinite(d)
         points[sel[ok]] = pixel_to_world(cam.K, cam.T_world_cam, uv[ok], d[ok])
     est = estimate(model.kinematics, points, np.isfinite(points).all(1), q0)
-    return JointState(
-        model_version=model.version,
-        name=model.joint_names,
-        position=[float(v) for v in est.positions],
-        type=model.joint_types,
-        residual_mm=est.residual_mm,
-        latency_ms=(time.perf_counter() - t) * 1000,
-        bodies_seen=est.bodies_seen,
-        bodies_missing=est.bodies_missing,
-    )
+    return joint_state(model, est, t)
 
 
 class TooLarge(GatewayError):
