@@ -163,7 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     stk.add_argument("--run-dir", default=os.environ.get("OBIK_RUN_DIR", ".obik/run"))
     stk.add_argument("--host", default="127.0.0.1")
     stk.add_argument("--port", type=int, default=7447)
-    stk.add_argument("--timeout", type=float, default=20.0, help="seconds to wait for the services")
+    stk.add_argument("--timeout", type=float, default=60.0, help="at most this many seconds to wait for the services")
     stk.set_defaults(func=_cmd_stack)
 
     demo = sub.add_parser("demo", help="the end-to-end demo (what the README's first command runs)")

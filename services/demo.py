@@ -13,7 +13,6 @@ import contextlib
 import json
 import queue
 import shutil
-import socket
 import sys
 import time
 import uuid
@@ -26,6 +25,7 @@ from services.errors import CliError
 from shared import codec, topics
 from shared.bus import BusSettings, open_session
 from shared.messages import LearnRequest, RunStatus
+from shared.net import free_local_port
 
 RUN_DEADLINE_S = 20 * 60
 
@@ -129,12 +129,6 @@ def _report(model_dir: Path, held_out: Path) -> str:
     return "\n".join(out)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def run_demo(args: argparse.Namespace) -> int:
     from services.sim.recorder import record
     from services.sim.simulator import SimConfig, Simulation
@@ -147,7 +141,7 @@ def run_demo(args: argparse.Namespace) -> int:
         "STRUCTURE_MODEL_DIR": str((out / "model").resolve()),
         "TRACKER_WORK_DIR": str((out / "runs").resolve()),
         "API_MODEL_DIR": str((out / "api-model").resolve()),
-        "API_PORT": str(_free_port()),
+        "API_PORT": str(free_local_port()),
     }
     print(f"starting the local stack (logs in {cfg.run_dir}) ...", file=sys.stderr)
     try:

@@ -30,7 +30,7 @@ class StackConfig:
     run_dir: Path
     host: str = "127.0.0.1"
     port: int = 7447
-    timeout_s: float = 20.0
+    timeout_s: float = 60.0
 
     @property
     def endpoint(self) -> str:
@@ -143,6 +143,8 @@ def wait_until_present(cfg: StackConfig, names: set[str]) -> None:
                     missing = names - set(alive_services(session, timeout_s=1.0))
                     if not missing:
                         return
+                    if dead := [n for n in names if n not in running_pids(cfg)]:
+                        break
                     time.sleep(0.1)
         except Exception:  # the router is not listening yet
             time.sleep(0.1)

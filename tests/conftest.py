@@ -25,8 +25,6 @@ def rng():
 
 
 def free_port() -> int:
-    import socket
+    from shared.net import free_local_port
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_local_port()
