@@ -8,7 +8,7 @@ import logging
 import signal
 import threading
 from collections.abc import Callable
-from typing import Protocol
+from typing import Any, Protocol
 
 import zenoh
 
@@ -22,6 +22,17 @@ class Closeable(Protocol):
 
 
 Start = Callable[[zenoh.Session, threading.Event], Closeable | None]
+
+
+def drain(channel: Any, stop: threading.Event, handle: Callable[[zenoh.Sample], None], poll_s: float = 0.05) -> None:
+    """Hand each sample of a subscriber's FIFO ``channel`` to ``handle`` until ``stop`` is set: the worker-thread
+    side of a subscriber whose work must not run in the Zenoh callback."""
+    while not stop.is_set():
+        sample = channel.try_recv()
+        if sample is None:
+            stop.wait(poll_s)
+        else:
+            handle(sample)
 
 
 def configure_logging(level: str = "INFO") -> None:

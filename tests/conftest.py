@@ -28,3 +28,20 @@ def free_port() -> int:
     from shared.net import free_local_port
 
     return free_local_port()
+
+
+def keypoint_rows(points) -> list:
+    """(N, 3) keypoints as the JSON rows of ``POST /v1/estimate/keypoints``: null where not finite."""
+    import numpy as np
+
+    return [[float(v) for v in p] if np.isfinite(p).all() else None for p in np.asarray(points, float)]
+
+
+def post_json(url: str, payload: dict, timeout: float = 10.0) -> dict:
+    """POST ``payload`` as JSON over real HTTP and return the decoded answer."""
+    import json
+    import urllib.request
+
+    req = urllib.request.Request(url, data=json.dumps(payload).encode(), headers={"content-type": "application/json"})
+    with urllib.request.urlopen(req, timeout=timeout) as r:
+        return json.loads(r.read())

@@ -10,7 +10,9 @@ import logging
 import os
 import shutil
 import threading
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import zenoh
 import zenoh.ext
@@ -19,12 +21,14 @@ from services.api.gateway import ModelHolder, read_references
 from services.structure.model import ModelError, load_model, model_from_files
 from shared import codec, topics
 from shared.messages import JointState, LearnRequest, ModelMessage, RunStatus
+from shared.service import drain
 
 log = logging.getLogger(__name__)
 
 
-def persist(model_dir: Path, message: ModelMessage) -> None:
-    """Write a model message as a model directory (sidecar first, ``model.json`` replaced last)."""
+def persist(model_dir: Path, message: ModelMessage) -> dict[str, Any]:
+    """Write a model message as a model directory (sidecar first, ``model.json`` replaced last); returns the
+    ``model.json`` written."""
     model_dir.mkdir(parents=True, exist_ok=True)
     doc = dict(message.model)
     sidecar = str(doc.get("sidecar") or f"keypoints-{doc['version']}.npz")
@@ -44,6 +48,7 @@ def persist(model_dir: Path, message: ModelMessage) -> None:
     for old in [*model_dir.glob("keypoints-*.npz"), *model_dir.glob("reference-*")]:
         if old.name not in (sidecar, doc.get("reference")):
             shutil.rmtree(old) if old.is_dir() else old.unlink()
+    return doc
 
 
 def load_persisted(model_dir: Path, holder: ModelHolder) -> None:
@@ -71,28 +76,24 @@ class GatewayBus:
         self._runs: dict[str, RunStatus] = {}  # the last status of each run, by run id
         self._runs_lock = threading.Lock()
         self._status = session.declare_subscriber(topics.RUN_STATUS_ALL, self._on_status)
-        self._worker = threading.Thread(target=self._drain, name="gateway-models", daemon=True)
+        self._worker = threading.Thread(
+            target=drain, args=(self._models, self._stop, self._on_model), name="gateway-models", daemon=True
+        )
         self._worker.start()
 
-    def _drain(self) -> None:
-        while not self._stop.is_set():
-            sample = self._models.try_recv()
-            if sample is None:
-                self._stop.wait(0.05)
-                continue
-            try:
-                message = codec.decode(sample.payload.to_bytes(), ModelMessage)
-                model = model_from_files(dict(message.model), message.sidecar)
-            except (codec.CodecError, ModelError) as exc:
-                log.warning("ignoring a bad model message: %s", exc)
-                continue
-            current = self.holder.get()
-            if current is not None and current.version == model.version:
-                continue
-            persist(self.model_dir, message)
-            model = load_model(self.model_dir)
-            self.holder.swap(model, read_references(model, self.model_dir))
-            log.info("now serving model %s", model.version)
+    def _on_model(self, sample: zenoh.Sample) -> None:
+        try:
+            message = codec.decode(sample.payload.to_bytes(), ModelMessage)
+            model = model_from_files(dict(message.model), message.sidecar)  # a bad model is never persisted
+        except (codec.CodecError, ModelError) as exc:
+            log.warning("ignoring a bad model message: %s", exc)
+            return
+        current = self.holder.get()
+        if current is not None and current.version == model.version:
+            return
+        model = replace(model, doc=persist(self.model_dir, message))
+        self.holder.swap(model, read_references(model, self.model_dir))
+        log.info("now serving model %s", model.version)
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         try:

@@ -28,6 +28,7 @@ from shared.messages import ModelMessage, TrackSet
 from shared.models import ModelPublisher
 from shared.rig import Camera
 from shared.runs import StatusReporter
+from shared.service import drain
 from shared.tracks import Tracks3D
 
 log = logging.getLogger(__name__)
@@ -47,7 +48,6 @@ class StructureService:
         self.settings = settings
         self.status = StatusReporter(session, "structure")
         self.models = ModelPublisher(session)
-        self._stop = stop
         self._sub = session.declare_subscriber(topics.TRACKS, zenoh.handlers.FifoChannel(8))
         try:
             model = load_model(settings.model_dir)
@@ -55,19 +55,16 @@ class StructureService:
             log.info("serving the model %s from %s", model.version, settings.model_dir)
         except ModelError as exc:
             log.info("no model yet (%s)", exc)
-        self._worker = threading.Thread(target=self._drain, name="structure-tracks", daemon=True)
+        self._worker = threading.Thread(
+            target=drain, args=(self._sub, stop, self._on_tracks), name="structure-tracks", daemon=True
+        )
         self._worker.start()
 
-    def _drain(self) -> None:
-        while not self._stop.is_set():
-            sample = self._sub.try_recv()
-            if sample is None:
-                self._stop.wait(0.05)
-                continue
-            try:
-                self.learn(codec.decode(sample.payload.to_bytes(), TrackSet))
-            except codec.CodecError as exc:
-                log.warning("dropping a bad track set: %s", exc)
+    def _on_tracks(self, sample: zenoh.Sample) -> None:
+        try:
+            self.learn(codec.decode(sample.payload.to_bytes(), TrackSet))
+        except codec.CodecError as exc:
+            log.warning("dropping a bad track set: %s", exc)
 
     def learn(self, msg: TrackSet) -> Model | None:
         self.status(msg.run_id, "running", "structure", "learning")

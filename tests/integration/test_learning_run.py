@@ -20,7 +20,7 @@ from shared import codec, topics
 from shared.bus import BusSettings, open_session
 from shared.messages import LearnRequest, ModelMessage, RunStatus
 from shared.models import fetch_latest
-from tests.conftest import free_port, wait_for
+from tests.conftest import free_port, keypoint_rows, post_json, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -87,14 +87,7 @@ def test_learning_run_over_the_bus(tmp_path):
             joints: queue.Queue = queue.Queue()
             jsub = session.declare_subscriber(topics.JOINTS, lambda s: joints.put(json.loads(s.payload.to_bytes())))
             X = model_from_files(dict(model.model), model.sidecar).kinematics.X
-            points = [[float(v) for v in x] if np.isfinite(x).all() else None for x in X]
-            req = urllib.request.Request(
-                api + "/v1/estimate/keypoints",
-                data=json.dumps({"points": points}).encode(),
-                headers={"content-type": "application/json"},
-            )
-            with urllib.request.urlopen(req, timeout=10) as r:
-                answer = json.loads(r.read())
+            answer = post_json(api + "/v1/estimate/keypoints", {"points": keypoint_rows(X)})
             assert max(abs(v) for v in answer["position"] if v is not None) < 1e-3
             published = joints.get(timeout=10)
             assert published["position"] == answer["position"] and published["model_version"] == model.model["version"]

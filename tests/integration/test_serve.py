@@ -1,6 +1,5 @@
 """`obik serve --model DIR` through real uvicorn on 127.0.0.1."""
 
-import json
 import signal
 import subprocess
 import sys
@@ -11,7 +10,7 @@ import pytest
 
 from services.structure.learn import learn
 from services.structure.model import build_model, save_model
-from tests.conftest import free_port, wait_for
+from tests.conftest import free_port, keypoint_rows, post_json, wait_for
 from tests.unit.structure.synthetic import Joint, chain
 
 pytestmark = pytest.mark.integration
@@ -40,14 +39,7 @@ def test_serve_answers_keypoint_estimates(tmp_path):
             proc.stderr.read1().decode() if proc.poll() is not None else "no answer"
         )
         assert _get(base + "/readyz") == 200
-        pts = [[float(x) for x in p] if np.isfinite(p).all() else None for p in m.tracks.points[20]]
-        req = urllib.request.Request(
-            base + "/v1/estimate/keypoints",
-            data=json.dumps({"points": pts}).encode(),
-            headers={"content-type": "application/json"},
-        )
-        with urllib.request.urlopen(req, timeout=10) as r:
-            body = json.loads(r.read())
+        body = post_json(base + "/v1/estimate/keypoints", {"points": keypoint_rows(m.tracks.points[20])})
         assert body["model_version"] == model.version
         assert abs(abs(body["position"][0]) - abs(m.values[20, 0])) < np.deg2rad(0.5)
     finally:

@@ -12,6 +12,7 @@ from services.api.gateway import ModelHolder
 from services.api.settings import ApiSettings
 from services.structure.learn import learn
 from services.structure.model import build_model
+from tests.conftest import keypoint_rows
 from tests.unit.structure.synthetic import Joint, chain
 
 
@@ -27,8 +28,7 @@ def client(model=None, **settings):
 
 
 def _points(m, k):
-    pts = m.tracks.points[k].astype(float)
-    return [None if not np.isfinite(p).all() else [float(x) for x in p] for p in pts]
+    return keypoint_rows(m.tracks.points[k])
 
 
 def test_health_and_readiness():
