@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup demo test lint bench compose-test clean
 
 setup: $(VENV)/.installed
 
@@ -25,6 +25,12 @@ lint: setup
 
 test: lint
 	$(BIN)/pytest -m "not gpu and not compose"
+
+compose-test: setup
+	docker/make-base-image obik-base:bookworm
+	docker/download-wheels $(BIN)/python
+	OBIK_BASE_IMAGE=obik-base:bookworm docker-compose -f compose.yaml -f compose.test.yaml build -q
+	OBIK_COMPOSE_REQUIRED=1 $(BIN)/pytest -m compose
 
 bench: setup
 	$(BIN)/python -m bench.sim_speed

@@ -30,16 +30,8 @@ from services.structure import evaluate as ev
 from services.structure.learn import learn
 from services.structure.model import build_model, load_model, save_model
 from services.tracker.pipeline import TrackConfig, track_dataset
-from shared.dataset import Dataset, depth_to_mm, frame_name
-from tests.conftest import free_port
-
-
-def files(ds: Dataset, k: int) -> dict:
-    out = {}
-    for c in ds.cameras:
-        out[f"rgb_{c.id}"] = ("rgb.png", (ds.root / c.id / "rgb" / frame_name(k)).read_bytes(), "image/png")
-        out[f"depth_{c.id}"] = ("depth.png", (ds.root / c.id / "depth" / frame_name(k)).read_bytes(), "image/png")
-    return out
+from shared.dataset import Dataset, depth_to_mm
+from tests.conftest import free_port, image_set_files
 
 
 def main() -> None:
@@ -59,7 +51,7 @@ def main() -> None:
             time.sleep(0.05)
         url = f"http://127.0.0.1:{port}/v1/estimate"
         with httpx.Client(timeout=30) as client:
-            answers = [client.post(url, files=files(held, k)).json() for k in range(held.frames)]
+            answers = [client.post(url, files=image_set_files(held, k)).json() for k in range(held.frames)]
         latency = [a["latency_ms"] for a in answers]
         truths = ev.truth_from_ground_truth(json.loads((held.root / "ground_truth.json").read_text()))
         matched = ev.match_by_geometry(model.doc["joints"], truths)
@@ -70,7 +62,7 @@ def main() -> None:
 
         def post(k: int) -> None:
             with httpx.Client(timeout=30) as c:
-                c.post(url, files=files(held, k))
+                c.post(url, files=image_set_files(held, k))
 
         t = time.perf_counter()
         with ThreadPoolExecutor(4) as pool:

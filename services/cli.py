@@ -74,6 +74,20 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return serve(args)
 
 
+def _cmd_ping(args: argparse.Namespace) -> int:
+    from shared.bus import BusSettings, alive_services, open_session
+
+    try:
+        # a client that listens nowhere, also inside the router's container, where OBIK_ZENOH_LISTEN is the router's
+        with open_session(BusSettings(listen=[], connect_timeout_ms=int(args.timeout * 1000))) as session:
+            alive = set(alive_services(session, timeout_s=args.timeout))
+    except Exception as exc:  # zenoh raises a bare ZError when no router answers
+        raise CliError(f"cannot reach the bus at {', '.join(BusSettings().connect)}") from exc
+    missing = [name for name in args.services if name not in alive]
+    print("absent: " + ", ".join(missing) if missing else "present: " + ", ".join(args.services))
+    return 1 if missing else 0
+
+
 def _stack_config(args: argparse.Namespace):
     from services.stack import StackConfig
 
@@ -165,6 +179,11 @@ def build_parser() -> argparse.ArgumentParser:
     stk.add_argument("--port", type=int, default=7447)
     stk.add_argument("--timeout", type=float, default=60.0, help="at most this many seconds to wait for the services")
     stk.set_defaults(func=_cmd_stack)
+
+    png = sub.add_parser("ping", help="exit 0 when the named services are present on the bus (OBIK_ZENOH_*)")
+    png.add_argument("services", nargs="+", metavar="SERVICE", help="router, sim, tracker, structure or api")
+    png.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the bus")
+    png.set_defaults(func=_cmd_ping)
 
     demo = sub.add_parser("demo", help="the end-to-end demo (what the README's first command runs)")
     demo.add_argument("--out", type=Path, default=Path(".obik/demo"), help="working directory (recreated)")

@@ -35,6 +35,23 @@ def drain(channel: Any, stop: threading.Event, handle: Callable[[zenoh.Sample], 
             handle(sample)
 
 
+def _open_when_reachable(bus: BusSettings, stop: threading.Event, retry_ms: int = 2000) -> zenoh.Session | None:
+    """Open the session; a client told to wait for its router (``connect_timeout_ms`` -1) tries in short rounds,
+    so that a signal still stops it while the router is down. None when stopped first."""
+    if bus.mode != "client" or bus.connect_timeout_ms >= 0:
+        return open_session(bus)
+    rounds = bus.model_copy(update={"connect_timeout_ms": retry_ms})
+    waited = False
+    while not stop.is_set():
+        try:
+            return open_session(rounds)
+        except Exception:  # zenoh raises a bare ZError when no router answers in time
+            if not waited:
+                log.info("waiting for a router at %s", ", ".join(bus.connect))
+                waited = True
+    return None
+
+
 def configure_logging(level: str = "INFO") -> None:
     logging.basicConfig(level=level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
@@ -51,7 +68,11 @@ def run_service(name: str, bus: BusSettings, start: Start) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    with open_session(bus) as session:
+    session = _open_when_reachable(bus, stop)
+    if session is None:
+        log.info("%s: stopped before the bus answered", name)
+        return 0
+    with session:
         handle = start(session, stop)
         token = declare_presence(session, name)
         log.info("%s: up (%s %s)", name, bus.mode, ",".join(bus.connect or bus.listen))

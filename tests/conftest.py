@@ -45,3 +45,14 @@ def post_json(url: str, payload: dict, timeout: float = 10.0) -> dict:
     req = urllib.request.Request(url, data=json.dumps(payload).encode(), headers={"content-type": "application/json"})
     with urllib.request.urlopen(req, timeout=timeout) as r:
         return json.loads(r.read())
+
+
+def image_set_files(ds, k: int, cameras=None) -> dict:
+    """Frame ``k`` of dataset ``ds`` as the multipart files of ``POST /v1/estimate`` (all cameras or ``cameras``)."""
+    from shared.dataset import frame_name
+
+    files = {}
+    for c in ds.cameras if cameras is None else cameras:
+        files[f"rgb_{c.id}"] = (f"{c.id}.png", (ds.root / c.id / "rgb" / frame_name(k)).read_bytes(), "image/png")
+        files[f"depth_{c.id}"] = (f"{c.id}_d.png", (ds.root / c.id / "depth" / frame_name(k)).read_bytes(), "image/png")
+    return files

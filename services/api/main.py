@@ -1,47 +1,81 @@
 """Composition root of the api service: the gateway on ``API_HOST:API_PORT`` through uvicorn, the latest model
-from ``obik/model`` (persisted under ``API_MODEL_DIR``), estimates published on ``obik/joints``."""
+from ``obik/model`` (persisted under ``API_MODEL_DIR``), estimates published on ``obik/joints``.
+
+HTTP comes up first, with the persisted model, and the bus joins when its router answers: a gateway restarted
+while the router is down still serves the model it had."""
 
 from __future__ import annotations
 
+import logging
+import sys
 import threading
 import time
 
 import uvicorn
-import zenoh
 
 from services.api.app import create_app
 from services.api.bus import GatewayBus, load_persisted
 from services.api.gateway import ModelHolder
 from services.api.settings import ApiSettings
 from shared.bus import BusSettings
+from shared.messages import JointState, LearnRequest, RunStatus
 from shared.service import configure_logging, run_service
 
+log = logging.getLogger(__name__)
 STARTUP_S = 10.0
 
 
-class _Gateway:
-    def __init__(self, session: zenoh.Session, settings: ApiSettings) -> None:
-        holder = ModelHolder()
-        load_persisted(settings.model_dir, holder)
-        self.bus = GatewayBus(session, holder, settings.model_dir)
-        app = create_app(settings, holder, self.bus)
-        self.server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning"))
-        self.thread = threading.Thread(target=self.server.run, name="uvicorn", daemon=True)
-        self.thread.start()
-        deadline = time.monotonic() + STARTUP_S
-        while not self.server.started and self.thread.is_alive() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        if not self.server.started:
-            self.bus.close()
-            raise RuntimeError(f"the gateway cannot serve on {settings.host}:{settings.port} (is the port in use?)")
+class BusSlot:
+    """The routes' view of the bus before and after it joins: nothing published and no runs until then."""
 
-    def close(self) -> None:
-        self.server.should_exit = True
-        self.thread.join(timeout=10)
-        self.bus.close()
+    def __init__(self) -> None:
+        self._bus: GatewayBus | None = None
+
+    def attach(self, bus: GatewayBus) -> GatewayBus:
+        self._bus = bus
+        return bus
+
+    def publish(self, state: JointState) -> None:
+        if self._bus is not None:
+            self._bus.publish(state)
+
+    def learning(self) -> RunStatus | None:
+        return self._bus.learning() if self._bus is not None else None
+
+    def last_failure(self) -> RunStatus | None:
+        return self._bus.last_failure() if self._bus is not None else None
+
+    def start_run(self, request: LearnRequest) -> str | None:
+        if self._bus is None:
+            return "the gateway is not connected to the bus yet"
+        return self._bus.start_run(request)
+
+
+def _serve(server: uvicorn.Server) -> threading.Thread:
+    thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + STARTUP_S
+    while not server.started and thread.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return thread
 
 
 def main() -> int:
     settings = ApiSettings()
     configure_logging(settings.log_level)
-    return run_service("api", BusSettings(), lambda session, _stop: _Gateway(session, settings))
+    holder = ModelHolder()
+    load_persisted(settings.model_dir, holder)
+    slot = BusSlot()
+    app = create_app(settings, holder, slot)
+    server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning"))
+    thread = _serve(server)
+    if not server.started:
+        print(f"api: cannot serve on {settings.host}:{settings.port} (is the port in use?)", file=sys.stderr)
+        return 2
+    try:
+        return run_service(
+            "api", BusSettings(), lambda session, _stop: slot.attach(GatewayBus(session, holder, settings.model_dir))
+        )
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)

@@ -1,5 +1,6 @@
 from pathlib import Path
 
+from pydantic import field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -16,3 +17,8 @@ class ApiSettings(BaseSettings):
     max_file_bytes: int = 8 * 1024 * 1024
     max_in_flight: int = 8  # estimates running or waiting; beyond it requests get 503 instead of growing latency
     model_dir: Path = Path(".obik/api-model")  # the model served, persisted so that a restart serves it without a bus
+
+    @field_validator("api_key")
+    @classmethod
+    def _empty_key_is_none(cls, key: str | None) -> str | None:
+        return key or None  # API_API_KEY="" (compose passes the variable through, set or not) means no auth

@@ -79,8 +79,12 @@ class StructureService:
             reference = {c.id: (msg.reference_rgb[i], msg.reference_depth_mm[i]) for i, c in enumerate(cameras)}
             model = save_model(self.settings.model_dir, model, reference, figures_arrays(learned))
             self.models.publish(model_message(model, self.settings.model_dir))
-        except ValueError as exc:
+        except ValueError as exc:  # bad input: the reason is the message
             self.status(msg.run_id, "failed", "structure", str(exc))
+            return None
+        except Exception as exc:  # a fault of ours: the run fails with it, the last good model stays, the service lives
+            log.exception("learning run %s failed", msg.run_id)
+            self.status(msg.run_id, "failed", "structure", f"internal error: {type(exc).__name__}: {exc}")
             return None
         joints = ", ".join(f"{j['name']} {j['type']}" for j in model.doc["joints"])
         self.status(

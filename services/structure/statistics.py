@@ -15,6 +15,7 @@ many digits) and keeps the screened value; only the others pay for the exact sta
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
@@ -25,6 +26,9 @@ from scipy import stats
 MAD_TO_SIGMA = 1.4826
 BLOCK_PAIRS = 100_000  # pairs per block: at 200 frames their distances take 80 MB
 Q_SATURATED_F = 100.0  # beyond it q > 1 - 1e-5 for the degrees of freedom used (>= 9): q is set to 1
+# One parallel kernel at a time: numba's fallback threading layer (workqueue, where neither OpenMP nor TBB is
+# installed, as in a slim container) gives wrong results when two threads launch kernels at once.
+_KERNEL = threading.Lock()
 
 
 def _robust_rows(d: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -83,14 +87,16 @@ def _block(
     exact = np.ones(len(ii), bool)
     counts = None
     if sigma is not None and stride > 1:
-        d, ns, counts = _pair_distances(pts, vis, ii, jj, stride)
+        with _KERNEL:
+            d, ns, counts = _pair_distances(pts, vis, ii, jj, stride)
         can = ns >= min_frames
         quick = _robust_rows(d[can], ns[can])
         s0 = np.sqrt(sigma[ii[can]] ** 2 + sigma[jj[can]] ** 2)
         clear = np.flatnonzero(can)[quick > screen * s0]
         dev[clear] = quick[quick > screen * s0]
         exact[clear] = False
-    d, n, _ = _pair_distances(pts, vis, ii[exact], jj[exact], 1)
+    with _KERNEL:
+        d, n, _ = _pair_distances(pts, vis, ii[exact], jj[exact], 1)
     ok = n >= min_frames
     sel = np.flatnonzero(exact)
     dev[sel[ok]] = _robust_rows(d[ok], n[ok])

@@ -148,6 +148,7 @@ def test_learning_run_over_the_bus(tmp_path):
             replayed = fetch_latest(session)
             assert replayed.model["version"] != model.model["version"]
             assert any(j["type"] == "revolute" for j in replayed.model["joints"])
+            assert wait_for(lambda: _json(api + "/v1/model").get("version") == replayed.model["version"], 20)
     finally:
         stack.down(cfg)
     # restarted without a bus, the gateway still serves the persisted model

@@ -16,7 +16,8 @@ from services.structure import evaluate as ev
 from services.structure.learn import learn
 from services.structure.model import build_model, load_model, save_model
 from services.tracker.pipeline import TrackConfig, track_dataset
-from shared.dataset import Dataset, depth_to_mm, frame_name
+from shared.dataset import Dataset, depth_to_mm
+from tests.conftest import image_set_files
 
 pytestmark = pytest.mark.slow
 
@@ -37,14 +38,6 @@ def served(tmp_path_factory):
     return ds, model, read_references(model, tmp / "model"), json.loads((root / "ground_truth.json").read_text())
 
 
-def _files(ds, k, cams=None):
-    files = {}
-    for c in ds.cameras if cams is None else cams:
-        files[f"rgb_{c.id}"] = (f"{c.id}.png", (ds.root / c.id / "rgb" / frame_name(k)).read_bytes(), "image/png")
-        files[f"depth_{c.id}"] = (f"{c.id}_d.png", (ds.root / c.id / "depth" / frame_name(k)).read_bytes(), "image/png")
-    return files
-
-
 def test_image_sets_give_the_joint_values(served):
     ds, model, refs, doc = served
     c = TestClient(create_app(ApiSettings(), ModelHolder(model, refs)))
@@ -53,7 +46,7 @@ def test_image_sets_give_the_joint_values(served):
     sign = 1.0 if np.dot(model.doc["joints"][i]["axis"], truth.axis) >= 0 else -1.0
     errors = []
     for k in range(1, 11):  # a controller posting frames in sequence, from near the reference configuration
-        r = c.post("/v1/estimate", files=_files(ds, k))
+        r = c.post("/v1/estimate", files=image_set_files(ds, k))
         assert r.status_code == 200, r.text
         value = r.json()["position"][i]
         errors.append(np.inf if value is None else abs(sign * value - truth.values[k]))
@@ -61,7 +54,7 @@ def test_image_sets_give_the_joint_values(served):
     assert np.isfinite(errors).mean() >= 0.8
     # a subset of the cameras still answers
     c = TestClient(create_app(ApiSettings(), ModelHolder(model, refs)))
-    r = c.post("/v1/estimate", files=_files(ds, 2, ds.cameras[:2]))
+    r = c.post("/v1/estimate", files=image_set_files(ds, 2, ds.cameras[:2]))
     assert r.status_code == 200
     assert abs(sign * r.json()["position"][i] - truth.values[2]) < np.deg2rad(0.5)
 
@@ -74,7 +67,7 @@ def test_bad_image_requests(served):
     ds, model, refs, _ = served
     c = TestClient(create_app(ApiSettings(max_file_bytes=2_000_000), ModelHolder(model, refs)))
     cam = ds.cameras[0].id
-    good = _files(ds, 3, ds.cameras[:1])
+    good = image_set_files(ds, 3, ds.cameras[:1])
     cases = [
         (
             {"rgb_" + cam: ("a.png", b"not a png", "image/png"), "depth_" + cam: good["depth_" + cam]},

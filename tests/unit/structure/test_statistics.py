@@ -54,3 +54,30 @@ def test_q_separates_rigid_from_moving_pairs(rng):
     q = dissimilarity(s, n, np.full((6, 6), np.sqrt(2) * noise, np.float32), 40)
     assert q[:3, :3][~np.eye(3, dtype=bool)].max() < 0.99
     assert q[:3, 3:].min() > 0.999
+
+
+def test_blocks_in_parallel_are_right_on_numba_fallback_threading_layer(tmp_path, rng):
+    """Several blocks of pairs run at once; numba's workqueue layer (what a machine without OpenMP or TBB gets)
+    must not see two kernels launched together (it gave out-of-range statistics in a slim container)."""
+    import os
+    import subprocess
+    import sys
+
+    T, N = 30, 900  # several blocks of pairs
+    P = rng.normal(size=(T, N, 3)).astype(np.float32)
+    V = rng.random((T, N)) > 0.2
+    np.savez(tmp_path / "in.npz", P=P, V=V)
+    code = (
+        "import numpy as np, numba, sys; from services.structure.statistics import pairwise_deviation as pd;"
+        f"a = np.load({str(tmp_path / 'in.npz')!r}); s, n = pd(a['P'], a['V'], np.full({N}, 1e-3));"
+        f"np.save({str(tmp_path / 's.npy')!r}, s); print(numba.threading_layer())"
+    )
+    env = {**os.environ, "NUMBA_THREADING_LAYER": "workqueue", "NUMBA_NUM_THREADS": "2"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "workqueue", out.stderr[-2000:]
+    s = np.load(tmp_path / "s.npy")
+    for i, j in rng.integers(0, N, (300, 2)):
+        if i != j:
+            ref, _ = reference_deviation(P, V, i, j)
+            screened = s[i, j] > 8 * np.sqrt(2) * 1e-3 and ref > 2e-3  # clearly non-rigid, kept approximate
+            assert screened or s[i, j] == pytest.approx(ref, rel=1e-5)

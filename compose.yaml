@@ -1,0 +1,100 @@
+# obik on docker compose: a Zenoh router and the four services, clients of it with multicast off.
+#   docker compose up -d --build        then   curl localhost:8000/readyz
+# Settings are environment variables (README, "Run with docker compose"). The image is built from
+# docker/Dockerfile on OBIK_BASE_IMAGE (python:3.11-slim-bookworm; a local base where no registry is reachable).
+# compose.test.yaml overrides this for tests and CI: host networking, 127.0.0.1 only, the Python router.
+
+x-obik: &obik
+  image: ${OBIK_IMAGE:-obik:latest}
+  build:
+    context: .
+    dockerfile: docker/Dockerfile
+    args:
+      BASE_IMAGE: ${OBIK_BASE_IMAGE:-python:3.11-slim-bookworm}
+  restart: unless-stopped
+  depends_on:
+    router:
+      condition: service_started
+
+x-bus: &bus
+  OBIK_ZENOH_MODE: client
+  OBIK_ZENOH_CONNECT: '["tcp/router:7447"]'
+  OBIK_ZENOH_MULTICAST: "false"
+
+x-presence: &presence
+  interval: 5s
+  timeout: 5s
+  retries: 12
+
+services:
+  router:
+    image: ${OBIK_ROUTER_IMAGE:-eclipse/zenoh:1.10.2}  # the same Zenoh version as eclipse-zenoh in pyproject.toml
+    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    restart: unless-stopped
+
+  sim:
+    <<: *obik
+    command: ["python", "-m", "services.sim"]
+    environment:
+      <<: *bus
+      SIM_WIDTH: ${SIM_WIDTH:-640}
+      SIM_HEIGHT: ${SIM_HEIGHT:-480}
+    volumes:
+      - datasets:/data/datasets  # recorded datasets to replay (LearnRequest.dataset)
+    healthcheck:
+      <<: *presence
+      test: ["CMD", "obik", "ping", "sim"]
+
+  tracker:
+    <<: *obik
+    command: ["python", "-m", "services.tracker"]
+    environment:
+      <<: *bus
+      TRACKER_BACKEND: ${TRACKER_BACKEND:-klt}
+      TRACKER_WORK_DIR: /data/datasets/runs
+    volumes:
+      - datasets:/data/datasets
+    healthcheck:
+      <<: *presence
+      test: ["CMD", "obik", "ping", "tracker"]
+
+  structure:
+    <<: *obik
+    command: ["python", "-m", "services.structure"]
+    environment:
+      <<: *bus
+      STRUCTURE_MODEL_DIR: /data/models/structure
+      STRUCTURE_CLUSTERING: ${STRUCTURE_CLUSTERING:-quasi-clique}
+    volumes:
+      - models:/data/models
+    healthcheck:
+      <<: *presence
+      test: ["CMD", "obik", "ping", "structure"]
+
+  api:
+    <<: *obik
+    command: ["python", "-m", "services.api"]
+    environment:
+      <<: *bus
+      API_HOST: 0.0.0.0
+      API_PORT: "8000"
+      API_MODEL_DIR: /data/models/api
+      API_API_KEY: ${API_API_KEY:-}
+    ports:
+      - "${API_PUBLISH:-127.0.0.1:8000}:8000"
+    volumes:
+      - models:/data/models
+    depends_on:
+      router:
+        condition: service_started
+      structure:
+        condition: service_healthy
+    healthcheck:
+      interval: 5s
+      timeout: 3s
+      retries: 12
+      test: ["CMD-SHELL", "python -c \"import urllib.request; urllib.request.urlopen('http://127.0.0.1:$${API_PORT}/healthz', timeout=2)\""]
+
+volumes:
+  models:
+  datasets:

@@ -1,0 +1,210 @@
+"""The docker compose stack as a user runs it (``compose.yaml``), with the test override (``compose.test.yaml``:
+host networking, everything on 127.0.0.1, the Python router): a learning run from the sim through the tracker and
+structure to the api, held-out image sets posted over HTTP and checked against ground truth, the same estimates on
+``obik/joints``, the api serving on while the structure container is killed and while the router is down, and
+``down -v`` leaving nothing behind.
+
+Needs a Docker engine and the built image (``.ci/run`` makes both); skipped without them, failed instead when
+``OBIK_COMPOSE_REQUIRED=1`` (CI)."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import shutil
+import subprocess
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+import yaml
+
+from services.sim.recorder import record
+from services.sim.simulator import SimConfig, Simulation
+from services.structure import evaluate as ev
+from shared import topics
+from shared.bus import BusSettings, alive_services, open_session
+from shared.dataset import Dataset
+from shared.models import fetch_latest
+from tests.conftest import free_port, image_set_files, wait_for
+
+pytestmark = [pytest.mark.compose, pytest.mark.integration, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[2]
+SERVICES = ("router", "sim", "tracker", "structure", "api")
+IMAGE = os.environ.get("OBIK_IMAGE", "obik:latest")
+TRAJECTORY = "single:shoulder_lift"
+
+
+@dataclass(frozen=True)
+class Stack:
+    project: str
+    file: Path
+    api: str
+    zenoh: str
+
+    def compose(self, *args: str, check: bool = True, timeout: float = 300) -> subprocess.CompletedProcess:
+        cmd = ["docker-compose", "-p", self.project, "-f", str(self.file), *args]
+        return subprocess.run(cmd, capture_output=True, text=True, check=check, timeout=timeout)
+
+    def state(self, service: str) -> str:
+        """``healthy``, ``starting``, ``unhealthy``, ``exited``, ... of the service's container."""
+        ids = self.compose("ps", "-q", service).stdout.split()
+        if not ids:
+            return "absent"
+        fmt = '{{if .State.Health}}{{if eq .State.Status "running"}}{{.State.Health.Status}}{{else}}{{.State.Status}}{{end}}{{else}}{{.State.Status}}{{end}}'
+        return subprocess.run(["docker", "inspect", "-f", fmt, ids[0]], capture_output=True, text=True).stdout.strip()
+
+    def healthy(self, *services: str, timeout_s: float = 120) -> None:
+        ok = wait_for(lambda: all(self.state(s) == "healthy" for s in services), timeout_s, interval_s=1.0)
+        assert ok, {s: self.state(s) for s in services} | {"logs": self.compose("logs", "--tail=20").stdout[-4000:]}
+
+    def bus(self) -> BusSettings:
+        return BusSettings(connect=[self.zenoh], connect_timeout_ms=5000)
+
+
+def _unavailable() -> str | None:
+    if shutil.which("docker-compose") is None:
+        return "docker-compose is not installed"
+    if subprocess.run(["docker", "info"], capture_output=True).returncode != 0:
+        return "no Docker engine is running"
+    if subprocess.run(["docker", "image", "inspect", IMAGE], capture_output=True).returncode != 0:
+        return f"image {IMAGE} is not built (docker-compose -f compose.yaml -f compose.test.yaml build)"
+    return None
+
+
+def _render(out: Path, env: dict[str, str]) -> Path:
+    """compose.yaml with compose.test.yaml, as one file. Published ports are dropped where a service is on the
+    host network: docker refuses both together, and compose v1 (Debian's) cannot remove a list in an override."""
+    files = ["-f", str(ROOT / "compose.yaml"), "-f", str(ROOT / "compose.test.yaml")]
+    text = subprocess.run(["docker-compose", *files, "config"], env=env, capture_output=True, text=True, check=True)
+    doc = yaml.safe_load(text.stdout)
+    for service in doc["services"].values():
+        if service.get("network_mode") == "host":
+            service.pop("ports", None)
+    out.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return out
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    if why := _unavailable():
+        if os.environ.get("OBIK_COMPOSE_REQUIRED") == "1":
+            pytest.fail(why)
+        pytest.skip(why)
+    zenoh_port, api_port = free_port(), free_port()
+    env = {**os.environ, "OBIK_TEST_ZENOH_PORT": str(zenoh_port), "OBIK_TEST_API_PORT": str(api_port)}
+    file = _render(tmp_path_factory.mktemp("compose") / "compose.yaml", env)
+    s = Stack(f"obiktest{os.getpid()}", file, f"http://127.0.0.1:{api_port}", f"tcp/127.0.0.1:{zenoh_port}")
+    try:
+        s.compose("up", "-d", "--no-build")
+        s.healthy(*SERVICES)
+        yield s
+    finally:
+        s.compose("down", "-v", "--remove-orphans", check=False)
+
+
+def _get(url: str) -> dict:
+    with urllib.request.urlopen(url, timeout=5) as r:
+        return json.loads(r.read())
+
+
+def _model_state(stack: Stack) -> dict:
+    try:
+        return _get(stack.api + "/v1/model")
+    except OSError:
+        return {}
+
+
+@pytest.fixture(scope="module")
+def learned(stack):
+    """A learning run started over HTTP, as a user would: the model the api serves when it is done."""
+    body = {"trajectory": TRAJECTORY, "frames": 60, "static_frames": 12}
+    r = httpx.post(stack.api + "/v1/learn", json=body, timeout=30)
+    assert r.status_code == 202, r.text
+    assert wait_for(lambda: _model_state(stack).get("state") == "ready", 400, interval_s=2.0), (
+        _model_state(stack),
+        stack.compose("logs", "--tail=30").stdout[-6000:],
+    )
+    return _model_state(stack)
+
+
+@pytest.fixture(scope="module")
+def held_out(tmp_path_factory, learned):
+    """Frames of the same motion with another seed, rendered here (same scene, so the same default cameras)."""
+    sim = Simulation.prepare(SimConfig(trajectory=TRAJECTORY, frames=12, seed=7))
+    ds = Dataset.open(record(sim, tmp_path_factory.mktemp("held") / "ds"))
+    for cam in learned["cameras"]:
+        mine = ds.camera(cam["id"])
+        assert np.allclose(mine.K.ravel(), np.ravel(cam["K"])), cam["id"]
+        assert np.allclose(mine.T_world_cam.ravel(), np.ravel(cam["T_world_cam"])), cam["id"]
+    return ds
+
+
+def _ground_truth(ds: Dataset) -> dict:
+    return json.loads((ds.root / "ground_truth.json").read_text())
+
+
+def test_the_stack_is_on_the_bus_and_not_ready_before_learning(stack):
+    with open_session(stack.bus()) as session:
+        assert set(SERVICES) <= set(alive_services(session))
+    assert _get(stack.api + "/healthz") == {"status": "ok"}
+    assert httpx.get(stack.api + "/readyz").status_code == 503
+    assert _model_state(stack)["state"] == "none"
+
+
+def test_learned_model_estimates_held_out_frames(stack, learned, held_out):
+    assert learned["joints"] and learned["joints"][0]["type"] == "revolute"
+    truths = [t for t in ev.truth_from_ground_truth(_ground_truth(held_out)) if t.name == "shoulder_lift"]
+    ((i, truth),) = ev.match_by_geometry(learned["joints"], truths).items()
+    got: queue.Queue = queue.Queue()
+    with open_session(stack.bus()) as session:
+        sub = session.declare_subscriber(topics.JOINTS, lambda s: got.put(json.loads(s.payload.to_bytes())))
+        answers = []
+        with httpx.Client(timeout=30) as client:
+            for k in range(held_out.frames):
+                r = client.post(stack.api + "/v1/estimate", files=image_set_files(held_out, k))
+                assert r.status_code == 200, r.text
+                answers.append(r.json())
+        published = [got.get(timeout=10) for _ in answers]
+        sub.undeclare()
+    assert [p["position"] for p in published] == [a["position"] for a in answers]
+    values = np.array([np.nan if a["position"][i] is None else a["position"][i] for a in answers])
+    errors = np.degrees(ev.value_error(truth.values, values))
+    assert np.isfinite(errors).mean() >= 0.8, errors
+    assert np.nanmedian(errors) < 0.5 and np.nanpercentile(errors, 95) < 2.0, errors
+
+
+def test_api_serves_on_without_structure_and_without_router(stack, learned, held_out):
+    version = learned["version"]
+    stack.compose("kill", "-s", "SIGKILL", "structure")
+    assert stack.state("structure") == "exited"
+    assert _model_state(stack)["version"] == version
+    r = httpx.post(stack.api + "/v1/estimate", files=image_set_files(held_out, 3), timeout=30)
+    assert r.status_code == 200 and r.json()["model_version"] == version, r.text
+
+    # restarted, the structure service serves its last good model again from its volume
+    stack.compose("start", "structure")
+    stack.healthy("structure")
+    with open_session(stack.bus()) as session:
+        latest = fetch_latest(session)
+        assert latest is not None and latest.model["version"] == version
+
+    # the api restarted while the router is down serves the model it persisted
+    stack.compose("stop", "router")
+    stack.compose("restart", "api")
+    assert wait_for(lambda: _model_state(stack).get("version") == version, 60, interval_s=1.0)
+    stack.compose("start", "router")
+    stack.healthy(*SERVICES)
+
+
+def test_down_removes_everything(stack):
+    stack.compose("down", "-v", "--remove-orphans")
+    label = f"label=com.docker.compose.project={stack.project}"
+    for kind in (["ps", "-a"], ["volume", "ls"], ["network", "ls"]):
+        left = subprocess.run(["docker", *kind, "-q", "--filter", label], capture_output=True, text=True).stdout
+        assert left.strip() == "", (kind, left)
