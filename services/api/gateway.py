@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,12 +15,14 @@ import numpy as np
 
 from services.structure.estimator import Estimate, estimate
 from services.structure.model import Model
-from services.tracker.klt import KltTracker
+from services.tracker.klt import KltTracker, Reference
 from services.tracker.lift import LiftConfig, sample_depth, smooth_depth_mask
 from shared.dataset import depth_from_mm, read_rgb
 from shared.geometry import pixel_to_world, world_to_pixel
 from shared.messages import JointState
 from shared.rig import Camera, cameras_from_dicts
+
+CAMERA_WORKERS = 4
 
 
 class GatewayError(ValueError):
@@ -28,10 +31,24 @@ class GatewayError(ValueError):
 
 @dataclass(frozen=True)
 class Served:
-    """A model with what estimating from images needs: each camera's reference frame (RGB) by camera id."""
+    """A model with what estimating from images needs: each camera's reference frame, prepared for relocating
+    the camera's model keypoints, by camera id."""
 
     model: Model
-    references: dict[str, np.ndarray]
+    references: dict[str, Reference]
+    tracker: KltTracker
+    pool: ThreadPoolExecutor  # the cameras of one image set are worked on in parallel (OpenCV releases the GIL)
+
+    @classmethod
+    def create(cls, model: Model, images: dict[str, np.ndarray], pool: ThreadPoolExecutor) -> Served:
+        """``images``: the reference frame (RGB) of each camera that has one."""
+        tracker = KltTracker()
+        refs = {}
+        for cid, rgb in images.items():
+            sel = model.camera == model.camera_ids.index(cid) if cid in model.camera_ids else []
+            if np.any(sel):
+                refs[cid] = tracker.reference(rgb, model.uv[sel])
+        return cls(model, refs, tracker, pool)
 
 
 def read_references(model: Model, model_dir: Path) -> dict[str, np.ndarray]:
@@ -48,7 +65,8 @@ class ModelHolder:
     last estimate of each model, where estimating the next image set starts."""
 
     def __init__(self, model: Model | None = None, references: dict[str, np.ndarray] | None = None) -> None:
-        self._served = None if model is None else Served(model, references or {})
+        self._pool = ThreadPoolExecutor(max_workers=CAMERA_WORKERS, thread_name_prefix="camera")
+        self._served = None if model is None else Served.create(model, references or {}, self._pool)
         self._last: dict[str, np.ndarray] = {}
         self._lock = threading.Lock()
 
@@ -61,8 +79,9 @@ class ModelHolder:
             return self._served
 
     def swap(self, model: Model, references: dict[str, np.ndarray] | None = None) -> None:
+        served = Served.create(model, references or {}, self._pool)  # outside the lock: requests go on meanwhile
         with self._lock:
-            self._served = Served(model, references or {})
+            self._served = served
 
     def last(self, version: str) -> np.ndarray | None:
         with self._lock:
@@ -139,29 +158,42 @@ def _guess(model: Model, camera: Camera, sel: np.ndarray, q0: np.ndarray | None)
     return out
 
 
+def _camera_points(
+    served: Served, camera: Camera, sel: np.ndarray, rgb: np.ndarray, depth_mm: np.ndarray, q0: np.ndarray | None
+) -> np.ndarray:
+    """World points (len(sel), 3) of the model keypoints ``sel`` seen by ``camera`` in one image pair (NaN where
+    not found or without valid depth)."""
+    uv, vis = served.tracker.relocate(served.references[camera.id], rgb, _guess(served.model, camera, sel, q0))
+    depth = depth_from_mm(depth_mm)
+    d = sample_depth(depth, smooth_depth_mask(depth, LiftConfig()), uv)
+    ok = vis & np.isfinite(d)
+    points = np.full((len(sel), 3), np.nan)
+    points[ok] = pixel_to_world(camera.K, camera.T_world_cam, uv[ok], d[ok])
+    return points
+
+
 def estimate_images(
     served: Served, images: dict[str, tuple[np.ndarray, np.ndarray]], q0: np.ndarray | None
 ) -> JointState:
     """Joint values from one image set: ``images[camera_id]`` = (RGB (H, W, 3) uint8, depth (H, W) uint16 mm).
     Each camera's model keypoints are found from the model's reference frame, starting where the model puts them
-    at ``q0`` (the last estimate), lifted with the depth, and the joints estimated from all cameras together."""
+    at ``q0`` (the last estimate), lifted with the depth (the cameras in parallel), and the joints estimated from
+    all cameras together."""
     t = time.perf_counter()
     model = served.model
     cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])}
-    points = np.full((len(model.kinematics.X), 3), np.nan)
-    tracker = KltTracker()
-    for cid, (rgb, depth_mm) in images.items():
-        if cid not in served.references:
-            raise GatewayError(f"the model has no reference image of camera {cid!r}: it cannot estimate from images")
+    jobs = {}
+    for cid in images:
         sel = np.flatnonzero(model.camera == model.camera_ids.index(cid))
         if len(sel) == 0:
-            continue
-        cam = cameras[cid]
-        uv, vis = tracker.relocate(served.references[cid], rgb, model.uv[sel], _guess(model, cam, sel, q0))
-        depth = depth_from_mm(depth_mm)
-        d = sample_depth(depth, smooth_depth_mask(depth, LiftConfig()), uv)
-        ok = vis & np.isfinite(d)
-        points[sel[ok]] = pixel_to_world(cam.K, cam.T_world_cam, uv[ok], d[ok])
+            continue  # the camera saw none of the model's keypoints
+        if cid not in served.references:
+            raise GatewayError(f"the model has no reference image of camera {cid!r}: it cannot estimate from images")
+        jobs[cid] = sel
+    points = np.full((len(model.kinematics.X), 3), np.nan)
+    found = served.pool.map(lambda cid: _camera_points(served, cameras[cid], jobs[cid], *images[cid], q0), jobs)
+    for cid, p in zip(jobs, found, strict=True):
+        points[jobs[cid]] = p
     est = estimate(model.kinematics, points, np.isfinite(points).all(1), q0)
     return joint_state(model, est, t)
 

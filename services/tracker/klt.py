@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from services.tracker.interface import TrackerError, Tracks2D, check_frames
 from services.tracker.queries import describe, gray
@@ -58,6 +59,16 @@ def _ncc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     num = (a * b).sum(axis=(1, 2))
     den = np.sqrt((a * a).sum(axis=(1, 2)) * (b * b).sum(axis=(1, 2))) + 1e-6
     return num / den
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A reference frame prepared for :meth:`KltTracker.relocate`."""
+
+    gray: np.ndarray  # (H, W) uint8
+    queries: np.ndarray  # (N, 2) float32 pixels
+    patches: np.ndarray  # (N, P, P) float32, around the queries
+    neighbours: np.ndarray  # (N, K) nearest other queries
 
 
 class KltTracker:
@@ -96,22 +107,31 @@ class KltTracker:
         self._guess_hidden(uv, vis, neighbours)
         return Tracks2D(uv=uv, visible=vis, descriptors=describe(grays[ref_frame], queries))
 
-    def relocate(
-        self, reference: np.ndarray, image: np.ndarray, queries: np.ndarray, guess: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Find the reference frame's points ``queries`` (N, 2) in a single new ``image`` (H, W, 3) uint8, starting
-        from ``guess`` (N, 2) (where a model predicts them): LK with the forward-backward check from the
-        reference frame, then the appearance check against the warped reference patch. Returns positions (N, 2)
-        float32 and visible (N,) bool."""
-        grays = [gray(reference), gray(image)]
+    def reference(self, image: np.ndarray, queries: np.ndarray) -> Reference:
+        """Prepare the reference frame ``image`` (H, W, 3) uint8 and its points ``queries`` (N, 2) for
+        :meth:`relocate`: what depends on them alone is computed once, not per new image."""
+        g = gray(image)
         queries = np.asarray(queries, np.float32).reshape(-1, 2)
-        n = len(queries)
+        return Reference(g, queries, self._patches(g, queries), self._neighbour_graph(queries))
+
+    def relocate(self, ref: Reference, image: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Find the reference points in a single new ``image`` (H, W, 3) uint8, starting from ``guess`` (N, 2)
+        (where a model predicts them): LK from the reference frame with the forward-backward check, the patch
+        check, then the appearance check against the warped reference patch. Returns positions (N, 2) float32
+        and visible (N,) bool."""
+        g = gray(image)
+        n = len(ref.queries)
         uv = np.full((2, n, 2), np.nan, np.float32)
         vis = np.zeros((2, n), bool)
-        uv[0], vis[0] = queries, True
-        idx, pts = self._step(grays, 0, 1, np.arange(n), queries, init=np.asarray(guess, np.float32).reshape(-1, 2))
-        uv[1, idx], vis[1, idx] = pts, True
-        self._verify(grays[1], 1, idx, uv, vis, 0, self._patches(grays[0], queries), self._neighbour_graph(queries))
+        uv[0], vis[0] = ref.queries, True
+        init = np.asarray(guess, np.float32).reshape(-1, 2)
+        p1, ok = self._follow(ref.gray, g, ref.queries, init)
+        ok &= np.linalg.norm(p1 - init, axis=1) < self.config.reid_shift
+        idx = np.flatnonzero(ok)
+        good = _ncc(ref.patches[idx], self._patches(g, p1[idx])) >= self.config.ncc_min
+        idx = idx[good]
+        uv[1, idx], vis[1, idx] = p1[idx], True
+        self._verify(g, 1, idx, uv, vis, 0, ref.patches, ref.neighbours)
         return uv[1], vis[1]
 
     # -- building blocks --------------------------------------------------------------------------------
@@ -132,9 +152,8 @@ class KltTracker:
         k = min(self.config.neighbours, len(queries) - 1)
         if k <= 0:
             return np.zeros((len(queries), 0), int)
-        d = np.linalg.norm(queries[:, None] - queries[None], axis=2)
-        np.fill_diagonal(d, np.inf)
-        return np.argsort(d, axis=1)[:, :k]
+        _, nearest = cKDTree(queries).query(queries, k + 1)
+        return nearest[:, 1:]
 
     def _follow(
         self, src: np.ndarray, dst: np.ndarray, p0: np.ndarray, init: np.ndarray | None = None
