@@ -79,6 +79,7 @@ def main() -> None:
             "estimates_per_s_4_clients": rate,
             "joints_matched": len(matched),
             "held_out_joint_error_deg_median": float(np.nanmedian(errors)),
+            "held_out_joint_error_deg_p95": float(np.nanpercentile(errors, 95)),
             "held_out_not_estimated_share": float(np.isnan(errors).mean()),
         },
     )

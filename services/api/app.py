@@ -193,14 +193,14 @@ def create_app(settings: ApiSettings, holder: ModelHolder, bus: Runs | None = No
                 )
             in_flight += 1
         try:
-            q0 = holder.last(served.model.version)
-            state = await run_in_threadpool(estimate_images, served, images, q0)
+            last = holder.last(served.model.version)
+            state, sightings = await run_in_threadpool(estimate_images, served, images, last)
         except GatewayError as exc:
             raise HTTPException(422, str(exc)) from exc
         finally:
             with in_flight_lock:
                 in_flight -= 1
-        holder.remember(served.model.version, np.array([p for p in state.position], float))
+        holder.remember(served.model.version, np.array([p for p in state.position], float), sightings)
         return _answer(state)
 
     def _answer(state: JointState) -> dict[str, Any]:

@@ -15,7 +15,7 @@ import numpy as np
 
 from services.structure.estimator import Estimate, estimate
 from services.structure.model import Model
-from services.tracker.klt import KltTracker, Reference
+from services.tracker.klt import KltTracker, Reference, Sighting
 from services.tracker.lift import LiftConfig, sample_depth, smooth_depth_mask
 from shared.dataset import depth_from_mm, read_rgb
 from shared.geometry import pixel_to_world, world_to_pixel
@@ -67,7 +67,7 @@ class ModelHolder:
     def __init__(self, model: Model | None = None, references: dict[str, np.ndarray] | None = None) -> None:
         self._pool = ThreadPoolExecutor(max_workers=CAMERA_WORKERS, thread_name_prefix="camera")
         self._served = None if model is None else Served.create(model, references or {}, self._pool)
-        self._last: dict[str, np.ndarray] = {}
+        self._last: dict[str, Last] = {}
         self._lock = threading.Lock()
 
     def get(self) -> Model | None:
@@ -83,18 +83,28 @@ class ModelHolder:
         with self._lock:
             self._served = served
 
-    def last(self, version: str) -> np.ndarray | None:
+    def last(self, version: str) -> Last | None:
         with self._lock:
             return self._last.get(version)
 
-    def remember(self, version: str, positions: np.ndarray) -> None:
-        """Keep ``positions`` as the start of the next estimate; joints it could not see keep their last value."""
+    def remember(self, version: str, positions: np.ndarray, sightings: dict[str, Sighting] | None = None) -> None:
+        """Keep ``positions`` (joints it could not see keep their last value) and the cameras' ``sightings`` as
+        the start of the next estimate of model ``version``."""
         with self._lock:
             previous = self._last.get(version)
-            if previous is not None:
-                positions = np.where(np.isfinite(positions), positions, previous)
-            if np.isfinite(positions).all():
-                self._last = {version: positions}
+            if previous is not None and previous.positions is not None:
+                positions = np.where(np.isfinite(positions), positions, previous.positions)
+            seen = {**(previous.sightings if previous is not None else {}), **(sightings or {})}
+            self._last = {version: Last(positions if np.isfinite(positions).all() else None, seen)}
+
+
+@dataclass(frozen=True)
+class Last:
+    """Where the last estimate of a model left off: its joint values (None until all were seen) and where each
+    camera last saw the model's keypoints. The gateway follows one stream of image sets."""
+
+    positions: np.ndarray | None
+    sightings: dict[str, Sighting]
 
 
 @dataclass(frozen=True)
@@ -159,26 +169,36 @@ def _guess(model: Model, camera: Camera, sel: np.ndarray, q0: np.ndarray | None)
 
 
 def _camera_points(
-    served: Served, camera: Camera, sel: np.ndarray, rgb: np.ndarray, depth_mm: np.ndarray, q0: np.ndarray | None
-) -> np.ndarray:
+    served: Served,
+    camera: Camera,
+    sel: np.ndarray,
+    rgb: np.ndarray,
+    depth_mm: np.ndarray,
+    last: Last | None,
+) -> tuple[np.ndarray, Sighting]:
     """World points (len(sel), 3) of the model keypoints ``sel`` seen by ``camera`` in one image pair (NaN where
-    not found or without valid depth)."""
-    uv, vis = served.tracker.relocate(served.references[camera.id], rgb, _guess(served.model, camera, sel, q0))
+    not found or without valid depth), and where they were found."""
+    q0 = None if last is None else last.positions
+    guess = _guess(served.model, camera, sel, q0)
+    seen = served.tracker.relocate(
+        served.references[camera.id], rgb, guess, None if last is None else last.sightings.get(camera.id)
+    )
     depth = depth_from_mm(depth_mm)
-    d = sample_depth(depth, smooth_depth_mask(depth, LiftConfig()), uv)
-    ok = vis & np.isfinite(d)
+    d = sample_depth(depth, smooth_depth_mask(depth, LiftConfig()), seen.uv)
+    ok = seen.visible & np.isfinite(d)
     points = np.full((len(sel), 3), np.nan)
-    points[ok] = pixel_to_world(camera.K, camera.T_world_cam, uv[ok], d[ok])
-    return points
+    points[ok] = pixel_to_world(camera.K, camera.T_world_cam, seen.uv[ok], d[ok])
+    return points, seen
 
 
 def estimate_images(
-    served: Served, images: dict[str, tuple[np.ndarray, np.ndarray]], q0: np.ndarray | None
-) -> JointState:
+    served: Served, images: dict[str, tuple[np.ndarray, np.ndarray]], last: Last | None
+) -> tuple[JointState, dict[str, Sighting]]:
     """Joint values from one image set: ``images[camera_id]`` = (RGB (H, W, 3) uint8, depth (H, W) uint16 mm).
-    Each camera's model keypoints are found from the model's reference frame, starting where the model puts them
-    at ``q0`` (the last estimate), lifted with the depth (the cameras in parallel), and the joints estimated from
-    all cameras together."""
+    Each camera's model keypoints are followed from where the ``last`` image set showed them, or found from the
+    model's reference frame starting where the model puts them at the last estimate; lifted with the depth (the
+    cameras in parallel); and the joints estimated from all cameras together. Also returns this set's sightings,
+    the start of the next."""
     t = time.perf_counter()
     model = served.model
     cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])}
@@ -191,11 +211,13 @@ def estimate_images(
             raise GatewayError(f"the model has no reference image of camera {cid!r}: it cannot estimate from images")
         jobs[cid] = sel
     points = np.full((len(model.kinematics.X), 3), np.nan)
-    found = served.pool.map(lambda cid: _camera_points(served, cameras[cid], jobs[cid], *images[cid], q0), jobs)
-    for cid, p in zip(jobs, found, strict=True):
+    found = served.pool.map(lambda cid: _camera_points(served, cameras[cid], jobs[cid], *images[cid], last), jobs)
+    sightings = {}
+    for cid, (p, seen) in zip(jobs, found, strict=True):
         points[jobs[cid]] = p
-    est = estimate(model.kinematics, points, np.isfinite(points).all(1), q0)
-    return joint_state(model, est, t)
+        sightings[cid] = seen
+    est = estimate(model.kinematics, points, np.isfinite(points).all(1), None if last is None else last.positions)
+    return joint_state(model, est, t), sightings
 
 
 class TooLarge(GatewayError):

@@ -71,6 +71,15 @@ class Reference:
     neighbours: np.ndarray  # (N, K) nearest other queries
 
 
+@dataclass(frozen=True)
+class Sighting:
+    """Where :meth:`KltTracker.relocate` found a reference's points in one image: the start of the next."""
+
+    gray: np.ndarray  # (H, W) uint8, the image
+    uv: np.ndarray  # (N, 2) float32 pixels
+    visible: np.ndarray  # (N,) bool
+
+
 class KltTracker:
     """See the module docstring."""
 
@@ -114,25 +123,28 @@ class KltTracker:
         queries = np.asarray(queries, np.float32).reshape(-1, 2)
         return Reference(g, queries, self._patches(g, queries), self._neighbour_graph(queries))
 
-    def relocate(self, ref: Reference, image: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Find the reference points in a single new ``image`` (H, W, 3) uint8, starting from ``guess`` (N, 2)
-        (where a model predicts them): LK from the reference frame with the forward-backward check, the patch
-        check, then the appearance check against the warped reference patch. Returns positions (N, 2) float32
-        and visible (N,) bool."""
+    def relocate(self, ref: Reference, image: np.ndarray, guess: np.ndarray, last: Sighting | None = None) -> Sighting:
+        """Find the reference points in a new ``image`` (H, W, 3) uint8. Points seen in the ``last`` image of
+        the same camera are followed from there (a small motion); the others are searched for from the reference
+        frame, starting at ``guess`` (N, 2) (where a model predicts them). Both with the forward-backward and
+        patch checks, then all found points are checked against (and refined on) the reference patch warped by
+        their neighbours' motion, as in :meth:`track`."""
         g = gray(image)
         n = len(ref.queries)
+        frames = [ref.gray, g] if last is None else [ref.gray, g, last.gray]
         uv = np.full((2, n, 2), np.nan, np.float32)
         vis = np.zeros((2, n), bool)
         uv[0], vis[0] = ref.queries, True
-        init = np.asarray(guess, np.float32).reshape(-1, 2)
-        p1, ok = self._follow(ref.gray, g, ref.queries, init)
-        ok &= np.linalg.norm(p1 - init, axis=1) < self.config.reid_shift
-        idx = np.flatnonzero(ok)
-        good = _ncc(ref.patches[idx], self._patches(g, p1[idx])) >= self.config.ncc_min
-        idx = idx[good]
-        uv[1, idx], vis[1, idx] = p1[idx], True
-        self._verify(g, 1, idx, uv, vis, 0, ref.patches, ref.neighbours)
-        return uv[1], vis[1]
+        if last is not None:
+            live = np.flatnonzero(last.visible)
+            idx, pts = self._step(frames, 2, 1, live, last.uv[live])
+            uv[1, idx], vis[1, idx] = pts, True
+        lost = np.flatnonzero(~vis[1])
+        init = np.asarray(guess, np.float32).reshape(-1, 2)[lost]
+        idx, pts = self._step(frames, 0, 1, lost, ref.queries[lost], init=init)
+        uv[1, idx], vis[1, idx] = pts, True
+        self._verify(g, 1, np.flatnonzero(vis[1]), uv, vis, 0, ref.patches, ref.neighbours)
+        return Sighting(g, uv[1], vis[1])
 
     # -- building blocks --------------------------------------------------------------------------------
     def _patches(self, img: np.ndarray, pts: np.ndarray) -> np.ndarray:

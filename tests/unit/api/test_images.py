@@ -45,13 +45,14 @@ def test_image_sets_give_the_joint_values(served):
     ((i, truth),) = ev.match_by_geometry(model.doc["joints"], truths).items()
     sign = 1.0 if np.dot(model.doc["joints"][i]["axis"], truth.axis) >= 0 else -1.0
     errors = []
-    for k in range(1, 11):  # a controller posting frames in sequence, from near the reference configuration
+    for k in range(1, ds.frames):  # a controller posting its frames in sequence, over the whole motion
         r = c.post("/v1/estimate", files=image_set_files(ds, k))
         assert r.status_code == 200, r.text
         value = r.json()["position"][i]
         errors.append(np.inf if value is None else abs(sign * value - truth.values[k]))
-    assert np.degrees(np.median(errors)) < 0.5
-    assert np.isfinite(errors).mean() >= 0.8
+    errors = np.degrees(errors)
+    assert np.isfinite(errors).all(), errors
+    assert np.median(errors) < 0.5 and np.percentile(errors, 95) < 2.0, errors
     # a subset of the cameras still answers
     c = TestClient(create_app(ApiSettings(), ModelHolder(model, refs)))
     r = c.post("/v1/estimate", files=image_set_files(ds, 2, ds.cameras[:2]))
