@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 import uuid
 from typing import Annotated, Any, Protocol
 
@@ -169,6 +170,7 @@ def create_app(settings: ApiSettings, holder: ModelHolder, bus: Runs | None = No
         """Multipart ``rgb_<camera_id>`` (PNG or JPEG) and ``depth_<camera_id>`` (16-bit PNG, mm) for some or
         all of the model's cameras."""
         nonlocal in_flight
+        started = time.perf_counter()
         served = holder.served()
         if served is None:
             raise HTTPException(503, "no model yet: learn one first", headers={"Retry-After": "5"})
@@ -178,23 +180,20 @@ def create_app(settings: ApiSettings, holder: ModelHolder, bus: Runs | None = No
             if isinstance(value, str):
                 raise HTTPException(422, f"field {field!r} must be a file")
             files[field] = (await value.read(), value.content_type)
-        try:
-            images = decode_image_set(files, served.model, settings.max_file_bytes)
-        except TooLarge as exc:
-            raise HTTPException(413, str(exc)) from exc
-        except WrongType as exc:
-            raise HTTPException(415, str(exc)) from exc
-        except GatewayError as exc:
-            raise HTTPException(422, str(exc)) from exc
         with in_flight_lock:
             if in_flight >= settings.max_in_flight:
                 raise HTTPException(
                     503, "busy: too many estimates in flight, retry shortly", headers={"Retry-After": "1"}
                 )
             in_flight += 1
-        try:
+        try:  # decoding and estimating run in worker threads: health endpoints answer meanwhile
+            images = await run_in_threadpool(decode_image_set, files, served, settings.max_file_bytes)
             last = holder.last(served.model.version)
-            state, sightings = await run_in_threadpool(estimate_images, served, images, last)
+            state, sightings = await run_in_threadpool(estimate_images, served, images, last, started)
+        except TooLarge as exc:
+            raise HTTPException(413, str(exc)) from exc
+        except WrongType as exc:
+            raise HTTPException(415, str(exc)) from exc
         except GatewayError as exc:
             raise HTTPException(422, str(exc)) from exc
         finally:

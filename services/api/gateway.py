@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.structure.estimator import Estimate, estimate
+from services.structure.estimator import Estimate, estimate, spread
 from services.structure.model import Model
 from services.tracker.klt import KltTracker, Reference, Sighting
 from services.tracker.lift import LiftConfig, sample_depth, smooth_depth_mask
@@ -23,6 +23,7 @@ from shared.messages import JointState
 from shared.rig import Camera, cameras_from_dicts
 
 CAMERA_WORKERS = 4
+BASE_KEYPOINTS = 30  # per camera
 
 
 class GatewayError(ValueError):
@@ -35,20 +36,27 @@ class Served:
     the camera's model keypoints, by camera id."""
 
     model: Model
+    keypoints: dict[str, np.ndarray]  # per camera, the model keypoints its image estimates use
     references: dict[str, Reference]
     tracker: KltTracker
     pool: ThreadPoolExecutor  # the cameras of one image set are worked on in parallel (OpenCV releases the GIL)
 
     @classmethod
     def create(cls, model: Model, images: dict[str, np.ndarray], pool: ThreadPoolExecutor) -> Served:
-        """``images``: the reference frame (RGB) of each camera that has one."""
+        """``images``: the reference frame (RGB) of each camera that has one. Image estimates use each camera's
+        keypoints on the bodies the joints move, and up to ``BASE_KEYPOINTS`` on the base (its pose is fixed;
+        they tell that it is seen) but none on bodies no joint reaches: they cannot inform a joint value."""
+        k = model.kinematics
         tracker = KltTracker()
-        refs = {}
-        for cid, rgb in images.items():
-            sel = model.camera == model.camera_ids.index(cid) if cid in model.camera_ids else []
-            if np.any(sel):
-                refs[cid] = tracker.reference(rgb, model.uv[sel])
-        return cls(model, refs, tracker, pool)
+        keypoints, refs = {}, {}
+        for i, cid in enumerate(model.camera_ids):
+            mine = model.camera == i
+            moving = np.flatnonzero(mine & np.isin(k.body, k.children))
+            base = spread(np.flatnonzero(mine & (k.body == k.base)), BASE_KEYPOINTS)
+            keypoints[cid] = sel = np.sort(np.concatenate([moving, base]))
+            if cid in images and len(sel):
+                refs[cid] = tracker.reference(images[cid], model.uv[sel])
+        return cls(model, keypoints, refs, tracker, pool)
 
 
 def read_references(model: Model, model_dir: Path) -> dict[str, np.ndarray]:
@@ -192,21 +200,21 @@ def _camera_points(
 
 
 def estimate_images(
-    served: Served, images: dict[str, tuple[np.ndarray, np.ndarray]], last: Last | None
+    served: Served, images: dict[str, tuple[np.ndarray, np.ndarray]], last: Last | None, started: float | None = None
 ) -> tuple[JointState, dict[str, Sighting]]:
     """Joint values from one image set: ``images[camera_id]`` = (RGB (H, W, 3) uint8, depth (H, W) uint16 mm).
     Each camera's model keypoints are followed from where the ``last`` image set showed them, or found from the
     model's reference frame starting where the model puts them at the last estimate; lifted with the depth (the
     cameras in parallel); and the joints estimated from all cameras together. Also returns this set's sightings,
-    the start of the next."""
-    t = time.perf_counter()
+    the start of the next. The latency counts from ``started`` (``time.perf_counter()``; default: now)."""
+    t = time.perf_counter() if started is None else started
     model = served.model
     cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])}
     jobs = {}
     for cid in images:
-        sel = np.flatnonzero(model.camera == model.camera_ids.index(cid))
+        sel = served.keypoints[cid]
         if len(sel) == 0:
-            continue  # the camera saw none of the model's keypoints
+            continue  # the camera sees none of the keypoints that tell joint values
         if cid not in served.references:
             raise GatewayError(f"the model has no reference image of camera {cid!r}: it cannot estimate from images")
         jobs[cid] = sel
@@ -232,11 +240,12 @@ IMAGE_TYPES = {"rgb": ("image/png", "image/jpeg"), "depth": ("image/png",)}
 
 
 def decode_image_set(
-    files: dict[str, tuple[bytes, str | None]], model: Model, max_file_bytes: int
+    files: dict[str, tuple[bytes, str | None]], served: Served, max_file_bytes: int
 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """``files[field] = (bytes, content type)`` with fields ``rgb_<camera_id>`` and ``depth_<camera_id>`` ->
-    per camera (RGB (H, W, 3) uint8, depth (H, W) uint16 mm), checked against the model's cameras."""
-    cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])}
+    per camera (RGB (H, W, 3) uint8, depth (H, W) uint16 mm), checked against the model's cameras. The files
+    are decoded in parallel."""
+    cameras = {c.id: c for c in cameras_from_dicts(served.model.doc["cameras"])}
     pairs: dict[str, dict[str, tuple[bytes, str | None]]] = {}
     for field, item in files.items():
         kind, _, cid = field.partition("_")
@@ -247,27 +256,32 @@ def decode_image_set(
         pairs.setdefault(cid, {})[kind] = item
     if not pairs:
         raise GatewayError("no images: send rgb_<camera_id> and depth_<camera_id> files for the model's cameras")
-    out = {}
     for cid, got in pairs.items():
         for kind in IMAGE_TYPES:
             if kind not in got:
                 raise GatewayError(f"camera {cid}: {'rgb' if kind == 'depth' else 'depth'}_{cid} without {kind}_{cid}")
-        cam = cameras[cid]
-        decoded = {}
         for kind, (data, ctype) in got.items():
             if len(data) > max_file_bytes:
                 raise TooLarge(f"{kind}_{cid} is {len(data)} bytes, over the {max_file_bytes}-byte limit")
             if ctype and ctype not in IMAGE_TYPES[kind]:
                 raise WrongType(f"{kind}_{cid} is {ctype}; it must be one of {', '.join(IMAGE_TYPES[kind])}")
-            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
-            if img is None:
-                raise GatewayError(f"{kind}_{cid} is not a readable image")
-            if img.shape[:2] != (cam.height, cam.width):
-                raise GatewayError(
-                    f"{kind}_{cid} is {img.shape[1]}x{img.shape[0]}; camera {cid} is {cam.width}x{cam.height}"
-                )
-            decoded[kind] = img
-        rgb, depth = decoded["rgb"], decoded["depth"]
+    jobs = [(cid, kind, data) for cid, got in pairs.items() for kind, (data, _) in got.items()]
+    images = served.pool.map(
+        lambda job: cv2.imdecode(np.frombuffer(job[2], np.uint8), cv2.IMREAD_UNCHANGED) if job[2] else None, jobs
+    )
+    decoded: dict[str, dict[str, np.ndarray]] = {}
+    for (cid, kind, _), img in zip(jobs, images, strict=True):
+        if img is None:
+            raise GatewayError(f"{kind}_{cid} is not a readable image")
+        cam = cameras[cid]
+        if img.shape[:2] != (cam.height, cam.width):
+            raise GatewayError(
+                f"{kind}_{cid} is {img.shape[1]}x{img.shape[0]}; camera {cid} is {cam.width}x{cam.height}"
+            )
+        decoded.setdefault(cid, {})[kind] = img
+    out = {}
+    for cid, pair in decoded.items():
+        rgb, depth = pair["rgb"], pair["depth"]
         if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] not in (3, 4):
             raise GatewayError(f"rgb_{cid} must be an 8-bit colour image, got {rgb.dtype} with shape {rgb.shape}")
         if depth.dtype != np.uint16 or depth.ndim != 2:

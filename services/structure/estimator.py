@@ -64,7 +64,8 @@ class Estimate:
     bodies_missing: list[int]
 
 
-def _spread(idx: np.ndarray, n: int) -> np.ndarray:
+def spread(idx: np.ndarray, n: int) -> np.ndarray:
+    """At most ``n`` of the indices ``idx``, evenly spaced along it."""
     return idx if len(idx) <= n else idx[np.linspace(0, len(idx) - 1, n).astype(int)]
 
 
@@ -118,7 +119,7 @@ def estimate(
     use = seen & np.isin(model.body, visible_bodies)
     idx = np.flatnonzero(use)
     if per_body is not None and len(idx):
-        idx = np.concatenate([_spread(idx[model.body[idx] == b], per_body) for b in visible_bodies])
+        idx = np.concatenate([spread(idx[model.body[idx] == b], per_body) for b in visible_bodies])
     if J == 0 or not observable.any() or len(idx) == 0:
         return Estimate(np.where(observable, q_init, np.nan), float("nan"), sorted(visible_bodies), sorted(missing))
     Xh = np.c_[model.X[idx], np.ones(len(idx))]
