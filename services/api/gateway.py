@@ -36,6 +36,7 @@ class Served:
     the camera's model keypoints, by camera id."""
 
     model: Model
+    cameras: dict[str, Camera]  # by id
     keypoints: dict[str, np.ndarray]  # per camera, the model keypoints its image estimates use
     references: dict[str, Reference]
     tracker: KltTracker
@@ -56,7 +57,8 @@ class Served:
             keypoints[cid] = sel = np.sort(np.concatenate([moving, base]))
             if cid in images and len(sel):
                 refs[cid] = tracker.reference(images[cid], model.uv[sel])
-        return cls(model, keypoints, refs, tracker, pool)
+        cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])}
+        return cls(model, cameras, keypoints, refs, tracker, pool)
 
 
 def read_references(model: Model, model_dir: Path) -> dict[str, np.ndarray]:
@@ -209,7 +211,7 @@ def estimate_images(
     the start of the next. The latency counts from ``started`` (``time.perf_counter()``; default: now)."""
     t = time.perf_counter() if started is None else started
     model = served.model
-    cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])}
+    cameras = served.cameras
     jobs = {}
     for cid in images:
         sel = served.keypoints[cid]
@@ -245,7 +247,7 @@ def decode_image_set(
     """``files[field] = (bytes, content type)`` with fields ``rgb_<camera_id>`` and ``depth_<camera_id>`` ->
     per camera (RGB (H, W, 3) uint8, depth (H, W) uint16 mm), checked against the model's cameras. The files
     are decoded in parallel."""
-    cameras = {c.id: c for c in cameras_from_dicts(served.model.doc["cameras"])}
+    cameras = served.cameras
     pairs: dict[str, dict[str, tuple[bytes, str | None]]] = {}
     for field, item in files.items():
         kind, _, cid = field.partition("_")
