@@ -57,7 +57,7 @@ class Served:
             keypoints[cid] = sel = np.sort(np.concatenate([moving, base]))
             if cid in images and len(sel):
                 refs[cid] = tracker.reference(images[cid], model.uv[sel])
-        cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])}
+        cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])} if model.doc["cameras"] else {}
         return cls(model, cameras, keypoints, refs, tracker, pool)
 
 
