@@ -127,7 +127,9 @@ def estimate(
     Yi = Y[idx]
     free = np.flatnonzero(observable)
 
-    def residuals(qf: np.ndarray) -> np.ndarray:
+    moved_by = [np.isin(body, sorted(beyond[model.children[j]])) for j in free]  # points each free joint moves
+
+    def pose(qf: np.ndarray) -> tuple[np.ndarray, dict[int, np.ndarray]]:
         q = q_init.copy()
         q[free] = qf
         T = model.body_poses(q)
@@ -135,10 +137,35 @@ def estimate(
         for b in np.unique(body):
             sel = body == b
             pred[sel] = (Xh[sel] @ T[int(b)].T)[:, :3]
-        return (pred - Yi).ravel()
+        return pred, T
+
+    def residuals(qf: np.ndarray) -> np.ndarray:
+        return (pose(qf)[0] - Yi).ravel()
+
+    def jacobian(qf: np.ndarray) -> np.ndarray:
+        """d pred / d q: the joint's current axis a (and point c) in the world frame, a x (p - c) for the points
+        a revolute joint moves, a for a prismatic one."""
+        pred, T = pose(qf)
+        jac = np.zeros((len(idx), 3, len(free)))
+        for col, (j, on) in enumerate(zip(free, moved_by, strict=True)):
+            parent = T[model.parents[j]]
+            a = parent[:3, :3] @ model.axes[j]
+            if model.joint_types[j] == "revolute":
+                c = parent[:3, :3] @ model.points[j] + parent[:3, 3]
+                jac[on, :, col] = np.cross(a, pred[on] - c)
+            else:
+                jac[on, :, col] = a
+        return jac.reshape(-1, len(free))
 
     sol = least_squares(
-        residuals, q_init[free], loss="soft_l1", f_scale=scale, method="trf", x_scale=1.0, max_nfev=max_evaluations
+        residuals,
+        q_init[free],
+        jac=jacobian,
+        loss="soft_l1",
+        f_scale=scale,
+        method="trf",
+        x_scale=1.0,
+        max_nfev=max_evaluations,
     )
     q = q_init.copy()
     q[free] = sol.x
