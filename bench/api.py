@@ -1,6 +1,7 @@
 """Gateway benchmark: server-side latency of ``POST /v1/estimate`` for 3 cameras at 640x480 (PNG), one client
-posting a held-out sequence in order, and estimates per second with 4 concurrent clients, through real uvicorn
-on 127.0.0.1. Also the joint error of those estimates against the simulator's ground truth.
+posting a held-out sequence in order, and estimates per second with 4 concurrent clients, against
+``obik serve`` (its own process, real uvicorn on 127.0.0.1; the clients do not share its interpreter). Also the
+joint error of those estimates against the simulator's ground truth.
 Run: ``python -m bench.api`` (records and learns a UR5 multisine model first)."""
 
 from __future__ import annotations
@@ -8,8 +9,9 @@ from __future__ import annotations
 import json
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -18,12 +20,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import httpx
 import numpy as np
-import uvicorn
 
 from bench.report import emit
-from services.api.app import create_app
-from services.api.gateway import ModelHolder, read_references
-from services.api.settings import ApiSettings
 from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
@@ -31,7 +29,7 @@ from services.structure.learn import learn
 from services.structure.model import build_model, load_model, save_model
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset, depth_to_mm
-from tests.conftest import free_port, image_set_files
+from tests.conftest import free_port, image_set_files, wait_for
 
 
 def main() -> None:
@@ -44,45 +42,53 @@ def main() -> None:
         model = load_model(tmp / "model")
         held = Dataset.open(record(Simulation.prepare(SimConfig(frames=40, seed=2)), tmp / "held"))
         port = free_port()
-        app = create_app(ApiSettings(), ModelHolder(model, read_references(model, tmp / "model")))
-        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-        threading.Thread(target=server.run, daemon=True).start()
-        while not server.started:
-            time.sleep(0.05)
-        url = f"http://127.0.0.1:{port}/v1/estimate"
-        with httpx.Client(timeout=30) as client:
-            answers = [client.post(url, files=image_set_files(held, k)).json() for k in range(held.frames)]
-        latency = [a["latency_ms"] for a in answers]
-        truths = ev.truth_from_ground_truth(json.loads((held.root / "ground_truth.json").read_text()))
-        matched = ev.match_by_geometry(model.doc["joints"], truths)
-        est = np.array([[np.nan if v is None else v for v in a["position"]] for a in answers])
-        errors = np.concatenate(
-            [np.degrees(ev.value_error(t.values, est[:, i])) for i, t in matched.items()] or [[np.nan]]
-        )
+        serve = [sys.executable, "-m", "services.cli", "serve", "--model", str(tmp / "model"), "--port", str(port)]
+        server = subprocess.Popen(serve)
+        try:
+            measured = _measure(f"http://127.0.0.1:{port}", model, held)
+        finally:
+            server.terminate()
+            server.wait(timeout=10)
+    emit("api", {"cameras": 3, "image": "640x480 png", **measured})
 
-        def post(k: int) -> None:
-            with httpx.Client(timeout=30) as c:
-                c.post(url, files=image_set_files(held, k))
 
-        t = time.perf_counter()
-        with ThreadPoolExecutor(4) as pool:
-            list(pool.map(post, [k % held.frames for k in range(40)]))
-        rate = 40 / (time.perf_counter() - t)
-        server.should_exit = True
-    emit(
-        "api",
-        {
-            "cameras": 3,
-            "image": "640x480 png",
-            "latency_ms_p50": statistics.median(latency),
-            "latency_ms_p95": float(np.percentile(latency, 95)),
-            "estimates_per_s_4_clients": rate,
-            "joints_matched": len(matched),
-            "held_out_joint_error_deg_median": float(np.nanmedian(errors)),
-            "held_out_joint_error_deg_p95": float(np.nanpercentile(errors, 95)),
-            "held_out_not_estimated_share": float(np.isnan(errors).mean()),
-        },
-    )
+def _ready(api: str) -> bool:
+    try:
+        return httpx.get(api + "/readyz", timeout=2).status_code == 200
+    except httpx.HTTPError:
+        return False
+
+
+def _measure(api: str, model, held: Dataset) -> dict:
+    if not wait_for(lambda: _ready(api), 60):
+        raise RuntimeError(f"obik serve did not come up on {api}")
+    url = api + "/v1/estimate"
+    files = [image_set_files(held, k) for k in range(held.frames)]
+    with httpx.Client(timeout=30) as client:
+        answers = [client.post(url, files=f).json() for f in files]
+    latency = [a["latency_ms"] for a in answers]
+    truths = ev.truth_from_ground_truth(json.loads((held.root / "ground_truth.json").read_text()))
+    matched = ev.match_by_geometry(model.doc["joints"], truths)
+    est = np.array([[np.nan if v is None else v for v in a["position"]] for a in answers])
+    errors = np.concatenate([np.degrees(ev.value_error(t.values, est[:, i])) for i, t in matched.items()] or [[np.nan]])
+
+    def post(k: int) -> None:
+        with httpx.Client(timeout=30) as c:
+            c.post(url, files=files[k % held.frames])
+
+    t = time.perf_counter()
+    with ThreadPoolExecutor(4) as pool:
+        list(pool.map(post, range(40)))
+    rate = 40 / (time.perf_counter() - t)
+    return {
+        "latency_ms_p50": statistics.median(latency),
+        "latency_ms_p95": float(np.percentile(latency, 95)),
+        "estimates_per_s_4_clients": rate,
+        "joints_matched": len(matched),
+        "held_out_joint_error_deg_median": float(np.nanmedian(errors)),
+        "held_out_joint_error_deg_p95": float(np.nanpercentile(errors, 95)),
+        "held_out_not_estimated_share": float(np.isnan(errors).mean()),
+    }
 
 
 if __name__ == "__main__":
