@@ -28,7 +28,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
 from services.tracker.interface import TrackerError, Tracks2D, check_frames
 from services.tracker.queries import describe, gray
@@ -164,8 +163,9 @@ class KltTracker:
         k = min(self.config.neighbours, len(queries) - 1)
         if k <= 0:
             return np.zeros((len(queries), 0), int)
-        _, nearest = cKDTree(queries).query(queries, k + 1)
-        return nearest[:, 1:]
+        d = np.linalg.norm(queries[:, None] - queries[None], axis=2)
+        np.fill_diagonal(d, np.inf)
+        return np.argsort(d, axis=1)[:, :k]
 
     def _follow(
         self, src: np.ndarray, dst: np.ndarray, p0: np.ndarray, init: np.ndarray | None = None
