@@ -21,7 +21,7 @@ from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
 from services.tracker import metrics
 from services.tracker.klt import KltTracker
-from services.tracker.lift import LiftConfig, lift_camera, smooth_depth_mask
+from services.tracker.lift import LiftConfig, lift_camera, query_mask
 from services.tracker.queries import select_queries
 from shared.dataset import Dataset
 
@@ -38,7 +38,7 @@ def main() -> None:
         per_cam, links, fps = [], {n: 0 for n in gt.link_names}, []
         for cam in ds.cameras:
             rgb, depth = ds.load_camera(cam.id, range(ds.frames))
-            queries, _ = select_queries(rgb, args.points, mask=smooth_depth_mask(depth[0], LiftConfig()))
+            queries, _ = select_queries(rgb, args.points, mask=query_mask(depth[0], LiftConfig()))
             t = time.perf_counter()
             t2d = KltTracker().track(rgb, queries)
             fps.append(ds.frames / (time.perf_counter() - t))

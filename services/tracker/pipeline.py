@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.tracker.interface import Tracker, TrackerError
-from services.tracker.lift import LiftConfig, lift_camera, smooth_depth_mask
+from services.tracker.lift import LiftConfig, lift_camera, query_mask
 from services.tracker.queries import select_queries
 from shared.dataset import Dataset
 from shared.rig import Camera
@@ -53,7 +53,7 @@ def track_camera(rgb: np.ndarray, depth: np.ndarray, camera: Camera, tracker: Tr
         raise TrackerError(
             f"camera {camera.id}: RGB {rgb.shape[1:3]} and depth {depth.shape[1:]} differ in size or length"
         )
-    mask = smooth_depth_mask(depth[config.ref_frame], config.lift)
+    mask = query_mask(depth[config.ref_frame], config.lift)
     queries, _ = select_queries(rgb, config.points_per_camera, config.ref_frame, mask=mask)
     t2d = tracker.track(rgb, queries, config.ref_frame)
     oracle_points = getattr(tracker, "points", None)

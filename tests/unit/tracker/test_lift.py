@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from services.tracker.interface import TrackerError
-from services.tracker.lift import LiftConfig, lift_camera, sample_depth, smooth_depth_mask
+from services.tracker.lift import LiftConfig, lift_camera, query_mask, sample_depth, smooth_depth_mask
 from services.tracker.pipeline import TrackConfig, track_camera
 from shared.geometry import intrinsics_from_fovy, look_at, pixel_to_world
 from shared.rig import Camera
@@ -25,6 +25,20 @@ def test_silhouette_points_are_rejected():
     d = sample_depth(depth, smooth, np.array([[10.0, 20.0], [31.6, 20.0], [32.2, 20.0], [50.0, 20.0]]))
     assert d[0] == pytest.approx(2.0) and d[3] == pytest.approx(1.2)
     assert np.isnan(d[1]) and np.isnan(d[2])
+
+
+def test_queries_keep_their_patch_off_silhouettes_and_invalid_depth():
+    depth = _step_depth()
+    depth[:, 60:] = np.nan  # no depth at the right border
+    config = LiftConfig(query_margin=9)
+    mask = query_mask(depth, config)
+    smooth = smooth_depth_mask(depth, config)
+    # a column is kept where its 9-pixel window is all smooth depth: off the silhouette (columns 31, 32), the
+    # missing depth (60 on) and the image border
+    expected = {c for c in range(4, 60) if smooth[24, c - 4 : c + 5].all()}
+    assert set(np.flatnonzero(mask[24])) == expected
+    assert mask[24, 10] and mask[24, 45] and not mask[24, 29] and not mask[24, 35] and not mask[24, 57]
+    assert not mask[:4].any() and not mask[-4:].any()  # nor past the image border
 
 
 def test_lifting_back_projects_with_the_calibration_and_drops_jumps():
