@@ -91,6 +91,7 @@ class KltTracker:
         }
         half = (c.patch - 1) / 2
         self._oy, self._ox = np.mgrid[-half : half + 1, -half : half + 1].astype(np.float32)
+        self._wide = np.mgrid[-half - 1 : half + 2, -half - 1 : half + 2].astype(np.float32)
 
     def track(self, frames: np.ndarray, queries: np.ndarray, ref_frame: int = 0) -> Tracks2D:
         frames = check_frames(frames)
@@ -216,10 +217,12 @@ class KltTracker:
         A[ok.sum(1) < 3] = np.eye(2)
         return A.astype(np.float32)
 
-    def _sample(self, img: np.ndarray, centres: np.ndarray, A: np.ndarray) -> np.ndarray:
-        """Patches (L, P, P) of ``img`` at ``centres`` (L, 2) on the grid warped by ``A`` (L, 2, 2)."""
-        p = self._ox.shape[0]
-        ox, oy = self._ox[None], self._oy[None]
+    def _sample(self, img: np.ndarray, centres: np.ndarray, A: np.ndarray, border: int = 0) -> np.ndarray:
+        """Patches (L, P, P) of ``img`` at ``centres`` (L, 2) on the grid warped by ``A`` (L, 2, 2); with
+        ``border`` 1, (L, P + 2, P + 2) with a ring of one more sample around."""
+        oy, ox = (self._oy, self._ox) if border == 0 else self._wide
+        p = ox.shape[0]
+        ox, oy = ox[None], oy[None]
         mx = centres[:, 0, None, None] + A[:, 0, 0, None, None] * ox + A[:, 0, 1, None, None] * oy
         my = centres[:, 1, None, None] + A[:, 1, 0, None, None] * ox + A[:, 1, 1, None, None] * oy
         out = cv2.remap(
@@ -232,7 +235,7 @@ class KltTracker:
         return out.reshape(len(centres), p, p)
 
     def _anchor(
-        self, img: np.ndarray, grad: tuple[np.ndarray, np.ndarray], uv: np.ndarray, A: np.ndarray, reference: np.ndarray
+        self, img: np.ndarray, uv: np.ndarray, A: np.ndarray, reference: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Align each track's reference patch, warped by its local affine motion ``A``, to the current frame
         (Gauss-Newton on the translation, zero-mean patches). Returns refined positions (L, 2) and the NCC
@@ -241,9 +244,13 @@ class KltTracker:
         tmpl = reference - reference.mean(axis=(1, 2), keepdims=True)
         pos = uv.astype(np.float32).copy()
         for _ in range(c.anchor_iterations):
-            patch = self._sample(img, pos, A)
-            patch -= patch.mean(axis=(1, 2), keepdims=True)
-            gx, gy = self._sample(grad[0], pos, A), self._sample(grad[1], pos, A)
+            wide = self._sample(img, pos, A, border=1)
+            patch = wide[:, 1:-1, 1:-1] - wide[:, 1:-1, 1:-1].mean(axis=(1, 2), keepdims=True)
+            gu = 0.5 * (wide[:, 1:-1, 2:] - wide[:, 1:-1, :-2])  # along the warped grid's axes
+            gv = 0.5 * (wide[:, 2:, 1:-1] - wide[:, :-2, 1:-1])
+            Ainv = np.linalg.inv(A)  # image gradient = A^-T (grid gradient)
+            gx = Ainv[:, 0, 0, None, None] * gu + Ainv[:, 1, 0, None, None] * gv
+            gy = Ainv[:, 0, 1, None, None] * gu + Ainv[:, 1, 1, None, None] * gv
             scale = np.sqrt((tmpl**2).sum((1, 2)) / np.maximum((patch**2).sum((1, 2)), 1e-6))[:, None, None]
             r = scale * patch - tmpl
             gx, gy = scale * gx, scale * gy
@@ -314,9 +321,8 @@ class KltTracker:
         if len(idx) == 0:
             return
         f = img.astype(np.float32)
-        grad = (cv2.Scharr(f, cv2.CV_32F, 1, 0) / 32.0, cv2.Scharr(f, cv2.CV_32F, 0, 1) / 32.0)
         A = self._local_affine(k, idx, uv, vis, ref, neighbours)
-        uv[k, idx], score = self._anchor(f, grad, uv[k, idx], A, reference[idx])
+        uv[k, idx], score = self._anchor(f, uv[k, idx], A, reference[idx])
         vis[k, idx[score < self.config.reference_ncc_min]] = False
 
     def _predict(
