@@ -9,12 +9,9 @@ print the learned structure and the joint errors against the simulator's ground 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import queue
 import shutil
 import sys
-import time
 import uuid
 from pathlib import Path
 
@@ -22,44 +19,26 @@ import numpy as np
 
 from services import stack
 from services.errors import CliError
-from shared import codec, topics
 from shared.bus import BusSettings, open_session
-from shared.messages import LearnRequest, RunStatus
+from shared.messages import LearnRequest
 from shared.net import free_local_port
+from shared.runs import RunFollower, request_run
 
 RUN_DEADLINE_S = 20 * 60
 
 
 def _follow_run(session, run_id: str, request: LearnRequest) -> None:
     """Start the run and print its progress until the structure service is done (or anything fails)."""
-    events: queue.Queue[RunStatus] = queue.Queue()
-
-    def on_status(sample) -> None:
-        with contextlib.suppress(codec.CodecError):
-            events.put(codec.decode(sample.payload.to_bytes(), RunStatus))
-
-    sub = session.declare_subscriber(topics.RUN_STATUS_ALL, on_status)
-    try:
-        replies = list(session.get(topics.SIM_CONTROL, payload=codec.encode(request), timeout=10.0))
-        if not replies or replies[0].ok is None:
-            why = replies[0].err.payload.to_string() if replies and replies[0].err else "no answer from the simulator"
+    with RunFollower(session) as follower:
+        if (why := request_run(session, request)) is not None:
             raise CliError(f"the simulator refused the run: {why}")
-        deadline = time.monotonic() + RUN_DEADLINE_S
-        while time.monotonic() < deadline:
-            try:
-                ev = events.get(timeout=1.0)
-            except queue.Empty:
-                continue
-            if ev.run_id != run_id:
-                continue
-            print(f"  [{ev.service}] {ev.state}: {ev.stage} {ev.message}".rstrip(), file=sys.stderr)
-            if ev.state == "failed":
-                raise CliError(f"the learning run failed in {ev.service}: {ev.message}")
-            if ev.service == "structure" and ev.state == "done":
-                return
-        raise CliError(f"the learning run did not finish within {RUN_DEADLINE_S // 60} minutes")
-    finally:
-        sub.undeclare()
+        try:
+            for ev in follower.events(run_id, RUN_DEADLINE_S):
+                print(f"  [{ev.service}] {ev.state}: {ev.stage} {ev.message}".rstrip(), file=sys.stderr)
+                if ev.state == "failed":
+                    raise CliError(f"the learning run failed in {ev.service}: {ev.message}")
+        except TimeoutError as exc:
+            raise CliError(f"the learning run did not finish within {RUN_DEADLINE_S // 60} minutes") from exc
 
 
 def _table(rows: list[list[str]], header: list[str]) -> str:

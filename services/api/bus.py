@@ -21,6 +21,7 @@ from services.api.gateway import ModelHolder, read_references
 from services.structure.model import ModelError, load_model, model_from_files
 from shared import codec, topics
 from shared.messages import JointState, LearnRequest, ModelMessage, RunStatus
+from shared.runs import request_run, run_finished
 from shared.service import drain
 
 log = logging.getLogger(__name__)
@@ -107,8 +108,7 @@ class GatewayBus:
         """The status of a run in progress, if any: started and not yet done by the structure service or failed."""
         with self._runs_lock:
             for status in self._runs.values():
-                finished = status.state == "failed" or (status.service == "structure" and status.state == "done")
-                if not finished:
+                if not run_finished(status):
                     return status
         return None
 
@@ -119,11 +119,8 @@ class GatewayBus:
 
     def start_run(self, request: LearnRequest) -> str | None:
         """Ask the simulator for a learning run; None when it accepted, else its reason."""
-        replies = list(self._session.get(topics.SIM_CONTROL, payload=codec.encode(request), timeout=5.0))
-        if not replies:
-            return "no simulator on the bus"
-        if replies[0].ok is None:
-            return replies[0].err.payload.to_string() if replies[0].err else "the simulator refused"
+        if (why := request_run(self._session, request, timeout_s=5.0)) is not None:
+            return why
         with self._runs_lock:
             self._runs[request.run_id] = RunStatus(
                 run_id=request.run_id, service="api", state="running", stage="requested"

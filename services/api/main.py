@@ -6,7 +6,6 @@ while the router is down still serves the model it had."""
 
 from __future__ import annotations
 
-import logging
 import sys
 import threading
 import time
@@ -21,7 +20,6 @@ from shared.bus import BusSettings
 from shared.messages import JointState, LearnRequest, RunStatus
 from shared.service import configure_logging, run_service
 
-log = logging.getLogger(__name__)
 STARTUP_S = 10.0
 
 

@@ -4,7 +4,6 @@ reason on the bus and does not replace the model."""
 
 import json
 import queue
-import time
 import urllib.request
 
 import numpy as np
@@ -20,6 +19,7 @@ from shared import codec, topics
 from shared.bus import BusSettings, open_session
 from shared.messages import LearnRequest, ModelMessage, RunStatus
 from shared.models import fetch_latest
+from shared.runs import RunFollower, request_run
 from tests.conftest import free_port, keypoint_rows, post_json, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -34,28 +34,9 @@ def _json(url: str) -> dict:
 
 
 def _run(session, request: LearnRequest, deadline_s: float = 300.0) -> list[RunStatus]:
-    events: queue.Queue = queue.Queue()
-    sub = session.declare_subscriber(
-        topics.RUN_STATUS_ALL, lambda s: events.put(codec.decode(s.payload.to_bytes(), RunStatus))
-    )
-    try:
-        (reply,) = list(session.get(topics.SIM_CONTROL, payload=codec.encode(request), timeout=10.0))
-        assert reply.ok is not None
-        seen = []
-        end = time.monotonic() + deadline_s
-        while time.monotonic() < end:
-            try:
-                ev = events.get(timeout=1.0)
-            except queue.Empty:
-                continue
-            if ev.run_id != request.run_id:
-                continue
-            seen.append(ev)
-            if ev.state == "failed" or (ev.service == "structure" and ev.state == "done"):
-                return seen
-        raise AssertionError(f"run {request.run_id} did not finish: {seen}")
-    finally:
-        sub.undeclare()
+    with RunFollower(session) as follower:
+        assert request_run(session, request) is None
+        return list(follower.events(request.run_id, deadline_s))
 
 
 def test_learning_run_over_the_bus(tmp_path):
@@ -115,27 +96,13 @@ def test_learning_run_over_the_bus(tmp_path):
             assert fetch_latest(session).model["version"] == model.model["version"]
 
             # a run can be stopped; the simulator says so, and a second start while one runs is refused
-            events: queue.Queue = queue.Queue()
-            sub = session.declare_subscriber(
-                topics.run_status("sim"), lambda s: events.put(codec.decode(s.payload.to_bytes(), RunStatus))
-            )
-            long_run = LearnRequest(run_id="long", frames=2000, static_frames=0)
-            (reply,) = list(session.get(topics.SIM_CONTROL, payload=codec.encode(long_run), timeout=10.0))
-            assert reply.ok is not None
-            (busy,) = list(
-                session.get(topics.SIM_CONTROL, payload=codec.encode(LearnRequest(run_id="other")), timeout=10.0)
-            )
-            assert busy.err is not None and "already in progress" in busy.err.payload.to_string()
-            stop = LearnRequest(run_id="long", action="stop")
-            (stopped,) = list(session.get(topics.SIM_CONTROL, payload=codec.encode(stop), timeout=10.0))
-            assert stopped.ok is not None
-            end = time.monotonic() + 60
-            while time.monotonic() < end:
-                ev = events.get(timeout=60)
-                if ev.run_id == "long" and ev.state != "running":
-                    break
+            with RunFollower(session) as follower:
+                assert request_run(session, LearnRequest(run_id="long", frames=2000, static_frames=0)) is None
+                busy = request_run(session, LearnRequest(run_id="other"))
+                assert busy is not None and "already in progress" in busy
+                assert request_run(session, LearnRequest(run_id="long", action="stop")) is None
+                ev = next(e for e in follower.events("long", 60) if e.service == "sim" and e.state != "running")
             assert ev.state == "failed" and "stopped" in ev.message
-            sub.undeclare()
             assert fetch_latest(session).model["version"] == model.model["version"]  # a stopped run is not learned
 
             # a recorded dataset replays through the same pipeline (a user's real recording would)
