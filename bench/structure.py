@@ -98,7 +98,7 @@ def section_arm(tmp: Path, frames: int = 150) -> dict[str, Any]:
     held = record(Simulation.prepare(SimConfig(frames=60, seed=2)), tmp / "held_out")
     held_ds = Dataset.open(held)
     pts, vis = observe_dataset(model, tmp / "model", held_ds, range(held_ds.frames))
-    est = np.array([e.positions for e in estimate_sequence(model, pts, vis)])
+    est = estimate_sequence(model, pts, vis).positions
     doc = json.loads((held / "ground_truth.json").read_text())
     truths = {t.name: t for t in ev.truth_from_ground_truth(doc)}
     errs = []

@@ -56,7 +56,7 @@ def _report(model_dir: Path, held_out: Path) -> str:
     model = load_model(model_dir)
     dataset = Dataset.open(held_out)
     points, visible = observe_dataset(model, model_dir, dataset, range(dataset.frames))
-    est = np.array([e.positions for e in estimate_sequence(model, points, visible)]).reshape(dataset.frames, -1)
+    est = estimate_sequence(model, points, visible).positions
     truths = ev.truth_from_ground_truth(json.loads((held_out / "ground_truth.json").read_text()))
     matched = ev.match_by_geometry(model.doc["joints"], truths)
     rows = []

@@ -95,8 +95,8 @@ def estimate(args: argparse.Namespace) -> int:
         "model_version": model.version,
         "joint_names": model.joint_names,
         "frames": list(frames),
-        "positions": [[_json_number(v) for v in e.positions] for e in estimates],
-        "residual_mm": [_json_number(e.residual_mm) for e in estimates],
+        "positions": [[_json_number(v) for v in row] for row in estimates.positions],
+        "residual_mm": [_json_number(v) for v in estimates.residual_mm],
     }
     print(json.dumps(out))
     return 0

@@ -4,9 +4,13 @@ the configuration).
 Forward kinematics along the chain, with every joint's axis (and point) in the world frame at the reference
 configuration: ``T_base = I``, ``T_child = T_parent @ M_j(q_j)`` with ``M_j`` the rotation by ``q_j`` about the
 revolute axis through its point, or the translation by ``q_j`` along the prismatic axis. The joint values
-minimise the robust (soft-L1) distance between ``T_body(q) x_i`` and the observed keypoints ``y_i`` of every
-body seen; bodies with fewer than 3 observed keypoints are reported missing, and joints with no observed body
-beyond them are not observable (NaN).
+minimise the robust (soft-L1, per keypoint) distance between ``T_body(q) x_i`` and the observed keypoints ``y_i``
+of every body seen; bodies with fewer than 3 observed keypoints are reported missing, and joints with no observed
+body beyond them are not observable (NaN).
+
+Frames are solved together, each on its own: a closed-form start from per-body Kabsch poses, then damped
+Gauss-Newton steps on the robustly reweighted least squares (Levenberg-Marquardt, a step kept only where it
+lowers the frame's cost), all as batched array operations over frames.
 """
 
 from __future__ import annotations
@@ -14,10 +18,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from services.structure.rigid import kabsch
+
+ITERATIONS = 30
+TOLERANCE = 1e-9  # radians or metres: a step this small ends the refinement
 
 
 @dataclass(frozen=True)
@@ -34,26 +40,45 @@ class KinematicModel:
     axes: np.ndarray  # (J, 3)
     points: np.ndarray  # (J, 3), zeros for prismatic joints
 
-    def motion(self, j: int, q: float) -> np.ndarray:
-        """``M_j(q)`` (4, 4): the rotation by q about the revolute axis through its point (Rodrigues), or the
-        translation by q along the prismatic axis."""
-        M = np.eye(4)
+    def motions(self, j: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``M_j(q)`` as rotations (..., 3, 3) and translations (..., 3) for joint values ``q`` (...,): the rotation
+        by q about the revolute axis through its point (Rodrigues), or the translation by q along the prismatic
+        axis."""
+        q = np.asarray(q, np.float64)
         a = self.axes[j]
-        if self.joint_types[j] == "revolute":
-            K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-            R = np.eye(3) + np.sin(q) * K + (1.0 - np.cos(q)) * (K @ K)
-            M[:3, :3] = R
-            M[:3, 3] = self.points[j] - R @ self.points[j]
-        else:
-            M[:3, 3] = q * a
-        return M
+        if self.joint_types[j] != "revolute":
+            return np.broadcast_to(np.eye(3), (*q.shape, 3, 3)), q[..., None] * a
+        K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        R = np.eye(3) + np.sin(q)[..., None, None] * K + (1.0 - np.cos(q))[..., None, None] * (K @ K)
+        return R, self.points[j] - R @ self.points[j]
+
+    def poses(self, q: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """``(R, t)`` ((..., 3, 3), (..., 3)) of the base and every chain body at joint values ``q`` (..., J)."""
+        q = np.asarray(q, np.float64)
+        lead = q.shape[:-1]
+        out = {self.base: (np.broadcast_to(np.eye(3), (*lead, 3, 3)), np.zeros((*lead, 3)))}
+        for j, (p, c) in enumerate(zip(self.parents, self.children, strict=True)):
+            Rp, tp = out[p]
+            Rm, tm = self.motions(j, q[..., j])
+            out[c] = (Rp @ Rm, (Rp @ tm[..., None])[..., 0] + tp)
+        return out
 
     def body_poses(self, q: np.ndarray) -> dict[int, np.ndarray]:
         """``T_body`` (4, 4) of the base and every chain body at joint values ``q`` (J,)."""
-        T = {self.base: np.eye(4)}
-        for j, (p, c) in enumerate(zip(self.parents, self.children, strict=True)):
-            T[c] = T[p] @ self.motion(j, float(q[j]))
-        return T
+        out = {}
+        for b, (R, t) in self.poses(q).items():
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R, t
+            out[b] = T
+        return out
+
+    def beyond(self) -> list[np.ndarray]:
+        """Per joint, the bodies (sorted) that it moves: its child and everything further down the chain."""
+        moved = {c: {c} for c in self.children}
+        for p, c in reversed(list(zip(self.parents, self.children, strict=True))):
+            if p in moved:
+                moved[p] |= moved[c]
+        return [np.array(sorted(moved[c])) for c in self.children]
 
 
 @dataclass(frozen=True)
@@ -64,113 +89,254 @@ class Estimate:
     bodies_missing: list[int]
 
 
+@dataclass(frozen=True)
+class Estimates:
+    """Estimates of F frames: ``positions`` (F, J) (NaN where not observable), ``residual_mm`` (F,) RMS over the
+    inlier keypoints, ``seen`` (F, B) whether each of ``bodies`` (B,) (the base first, then the chain's) was seen."""
+
+    positions: np.ndarray
+    residual_mm: np.ndarray
+    bodies: list[int]
+    seen: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+    def __getitem__(self, k: int) -> Estimate:
+        seen = [b for b, s in zip(self.bodies, self.seen[k], strict=True) if s]
+        missing = [b for b, s in zip(self.bodies, self.seen[k], strict=True) if not s]
+        return Estimate(self.positions[k], float(self.residual_mm[k]), sorted(seen), sorted(missing))
+
+
 def spread(idx: np.ndarray, n: int) -> np.ndarray:
     """At most ``n`` of the indices ``idx``, evenly spaced along it."""
     return idx if len(idx) <= n else idx[np.linspace(0, len(idx) - 1, n).astype(int)]
 
 
-def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray, q0: np.ndarray) -> np.ndarray:
-    """Initial joint values from per-body Kabsch poses and their relative motion along the chain."""
-    q = q0.copy()
-    poses = {model.base: np.eye(4)}
+def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """Joint values (F, J) from per-body Kabsch poses and their relative motion along the chain, where both
+    bodies of a joint are seen in a frame (NaN elsewhere)."""
+    F = len(Y)
+    poses = {model.base: (np.broadcast_to(np.eye(3), (F, 3, 3)), np.zeros((F, 3)))}
     for b in set(model.children):
-        idx = np.flatnonzero((model.body == b) & seen)
-        if len(idx) >= 3:
-            R, t = kabsch(model.X[idx], Y[idx])
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R, t
-            poses[b] = T
+        on = np.flatnonzero(model.body == b)
+        w = seen[:, on]
+        R, t = np.full((F, 3, 3), np.nan), np.full((F, 3), np.nan)
+        ok = w.sum(1) >= 3
+        if ok.any():
+            R[ok], t[ok] = kabsch(
+                np.broadcast_to(model.X[on], (int(ok.sum()), len(on), 3)), np.nan_to_num(Y[ok][:, on]), w[ok]
+            )
+        poses[b] = (R, t)
+    q = np.full((F, len(model.children)), np.nan)
     for j, (p, c) in enumerate(zip(model.parents, model.children, strict=True)):
-        if p in poses and c in poses:
-            rel = np.linalg.inv(poses[p]) @ poses[c]
-            if model.joint_types[j] == "revolute":
-                q[j] = float(Rotation.from_matrix(rel[:3, :3]).as_rotvec() @ model.axes[j])
-            else:
-                q[j] = float(rel[:3, 3] @ model.axes[j])
+        (Rp, tp), (Rc, tc) = poses[p], poses[c]
+        both = np.isfinite(Rp).all((1, 2)) & np.isfinite(Rc).all((1, 2))
+        if not both.any():
+            continue
+        RpT = np.swapaxes(Rp[both], 1, 2)
+        if model.joint_types[j] == "revolute":
+            q[both, j] = Rotation.from_matrix(RpT @ Rc[both]).as_rotvec() @ model.axes[j]
+        else:
+            q[both, j] = (RpT @ (tc[both] - tp[both])[..., None])[..., 0] @ model.axes[j]
     return q
 
 
-def estimate(
+def _carried(values: np.ndarray) -> np.ndarray:
+    """``values`` (F, J) with each NaN replaced by the last finite value above it in its column (NaN before any)."""
+    rows = np.where(np.isfinite(values), np.arange(len(values))[:, None], -1)
+    last = np.maximum.accumulate(rows, axis=0)
+    out = np.take_along_axis(values, np.maximum(last, 0), axis=0)
+    return np.where(last >= 0, out, np.nan)
+
+
+def _where(mask: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a`` where the per-frame ``mask`` (F,) holds, else ``b`` (arrays (F, ...))."""
+    return np.where(mask.reshape(-1, *([1] * (a.ndim - 1))), a, b)
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Cross products of (..., 3) arrays (numpy's ``cross`` is many times slower on small trailing axes)."""
+    return np.stack(
+        [
+            u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1],
+            u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2],
+            u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0],
+        ],
+        -1,
+    )
+
+
+def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return (u * v).sum(-1)
+
+
+def _normal_equations(
+    model: KinematicModel,
+    poses: dict[int, tuple[np.ndarray, np.ndarray]],
+    spans: dict[int, slice],
+    pred: np.ndarray,
+    Y: np.ndarray,
+    w: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton's ``H = J^T W J`` (F, J, J) and ``g = J^T W (y - p)`` (F, J) without the Jacobian: a keypoint
+    p that joint j moves has ``dp/dq_j = a_j x (p - c_j)`` (revolute, axis a_j through c_j at the current
+    configuration) or ``a_j`` (prismatic), so both sums follow from each body's weighted moments of p (order 0 to
+    2), of the residual ``y - p`` and of ``p x (y - p)``; ``spans`` are the bodies' keypoints (contiguous)."""
+    F, J = len(pred), len(model.children)
+    moments = {}
+    for b, span in spans.items():
+        wb, pb = w[:, span], pred[:, span]
+        e = Y[:, span] - pb
+        wp = wb[..., None] * pb
+        moments[b] = (
+            wb.sum(1),
+            wp.sum(1),
+            np.swapaxes(wp, 1, 2) @ pb,
+            (wb[..., None] * e).sum(1),
+            _cross(wp, e).sum(1),
+        )
+
+    def total(bodies: set[int]) -> list[np.ndarray]:
+        got = [moments[b] for b in bodies if b in moments]
+        if not got:
+            return [np.zeros(F), np.zeros((F, 3)), np.zeros((F, 3, 3)), np.zeros((F, 3)), np.zeros((F, 3))]
+        return [np.sum([m[i] for m in got], axis=0) for i in range(5)]
+
+    moved = [set(bb.tolist()) for bb in model.beyond()]
+    axis, centre = [], []
+    for j in range(J):
+        R, t = poses[model.parents[j]]
+        axis.append(R @ model.axes[j])
+        centre.append(R @ model.points[j] + t)
+    revolute = [t == "revolute" for t in model.joint_types]
+    H = np.zeros((F, J, J))
+    g = np.zeros((F, J))
+    for j in range(J):
+        W, P, _, E, G = total(moved[j])
+        g[:, j] = _dot(axis[j], G - _cross(centre[j], E)) if revolute[j] else _dot(axis[j], E)
+        for k in range(j, J):
+            W, P, Q, _, _ = total(moved[j] & moved[k])
+            a, b = axis[j], axis[k]
+            if revolute[j] and revolute[k]:  # (a x u).(b x v) = (a.b)(u.v) - (a.v)(b.u), u = p - c_j, v = p - c_k
+                cj, ck = centre[j], centre[k]
+                uv = np.trace(Q, axis1=1, axis2=2) - _dot(cj + ck, P) + W * _dot(cj, ck)
+                aQb = np.einsum("fi,fik,fk->f", a, Q, b)
+                av_bu = aQb - _dot(a, ck) * _dot(b, P) - _dot(b, cj) * _dot(a, P) + W * _dot(a, ck) * _dot(b, cj)
+                h = _dot(a, b) * uv - av_bu
+            elif revolute[j] or revolute[k]:  # (a x (p - c)).b for the revolute one's a and c
+                ar, cr, ap = (a, centre[j], b) if revolute[j] else (b, centre[k], a)
+                h = _dot(ap, _cross(ar, P - W[:, None] * cr))
+            else:
+                h = W * _dot(a, b)
+            H[:, j, k] = H[:, k, j] = h
+    return H, g
+
+
+def _refine(
+    model: KinematicModel,
+    X: np.ndarray,
+    body: np.ndarray,
+    Y: np.ndarray,
+    use: np.ndarray,
+    q: np.ndarray,
+    free: np.ndarray,
+    scale: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt on the soft-L1 cost of frames ``Y`` (F, n, 3) of keypoints ``X`` (n, 3) on bodies
+    ``body`` (n,) (sorted), counted where ``use`` (F, n); only the joints ``free`` (F, J) move, from ``q`` (F, J).
+    Returns the joint values (F, J) and the keypoint residuals (F, n) metres."""
+    F, n, J = len(Y), len(X), q.shape[1]
+    Y = np.where(use[..., None], Y, 0.0)
+    w_use = use.astype(np.float64)
+    spans = {}
+    for b in np.unique(body):
+        on = np.flatnonzero(body == b)
+        spans[int(b)] = slice(on[0], on[-1] + 1)
+    mask = free[:, :, None] & free[:, None, :]
+
+    def predict(q: np.ndarray) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, np.ndarray]]]:
+        poses = model.poses(q)
+        pred = np.empty((F, n, 3))
+        for b, span in spans.items():
+            R, t = poses[b]
+            pred[:, span] = X[span] @ np.swapaxes(R, -1, -2) + t[:, None]
+        return pred, poses
+
+    def cost(r: np.ndarray) -> np.ndarray:
+        return (w_use * (np.sqrt(1 + (r / scale) ** 2) - 1)).sum(1)
+
+    pred, poses = predict(q)
+    r = np.linalg.norm(pred - Y, axis=-1)
+    c = cost(r)
+    damping = np.full(F, 1e-3)
+    for _ in range(ITERATIONS):
+        w = w_use / np.sqrt(1 + (r / scale) ** 2)  # the soft-L1 loss as reweighted least squares
+        H, g = _normal_equations(model, poses, spans, pred, Y, w)
+        H, g = np.where(mask, H, 0.0), np.where(free, g, 0.0)
+        diag = np.einsum("faa->fa", H)
+        step = np.linalg.solve(H + (damping[:, None] * diag + 1e-12)[..., None] * np.eye(J), g[..., None])[..., 0]
+        pred_new, poses_new = predict(q + step)
+        r_new = np.linalg.norm(pred_new - Y, axis=-1)
+        c_new = cost(r_new)
+        better = c_new < c
+        q = _where(better, q + step, q)
+        pred = _where(better, pred_new, pred)
+        r = _where(better, r_new, r)
+        c = _where(better, c_new, c)
+        poses = {
+            k: (_where(better, poses_new[k][0], R), _where(better, poses_new[k][1], t)) for k, (R, t) in poses.items()
+        }
+        damping = np.where(better, damping / 3, damping * 4)
+        if (np.abs(step).max(1) < TOLERANCE).all():
+            break
+    return q, r
+
+
+def estimate_frames(
     model: KinematicModel,
     Y: np.ndarray,
     seen: np.ndarray,
     q0: np.ndarray | None = None,
     scale: float = 0.01,
-    per_body: int | None = None,
-    max_evaluations: int = 50,
-) -> Estimate:
-    """Joint values from observations ``Y`` (N, 3) world metres of the model's keypoints, ``seen`` (N,) bool.
-    ``q0`` (J,) is a starting point (a previous frame's estimate, say); ``scale`` (m) is where the robust loss
-    stops trusting a residual; ``per_body`` caps the keypoints each body contributes (evenly spread) and
-    ``max_evaluations`` the solver's work, for speed."""
-    J = len(model.children)
-    seen = seen & np.isfinite(Y).all(1) & (model.body >= 0)
-    counts = {b: int(((model.body == b) & seen).sum()) for b in [model.base, *model.children]}
-    visible_bodies = [b for b, c in counts.items() if c >= 3]
-    missing = [b for b, c in counts.items() if c < 3]
-    # a joint is observable when some body at or beyond it is seen
-    beyond = {c: {c} for c in model.children}
-    for p, c in reversed(list(zip(model.parents, model.children, strict=True))):
-        if p in beyond:
-            beyond[p] |= beyond[c]
-    observable = np.array([bool(beyond[c] & set(visible_bodies)) for c in model.children])
-    q_init = np.zeros(J) if q0 is None else np.nan_to_num(np.asarray(q0, float))
-    q_init = _closed_form(model, Y, seen, q_init)
-    use = seen & np.isin(model.body, visible_bodies)
-    idx = np.flatnonzero(use)
-    if per_body is not None and len(idx):
-        idx = np.concatenate([spread(idx[model.body[idx] == b], per_body) for b in visible_bodies])
-    if J == 0 or not observable.any() or len(idx) == 0:
-        return Estimate(np.where(observable, q_init, np.nan), float("nan"), sorted(visible_bodies), sorted(missing))
-    Xh = np.c_[model.X[idx], np.ones(len(idx))]
-    body = model.body[idx]
-    Yi = Y[idx]
-    free = np.flatnonzero(observable)
-
-    moved_by = [np.isin(body, sorted(beyond[model.children[j]])) for j in free]  # points each free joint moves
-
-    def pose(qf: np.ndarray) -> tuple[np.ndarray, dict[int, np.ndarray]]:
-        q = q_init.copy()
-        q[free] = qf
-        T = model.body_poses(q)
-        pred = np.empty((len(idx), 3))
-        for b in np.unique(body):
-            sel = body == b
-            pred[sel] = (Xh[sel] @ T[int(b)].T)[:, :3]
-        return pred, T
-
-    def residuals(qf: np.ndarray) -> np.ndarray:
-        return (pose(qf)[0] - Yi).ravel()
-
-    def jacobian(qf: np.ndarray) -> np.ndarray:
-        """d pred / d q: the joint's current axis a (and point c) in the world frame, a x (p - c) for the points
-        a revolute joint moves, a for a prismatic one."""
-        pred, T = pose(qf)
-        jac = np.zeros((len(idx), 3, len(free)))
-        for col, (j, on) in enumerate(zip(free, moved_by, strict=True)):
-            parent = T[model.parents[j]]
-            a = parent[:3, :3] @ model.axes[j]
-            if model.joint_types[j] == "revolute":
-                c = parent[:3, :3] @ model.points[j] + parent[:3, 3]
-                jac[on, :, col] = np.cross(a, pred[on] - c)
-            else:
-                jac[on, :, col] = a
-        return jac.reshape(-1, len(free))
-
-    sol = least_squares(
-        residuals,
-        q_init[free],
-        jac=jacobian,
-        loss="soft_l1",
-        f_scale=scale,
-        method="trf",
-        x_scale=1.0,
-        max_nfev=max_evaluations,
-    )
-    q = q_init.copy()
-    q[free] = sol.x
-    r = np.linalg.norm(sol.fun.reshape(-1, 3), axis=1)
-    inl = r <= 3 * scale
-    rms = float(np.sqrt(np.mean(r[inl] ** 2)) * 1000) if inl.any() else float(np.sqrt(np.mean(r**2)) * 1000)
+    sequence: bool = False,
+) -> Estimates:
+    """Joint values of F frames of observations ``Y`` (F, N, 3) world metres of the model's keypoints, ``seen``
+    (F, N) bool. Each frame starts from the closed form where both bodies of a joint are seen; with
+    ``sequence`` (the frames follow one another) else from the joint's closed-form value in the last frame that
+    had one; else from ``q0`` ((F, J) or (J,); a previous estimate, say; zeros without). ``scale`` (m) is where
+    the robust loss stops trusting a residual."""
+    Y = np.asarray(Y, np.float64)
+    F, J = len(Y), len(model.children)
+    seen = np.asarray(seen, bool) & np.isfinite(Y).all(-1) & (model.body >= 0)
+    bodies = [model.base, *model.children]
+    counts = np.stack([(seen & (model.body == b)).sum(1) for b in bodies], 1)
+    visible = counts >= 3
+    beyond = model.beyond()
+    observable = np.stack([visible[:, np.isin(bodies, bb)].any(1) for bb in beyond], 1).reshape(F, J)
+    start = np.zeros((F, J)) if q0 is None else np.nan_to_num(np.broadcast_to(np.asarray(q0, np.float64), (F, J)))
+    closed = _closed_form(model, Y, seen)
+    if sequence:
+        closed = _carried(closed)
+    q = np.where(np.isfinite(closed), closed, start)
+    idx = np.flatnonzero(np.isin(model.body, bodies) & seen.any(0))
+    idx = idx[np.argsort(model.body[idx], kind="stable")]
+    use = seen[:, idx] & visible[:, [bodies.index(b) for b in model.body[idx]]]
+    r = np.full((F, len(idx)), np.nan)
+    if J and len(idx):
+        q, r = _refine(model, model.X[idx], model.body[idx], Y[:, idx], use, q, observable, scale)
     q[~observable] = np.nan
-    return Estimate(q, rms, sorted(visible_bodies), sorted(missing))
+    with np.errstate(all="ignore"):
+        r = np.where(use, r, np.nan)
+        inlier = r <= 3 * scale
+        rms = np.sqrt(np.nanmean(np.where(inlier, r, np.nan) ** 2, axis=1))
+        rms = np.where(inlier.any(1), rms, np.sqrt(np.nanmean(r**2, axis=1))) * 1000
+    return Estimates(q, np.asarray(rms, np.float64), bodies, visible)
+
+
+def estimate(
+    model: KinematicModel, Y: np.ndarray, seen: np.ndarray, q0: np.ndarray | None = None, scale: float = 0.01
+) -> Estimate:
+    """Joint values from one observation ``Y`` (N, 3) world metres of the model's keypoints, ``seen`` (N,) bool;
+    ``q0`` (J,) as in :func:`estimate_frames`."""
+    return estimate_frames(model, Y[None], np.asarray(seen)[None], q0, scale)[0]

@@ -1,7 +1,8 @@
 """Learning a kinematic model from 3D tracks: the OBIK pipeline end to end.
 
 noise level -> pairwise statistics -> clustering into bodies -> body poses (Kabsch) -> stationary bodies and
-rigidly joined clusters merged -> joint models for every body pair -> chain -> joint values per frame.
+rigidly joined clusters merged -> joint models for every body pair -> chain -> the chain's model and joint values
+refined over all frames together -> joint values per frame from all keypoints.
 """
 
 from __future__ import annotations
@@ -13,9 +14,10 @@ import numpy as np
 
 from services.structure import clustering as cl
 from services.structure.chain import Chain, build_chain, union_rigid
-from services.structure.estimator import KinematicModel, estimate
+from services.structure.estimator import KinematicModel, estimate_frames
 from services.structure.joints import Body, JointFit, analyse_pair
 from services.structure.noise import NoiseModel, from_jitter, from_static, from_static_frames
+from services.structure.refine import refine
 from services.structure.rigid import BodyPoses, body_coordinates, robust_poses
 from services.structure.statistics import dissimilarity, pairwise_deviation
 from shared.rig import Camera
@@ -24,7 +26,6 @@ from shared.tracks import Tracks3D
 log = logging.getLogger(__name__)
 
 MIN_FRAMES = 10
-TRAINING_POINTS_PER_BODY = 30  # keypoints per body when estimating the learning frames' joint values
 MIN_INLIER_RATE = 0.6  # share of its frames in which a keypoint must fit its body's pose
 
 
@@ -222,26 +223,14 @@ def learn(
         axes=np.array([j.axis for j in chain.joints]).reshape(-1, 3),
         points=np.array([j.point if j.point is not None else np.zeros(3) for j in chain.joints]).reshape(-1, 3),
     )
-    values = _joint_values(kin, tracks, chain)
+    pairwise = np.stack([j.values for j in chain.joints], 1) if chain.joints else np.zeros((tracks.frames, 0))
+    kin, values = refine(kin, tracks.points, tracks.visible, pairwise, ref, scale=3 * noise.sigma)
+    values = _joint_values(kin, tracks, values)
     return Learned(config, noise, q, clusters, kin.body, bodies, stationary, base, fits, chain, values, kin)
 
 
-def _joint_values(kin: KinematicModel, tracks: Tracks3D, chain: Chain) -> np.ndarray:
-    """(T, J) joint values of the learning frames from the chain-constrained estimator (each frame started
-    from the previous one), which beats the pairwise relative poses; the pairwise values where it cannot say."""
-    out = np.stack([j.values for j in chain.joints], 1) if chain.joints else np.zeros((tracks.frames, 0))
-    q0 = None
-    for k in range(tracks.frames):
-        est = estimate(
-            kin,
-            tracks.points[k].astype(np.float64),
-            tracks.visible[k],
-            q0,
-            per_body=TRAINING_POINTS_PER_BODY,
-            max_evaluations=6,
-        )
-        ok = np.isfinite(est.positions)
-        out[k, ok] = est.positions[ok]
-        if ok.all():
-            q0 = est.positions
-    return out
+def _joint_values(kin: KinematicModel, tracks: Tracks3D, start: np.ndarray) -> np.ndarray:
+    """(T, J) joint values of the learning frames from the chain-constrained estimator over all keypoints, from
+    ``start`` (T, J); ``start`` where it cannot say."""
+    est = estimate_frames(kin, tracks.points, tracks.visible, start, sequence=True).positions
+    return np.where(np.isfinite(est), est, start)

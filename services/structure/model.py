@@ -83,8 +83,8 @@ def build_model(learned: Learned, tracks: Tracks3D, cameras: list[Camera]) -> Mo
                 "type": j.type,
                 "parent": new_id[j.parent],
                 "child": new_id[j.child],
-                "axis": [float(x) for x in j.axis],
-                "point": None if j.point is None else [float(x) for x in j.point],
+                "axis": [float(x) for x in learned.kinematics.axes[i]],
+                "point": None if j.type != "revolute" else [float(x) for x in learned.kinematics.points[i]],
                 "range": [float(np.nanmin(v)), float(np.nanmax(v))] if np.isfinite(v).any() else [0.0, 0.0],
                 "fit": {
                     "residual_mm": j.residual * 1000,

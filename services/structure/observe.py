@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.structure.estimator import Estimate, estimate
+from services.structure.estimator import Estimates, estimate_frames
 from services.structure.model import Model, ModelError
 from services.tracker.klt import KltTracker
 from services.tracker.lift import LiftConfig, lift_camera
@@ -46,15 +46,8 @@ def observe_dataset(model: Model, model_dir: Path, dataset: Dataset, frames: ran
     return points, visible
 
 
-def estimate_sequence(model: Model, points: np.ndarray, visible: np.ndarray) -> list[Estimate]:
-    """Joint estimates (one per frame) of observations ``points`` (F, N, 3) with ``visible`` (F, N); each frame
-    starts from the previous frame's estimate."""
+def estimate_sequence(model: Model, points: np.ndarray, visible: np.ndarray) -> Estimates:
+    """Joint estimates of a sequence of observations ``points`` (F, N, 3) with ``visible`` (F, N)."""
     if points.shape[1] != len(model.kinematics.X):
         raise ModelError(f"the observations have {points.shape[1]} keypoints, the model has {len(model.kinematics.X)}")
-    out, q0 = [], None
-    for Y, seen in zip(points.astype(np.float64), visible, strict=True):
-        est = estimate(model.kinematics, Y, seen, q0)
-        out.append(est)
-        if np.isfinite(est.positions).all():
-            q0 = est.positions
-    return out
+    return estimate_frames(model.kinematics, points, visible, sequence=True)

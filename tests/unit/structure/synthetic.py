@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from services.structure.estimator import KinematicModel
 from shared.tracks import Tracks3D
 
 
@@ -67,3 +68,17 @@ def chain(
     visible = rng.random(P.shape[:2]) >= dropout
     visible[0] = True
     return Mechanism(Tracks3D.create(P.astype(np.float32), visible), label, values, joints)
+
+
+def true_model(m: Mechanism) -> KinematicModel:
+    """The kinematic model of a chain, with frame 0's observations as the keypoints' reference coordinates."""
+    return KinematicModel(
+        X=m.tracks.points[0].astype(float),
+        body=m.label.copy(),
+        base=0,
+        joint_types=[j.type for j in m.joints],
+        parents=list(range(len(m.joints))),
+        children=list(range(1, len(m.joints) + 1)),
+        axes=np.array([np.asarray(j.axis, float) / np.linalg.norm(j.axis) for j in m.joints]),
+        points=np.array([j.point for j in m.joints], float),
+    )

@@ -1,0 +1,195 @@
+"""Refinement of a learned kinematic model over all the learning frames at once (a bundle adjustment).
+
+The joints found pair by pair carry each pair's own noise: a small body's rotations are noisy, so its joint axis
+comes out a degree or so off, and every frame's joint values inherit the error. Here the axes (two angles each),
+the points on the revolute axes (two offsets across each axis) and every frame's joint values are adjusted
+together to minimise the robust (soft-L1) distance between where the chain puts each keypoint and where it was
+observed, over all frames: a frame's joint values depend on the model, and all frames together pin the model
+down. Levenberg-Marquardt with the frames' joint values eliminated by the Schur complement (the normal equations
+are block-arrow shaped: a small dense model block, one small block per frame); the model's Jacobian by forward
+differences, the joint values' analytically. A few keypoints per body, spread over it, carry the model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from services.structure.estimator import KinematicModel, spread
+
+POINTS_PER_BODY = 80
+ITERATIONS = 12
+CONVERGED = 1e-6  # a step that lowers the cost by less than this share ends the refinement
+STEP = 1e-6  # forward-difference step of the model parameters (radians of axis tilt, metres of offset)
+
+
+def _across(a: np.ndarray) -> np.ndarray:
+    """Two unit vectors (2, 3) perpendicular to the unit vector ``a`` and to each other."""
+    helper = np.eye(3)[int(np.argmin(np.abs(a)))]
+    u = np.cross(a, helper)
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(a, u)])
+
+
+def _moved(model: KinematicModel, delta: np.ndarray) -> KinematicModel:
+    """The model with each joint's axis tilted by ``delta``'s two angles (and a revolute axis's point shifted
+    by its next two offsets, across the axis), in the order of the joints."""
+    axes, points = model.axes.copy(), model.points.copy()
+    k = 0
+    for j, kind in enumerate(model.joint_types):
+        basis = _across(model.axes[j])
+        a = model.axes[j] + delta[k : k + 2] @ basis
+        axes[j] = a / np.linalg.norm(a)
+        k += 2
+        if kind == "revolute":
+            points[j] = model.points[j] + delta[k : k + 2] @ basis
+            k += 2
+    return dataclasses.replace(model, axes=axes, points=points)
+
+
+def _predict(model: KinematicModel, X: np.ndarray, spans: dict[int, slice], q: np.ndarray) -> tuple[np.ndarray, dict]:
+    poses = model.poses(q)
+    pred = np.empty((len(q), len(X), 3))
+    for b, span in spans.items():
+        R, t = poses[b]
+        pred[:, span] = X[span] @ np.swapaxes(R, -1, -2) + t[:, None]
+    return pred, poses
+
+
+def _rigid_steps(X: np.ndarray, spans: dict[int, slice], delta: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Per body ``(R, t)``: its keypoints turned by the rotation vector ``delta[6i:6i+3]`` about their centroid
+    and shifted by ``delta[6i+3:6i+6]`` (bodies in the order of ``spans``), as ``x -> R x + t``."""
+    out = {}
+    for i, (b, span) in enumerate(spans.items()):
+        c = X[span].mean(0)
+        R = Rotation.from_rotvec(delta[6 * i : 6 * i + 3]).as_matrix()
+        out[b] = (R, c - R @ c + delta[6 * i + 3 : 6 * i + 6])
+    return out
+
+
+def _apply(X: np.ndarray, spans: dict[int, slice], steps: dict[int, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    out = X.copy()
+    for b, span in spans.items():
+        R, t = steps[b]
+        out[span] = X[span] @ R.T + t
+    return out
+
+
+def refine(
+    model: KinematicModel,
+    points: np.ndarray,
+    visible: np.ndarray,
+    values: np.ndarray,
+    reference: int = 0,
+    scale: float | np.ndarray = 0.003,
+    per_body: int = POINTS_PER_BODY,
+    iterations: int = ITERATIONS,
+) -> tuple[KinematicModel, np.ndarray]:
+    """The model and the joint values (T, J) of the learning frames ``points`` (T, N, 3), ``visible`` (T, N),
+    adjusted together from ``values`` (T, J) (NaN where a joint is not known: those stay fixed). The joint values
+    of frame ``reference`` stay 0: it defines the configuration the keypoints' coordinates are given in. ``scale``
+    (metres; one, or one per keypoint (N,)) is where the Cauchy loss stops trusting a residual: about three times
+    the keypoint's noise."""
+    J = len(model.children)
+    if J == 0:
+        return model, values
+    keep = [np.flatnonzero((model.body == b) & np.isfinite(model.X).all(1)) for b in model.children]
+    idx = np.concatenate([spread(k, per_body) for k in keep])
+    idx = idx[np.argsort(model.body[idx], kind="stable")]
+    body, X = model.body[idx], model.X[idx]
+    spans = {}
+    for b in np.unique(body):
+        on = np.flatnonzero(body == b)
+        spans[int(b)] = slice(on[0], on[-1] + 1)
+    s2 = np.square(np.broadcast_to(np.asarray(scale, np.float64), model.body.shape)[idx])
+    Y = np.asarray(points[:, idx], np.float64)
+    use = np.asarray(visible[:, idx], bool) & np.isfinite(Y).all(-1)
+    Y = np.where(use[..., None], Y, 0.0)
+    free = np.isfinite(values)
+    free[reference] = False
+    for j, beyond in enumerate(model.beyond()):  # a joint is free in a frame where a body it moves is seen
+        free[:, j] &= use[:, np.isin(body, beyond)].any(1)
+    q = np.where(free, np.nan_to_num(values), 0.0)
+    q[reference] = 0.0
+    moved = [np.isin(body, b) for b in model.beyond()]
+    P_joint = sum(4 if t == "revolute" else 2 for t in model.joint_types)
+    P = P_joint + 6 * len(spans)
+    w_use = use.astype(np.float64)
+    F, n = use.shape
+    gauge = {b: (np.eye(3), np.zeros(3)) for b in spans}  # the rigid corrections of each body's keypoints
+
+    def cost(pred: np.ndarray) -> float:
+        r = np.linalg.norm(pred - Y, axis=-1)
+        return float((w_use * np.log1p(r**2 / s2)).sum())
+
+    pred, poses = _predict(model, X, spans, q)
+    current = cost(pred)
+    damping = 1e-3
+    for _ in range(iterations):
+        e = np.where(use[..., None], Y - pred, 0.0)
+        sw = np.sqrt(w_use / (s2 + np.sum(e**2, -1)))[..., None]  # the Cauchy loss as reweighted least squares
+        A = np.zeros((F, n, 3, J))
+        for j in range(J):
+            R, t = poses[model.parents[j]]
+            a = R @ model.axes[j]
+            column = A[..., j]
+            if model.joint_types[j] == "revolute":
+                centre = R @ model.points[j] + t
+                column[:, moved[j]] = np.cross(a[:, None], pred[:, moved[j]] - centre[:, None])
+            else:
+                column[:, moved[j]] = a[:, None]
+        A *= free[:, None, None, :]
+        B = np.zeros((F, n, 3, P))
+        for p in range(P_joint):
+            delta = np.zeros(P_joint)
+            delta[p] = STEP
+            B[..., p] = (_predict(_moved(model, delta), X, spans, q)[0] - pred) / STEP
+        for i, (b, span) in enumerate(spans.items()):  # a keypoint set turned by w and shifted by s: R_b (w x u + s)
+            R = poses[b][0]
+            u = X[span] - X[span].mean(0)
+            skew = np.zeros((len(u), 3, 3))
+            skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = u[:, 2], -u[:, 1], u[:, 0]
+            skew -= np.swapaxes(skew, 1, 2)  # skew @ w = w x u: the keypoint's motion as the set turns by w
+            col = P_joint + 6 * i
+            B[:, span, :, col : col + 3] = R[:, None] @ skew[None]
+            B[:, span, :, col + 3 : col + 6] = R[:, None]
+        A = (sw[..., None] * A).reshape(F, 3 * n, J)
+        B = (sw[..., None] * B).reshape(F, 3 * n, P)
+        r = (sw * e).reshape(F, 3 * n)
+        V = np.swapaxes(A, 1, 2) @ A
+        W = np.swapaxes(B, 1, 2) @ A
+        U = B.reshape(-1, P).T @ B.reshape(-1, P)
+        gq = (np.swapaxes(A, 1, 2) @ r[..., None])[..., 0]
+        gm = B.reshape(-1, P).T @ r.reshape(-1)
+        gain = 0.0
+        while True:
+            Vd = V + (damping * np.einsum("fjj->fj", V) + ~free + 1e-12)[..., None] * np.eye(J)
+            Ud = U + (damping * np.diag(U) + 1e-12) * np.eye(P)
+            Vinv = np.linalg.inv(Vd)
+            WVinv = W @ Vinv
+            S = Ud - np.einsum("fpj,frj->pr", WVinv, W)
+            dm = np.linalg.solve(S, gm - np.einsum("fpj,fj->p", WVinv, gq))
+            dq = (Vinv @ (gq - np.einsum("fpj,p->fj", W, dm))[..., None])[..., 0]
+            trial = _moved(model, dm[:P_joint])
+            steps = _rigid_steps(X, spans, dm[P_joint:])
+            trial_X = _apply(X, spans, steps)
+            trial_pred, trial_poses = _predict(trial, trial_X, spans, q + dq)
+            c = cost(trial_pred)
+            if c < current:
+                gain = (current - c) / current
+                model, X, q, pred, poses, current = trial, trial_X, q + dq, trial_pred, trial_poses, c
+                gauge = {b: (R @ gauge[b][0], R @ gauge[b][1] + t) for b, (R, t) in steps.items()}
+                damping /= 3
+                break
+            damping *= 4
+            if damping > 1e6:
+                break
+        if damping > 1e6 or gain < CONVERGED:
+            break
+    X_all = model.X.copy()
+    for b, (R, t) in gauge.items():
+        on = model.body == b
+        X_all[on] = X_all[on] @ R.T + t
+    return dataclasses.replace(model, X=X_all), np.where(np.isfinite(values), q, np.nan)

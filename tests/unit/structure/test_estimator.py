@@ -1,0 +1,94 @@
+"""The batched chain estimator: its normal equations against a numerical Jacobian, frames solved independently,
+robustness to wrong keypoints, and joints that cannot be observed."""
+
+import dataclasses
+
+import numpy as np
+
+from services.structure.estimator import _normal_equations, estimate, estimate_frames
+from tests.unit.structure.synthetic import Joint, chain, true_model
+
+JOINTS = [
+    Joint("revolute", (0, 0, 1), (0, 0, 0.15), cycles=0.8),
+    Joint("prismatic", (1, 0, 0), amplitude=0.1, cycles=1.1),
+    Joint("revolute", (0, 1, 0), (0, 0, 0.75), amplitude=0.5, cycles=1.9),
+]
+
+
+def _predict(model, q):
+    poses = model.poses(q)
+    out = np.empty((len(q), len(model.X), 3))
+    for b, (R, t) in poses.items():
+        on = model.body == b
+        out[:, on] = model.X[on] @ np.swapaxes(R, -1, -2) + t[:, None]
+    return out
+
+
+def test_normal_equations_match_a_numerical_jacobian(rng):
+    m = chain(JOINTS, frames=6)
+    model = true_model(m)
+    order = np.argsort(model.body, kind="stable")
+    model = dataclasses.replace(model, X=model.X[order], body=model.body[order])
+    spans = {
+        b: slice(int(np.flatnonzero(model.body == b)[0]), int(np.flatnonzero(model.body == b)[-1]) + 1)
+        for b in range(4)
+    }
+    q = rng.normal(0, 0.3, (6, 3))
+    pred = _predict(model, q)
+    Y = pred + rng.normal(0, 0.01, pred.shape)
+    w = rng.random(pred.shape[:2])
+    H, g = _normal_equations(model, model.poses(q), spans, pred, Y, w)
+    jac = np.empty((*pred.shape, 3))
+    for j in range(3):
+        dq = np.zeros(3)
+        dq[j] = 1e-7
+        jac[..., j] = (_predict(model, q + dq) - _predict(model, q - dq)) / 2e-7
+    H_num = np.einsum("fn,fnia,fnib->fab", w, jac, jac)
+    g_num = np.einsum("fn,fnia,fni->fa", w, jac, Y - pred)
+    np.testing.assert_allclose(H, H_num, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(g, g_num, rtol=1e-6, atol=1e-9)
+
+
+def test_frames_are_estimated_as_if_one_at_a_time():
+    m = chain(JOINTS, frames=30, noise=0.001)
+    model = true_model(m)
+    together = estimate_frames(model, m.tracks.points, m.tracks.visible)
+    for k in (3, 17, 29):
+        alone = estimate(model, m.tracks.points[k].astype(float), m.tracks.visible[k])
+        np.testing.assert_allclose(together.positions[k], alone.positions, atol=1e-7)
+        assert abs(together.residual_mm[k] - alone.residual_mm) < 1e-6
+    err = np.abs(together.positions - m.values)
+    assert np.degrees(err[:, [0, 2]]).max() < 0.3 and err[:, 1].max() < 0.001
+
+
+def test_wrong_keypoints_do_not_pull_the_estimate(rng):
+    m = chain(JOINTS, frames=30, noise=0.001)
+    model = true_model(m)
+    k = 20
+    Y = m.tracks.points[k].astype(float)
+    wrong = rng.choice(len(Y), len(Y) // 10, replace=False)  # a tenth of the keypoints matched to the wrong place
+    Y[wrong] += rng.normal(0, 0.08, (len(wrong), 3))
+    est = estimate(model, Y, np.ones(len(Y), bool))
+    assert np.degrees(np.abs(est.positions[[0, 2]] - m.values[k, [0, 2]])).max() < 0.3
+    assert abs(est.positions[1] - m.values[k, 1]) < 0.002
+
+
+def test_a_joint_with_nothing_seen_beyond_it_is_not_observable():
+    m = chain(JOINTS, frames=10)
+    model = true_model(m)
+    seen = m.tracks.visible.copy()
+    seen[:, model.body == 3] = False
+    seen[4, model.body == 2] = False
+    est = estimate_frames(model, m.tracks.points, seen, sequence=True)
+    assert np.isnan(est.positions[:, 2]).all() and np.isfinite(est.positions[:, 0]).all()
+    assert np.isnan(est.positions[4, 1]) and np.isfinite(np.delete(est.positions[:, 1], 4)).all()
+    assert est[4].bodies_missing == [2, 3] and est[5].bodies_missing == [3] and est[5].bodies_seen == [0, 1, 2]
+
+
+def test_a_joint_without_a_closed_form_starts_from_q0_and_converges():
+    m = chain(JOINTS[:2], frames=5, noise=0.0005)
+    model = true_model(m)
+    seen = m.tracks.visible & (model.body != 1)  # body 1 hidden: joint 0 has no closed form, body 2 still tells it
+    q0 = m.values + np.array([0.15, 0.0])
+    est = estimate_frames(model, m.tracks.points, seen, q0=q0)
+    np.testing.assert_allclose(est.positions[:, 0], m.values[:, 0], atol=np.deg2rad(0.2))

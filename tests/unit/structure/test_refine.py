@@ -1,0 +1,51 @@
+"""Refinement of a chain model over all frames: tilted axes, shifted axis points and a body's keypoints set off
+by a small rigid motion (what pairwise joint fits and per-body reference coordinates leave) are all corrected."""
+
+import dataclasses
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from services.structure.estimator import estimate_frames
+from services.structure.refine import refine
+from shared.geometry import angle_between
+from tests.unit.structure.synthetic import Joint, chain, true_model
+
+JOINTS = [
+    Joint("revolute", (0, 0, 1), (0, 0, 0.15), cycles=0.8),
+    Joint("prismatic", (1, 0, 0), amplitude=0.1, cycles=1.1),
+    Joint("revolute", (0, 1, 0), (0, 0, 0.75), amplitude=0.5, cycles=1.9),
+]
+
+
+def _tilted(a, degrees, rng):
+    across = np.cross(a, rng.normal(size=3))
+    return Rotation.from_rotvec(np.deg2rad(degrees) * across / np.linalg.norm(across)).apply(a)
+
+
+def test_refinement_recovers_the_chain_model(rng):
+    m = chain(JOINTS, frames=60, noise=0.001, points_per_body=60)
+    truth = true_model(m)
+    X = truth.X.copy()
+    on = truth.body == 2  # the reference coordinates of one body off by 0.5 deg and 1 mm
+    c = X[on].mean(0)
+    X[on] = Rotation.from_rotvec([0.0, np.deg2rad(0.5), 0.0]).apply(X[on] - c) + c + [0.001, 0.0, 0.0]
+    start = dataclasses.replace(
+        truth,
+        X=X,
+        axes=np.array([_tilted(a, 1.5, rng) for a in truth.axes]),
+        points=truth.points + np.array([[0.004, -0.003, 0.0], [0.0, 0.0, 0.0], [-0.003, 0.0, 0.002]]),
+    )
+    values = estimate_frames(start, m.tracks.points, m.tracks.visible, sequence=True).positions
+    before = np.abs(values - m.values)
+    model, refined = refine(start, m.tracks.points, m.tracks.visible, values, scale=0.003)
+    for a, b in zip(model.axes, truth.axes, strict=True):
+        assert np.degrees(angle_between(a, b, undirected=True)) < 0.1
+    for j in (0, 2):  # the revolute axes pass through their points again
+        d = model.points[j] - truth.points[j]
+        assert np.linalg.norm(d - np.dot(d, truth.axes[j]) * truth.axes[j]) < 0.001
+    after = np.abs(refined - m.values)
+    assert np.all(after[0] == 0.0)  # the reference frame stays the zero configuration
+    floor = np.abs(estimate_frames(truth, m.tracks.points, m.tracks.visible).positions - m.values)  # the true model's
+    for cols in ([0, 2], [1]):
+        assert np.median(after[:, cols]) < 1.2 * np.median(floor[:, cols]) < 0.5 * np.median(before[:, cols])
