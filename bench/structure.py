@@ -58,12 +58,19 @@ def evaluate(root: Path, tracks: Tracks3D, config: LearnConfig) -> tuple[dict[st
     labels = np.array([old_to_new.get(int(b), -1) if b >= 0 else -1 for b in learned.labels])
     mapping, purity = ev.body_links(labels, links, gt.link_names)
     joints = ev.compare_joints(model.doc["joints"], mapping, ev.truth_from_ground_truth(doc), learned.joint_values)
+    truths = {t.name: t for t in ev.truth_from_ground_truth(doc)}
+    revolute = [
+        np.degrees(ev.value_error(truths[j["truth"]].values, learned.joint_values[:, i]))
+        for i, j in enumerate(joints)
+        if j.get("truth") and truths[j["truth"]].type == "revolute"
+    ]
     result = {
         "clusters": learned.clustering.clusters,
         "bodies": len(learned.bodies),
         "purity": purity,
         "chain_links": [mapping.get(b) for b in model.doc["chain"]],
         "joints": joints,
+        "revolute_value_error_deg_median": float(np.nanmedian(np.concatenate(revolute))) if revolute else None,
     }
     return result, learned, model
 

@@ -142,7 +142,7 @@ def learn(
         noise = from_jitter(tracks)
     _check(tracks, config)
     ref = config.reference_frame
-    s, n = pairwise_deviation(tracks.points, tracks.visible, noise.sigma, config.min_pair_frames)
+    s, n = pairwise_deviation(tracks.points, tracks.visible, noise.sigma_max, config.min_pair_frames)
     reference = tracks.points[ref]
     q = dissimilarity(s, n, lambda i, j: noise.pair_sigma(reference, i, j), noise.dof, noise.sigma_max)
     if config.clustering == "complete":
@@ -224,8 +224,8 @@ def learn(
         points=np.array([j.point if j.point is not None else np.zeros(3) for j in chain.joints]).reshape(-1, 3),
     )
     pairwise = np.stack([j.values for j in chain.joints], 1) if chain.joints else np.zeros((tracks.frames, 0))
-    kin, values = refine(kin, tracks.points, tracks.visible, pairwise, ref, scale=3 * noise.sigma)
-    values = _joint_values(kin, tracks, values)
+    kin = refine(kin, tracks.points, tracks.visible, pairwise, ref, scale=3 * noise.sigma)
+    values = _joint_values(kin, tracks, pairwise)
     return Learned(config, noise, q, clusters, kin.body, bodies, stationary, base, fits, chain, values, kin)
 
 

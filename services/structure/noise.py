@@ -19,6 +19,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from shared.geometry import invert_transform, transform_points
@@ -56,12 +57,34 @@ class NoiseModel:
     def pair_sigma(self, reference_points: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Expected deviation (K,) of the distances of rigid pairs (i[k], j[k]), from their directions in
         ``reference_points`` (N, 3) (isotropic where a point is unknown)."""
-        p = np.nan_to_num(np.asarray(reference_points, np.float64))
-        u = p[j] - p[i]
-        norm = np.linalg.norm(u, axis=-1, keepdims=True)
-        u = np.where(norm > 1e-9, u / np.maximum(norm, 1e-12), 1 / np.sqrt(3))
-        var = np.einsum("ka,kab,kb->k", u, self.cov[i], u) + np.einsum("ka,kab,kb->k", u, self.cov[j], u)
+        p = np.ascontiguousarray(np.nan_to_num(np.asarray(reference_points, np.float64)))
+        cov = np.ascontiguousarray(self.cov, np.float64)
+        var = _pair_variance(p, cov, np.asarray(i, np.int64), np.asarray(j, np.int64))
         return np.sqrt(np.maximum(var, 2 * FLOOR_M**2))
+
+
+@numba.njit(cache=True, nogil=True)
+def _pair_variance(p: np.ndarray, cov: np.ndarray, ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
+    """``u^T (C_i + C_j) u`` (K,) with ``u`` the unit vector from p[i] to p[j] (isotropic where they coincide)."""
+    out = np.empty(len(ii))
+    for k in range(len(ii)):
+        i, j = ii[k], jj[k]
+        u0, u1, u2 = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1], p[j, 2] - p[i, 2]
+        norm = np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+        if norm > 1e-9:
+            u0, u1, u2 = u0 / norm, u1 / norm, u2 / norm
+        else:
+            u0 = u1 = u2 = 1.0 / np.sqrt(3.0)
+        v = 0.0
+        for c in (cov[i], cov[j]):
+            v += (
+                c[0, 0] * u0 * u0
+                + c[1, 1] * u1 * u1
+                + c[2, 2] * u2 * u2
+                + 2.0 * (c[0, 1] * u0 * u1 + c[0, 2] * u0 * u2 + c[1, 2] * u1 * u2)
+            )
+        out[k] = v
+    return out
 
 
 def _robust_cov(d: np.ndarray) -> np.ndarray:

@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 from services.structure.estimator import KinematicModel, spread
 
 POINTS_PER_BODY = 80
+MAX_FRAMES = 100
 ITERATIONS = 12
 CONVERGED = 1e-6  # a step that lowers the cost by less than this share ends the refinement
 STEP = 1e-6  # forward-difference step of the model parameters (radians of axis tilt, metres of offset)
@@ -85,16 +86,21 @@ def refine(
     reference: int = 0,
     scale: float | np.ndarray = 0.003,
     per_body: int = POINTS_PER_BODY,
+    max_frames: int = MAX_FRAMES,
     iterations: int = ITERATIONS,
-) -> tuple[KinematicModel, np.ndarray]:
-    """The model and the joint values (T, J) of the learning frames ``points`` (T, N, 3), ``visible`` (T, N),
-    adjusted together from ``values`` (T, J) (NaN where a joint is not known: those stay fixed). The joint values
-    of frame ``reference`` stay 0: it defines the configuration the keypoints' coordinates are given in. ``scale``
-    (metres; one, or one per keypoint (N,)) is where the Cauchy loss stops trusting a residual: about three times
-    the keypoint's noise."""
+) -> KinematicModel:
+    """The model refined on the learning frames ``points`` (T, N, 3), ``visible`` (T, N) (at most ``max_frames``
+    of them, spread over the sequence), together with their joint values, starting from ``values`` (T, J) (NaN
+    where a joint is not known: those stay fixed). The joint values of frame ``reference`` stay 0: it defines
+    the configuration the keypoints' coordinates are given in. ``scale`` (metres; one, or one per keypoint (N,))
+    is where the Cauchy loss stops trusting a residual: about three times the keypoint's noise."""
     J = len(model.children)
     if J == 0:
-        return model, values
+        return model
+    T = len(points)
+    frames = np.unique(np.r_[np.linspace(0, T - 1, min(T, max_frames)).astype(int), reference])
+    reference = int(np.searchsorted(frames, reference))
+    points, visible, values = points[frames], visible[frames], values[frames]
     keep = [np.flatnonzero((model.body == b) & np.isfinite(model.X).all(1)) for b in model.children]
     idx = np.concatenate([spread(k, per_body) for k in keep])
     idx = idx[np.argsort(model.body[idx], kind="stable")]
@@ -192,4 +198,4 @@ def refine(
     for b, (R, t) in gauge.items():
         on = model.body == b
         X_all[on] = X_all[on] @ R.T + t
-    return dataclasses.replace(model, X=X_all), np.where(np.isfinite(values), q, np.nan)
+    return dataclasses.replace(model, X=X_all)

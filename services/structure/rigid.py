@@ -21,9 +21,10 @@ def kabsch(X: np.ndarray, Y: np.ndarray, w: np.ndarray | None = None) -> tuple[n
     Y = np.asarray(Y, np.float64)
     w = np.ones(X.shape[:-1]) if w is None else np.asarray(w, np.float64)
     ws = np.maximum(w.sum(-1, keepdims=True), 1e-12)
-    cx = (w[..., None] * X).sum(-2) / ws
+    wX = w[..., None] * X
+    cx = wX.sum(-2) / ws
     cy = (w[..., None] * Y).sum(-2) / ws
-    H = np.swapaxes(w[..., None] * (X - cx[..., None, :]), -1, -2) @ (Y - cy[..., None, :])
+    H = np.swapaxes(wX, -1, -2) @ Y - ws[..., None] * cx[..., :, None] * cy[..., None, :]
     U, _, Vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
     D = np.zeros_like(H)
@@ -58,6 +59,16 @@ def non_collinear(X: np.ndarray, w: np.ndarray, min_spread: float = 0.005) -> np
     return np.sqrt(np.maximum(ev[..., 1], 0)) > min_spread
 
 
+def _row_median(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Median (T,) of each row's ``valid`` entries of ``values`` (T, n); NaN for a row with none."""
+    count = valid.sum(1)
+    v = np.sort(np.where(valid, values, np.inf), axis=1)
+    rows = np.arange(len(v))
+    lo, hi = np.maximum(count - 1, 0) // 2, np.maximum(count, 1) // 2
+    med = 0.5 * (v[rows, lo] + v[rows, np.minimum(hi, v.shape[1] - 1)])
+    return np.where(count > 0, med, np.nan)
+
+
 def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float, iterations: int = 3) -> BodyPoses:
     """Poses of one body in every frame. ``X``: (n, 3) reference coordinates; ``Y``: (T, n, 3) observations;
     ``visible``: (T, n). Outliers (mismatched or drifting keypoints) are dropped by refitting on the points within
@@ -69,9 +80,7 @@ def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float
     R, t = kabsch(Xb, Yf, w)
     for _ in range(iterations):
         r = np.linalg.norm(X @ np.swapaxes(R, 1, 2) + t[:, None] - Yf, axis=-1)
-        r_vis = np.where(visible, r, np.nan)
-        with np.errstate(all="ignore"):
-            scale = MAD_TO_SIGMA * np.nanmedian(np.abs(r_vis), axis=1)
+        scale = MAD_TO_SIGMA * _row_median(r, visible)
         cut = np.maximum(3 * np.nan_to_num(scale, nan=noise), 3 * noise)
         w = (visible & (r <= cut[:, None])).astype(np.float64)
         R, t = kabsch(Xb, Yf, w)

@@ -7,28 +7,29 @@ probability that the pair's distance varies by more than noise: spread over [0, 
 pairs on different bodies.
 
 The statistics stream over blocks of rows (never the (N, N, T) tensor; memory O(N^2 + block * N * T)), with
-distances by a numba kernel, median and MAD from row sorts (numpy's SIMD sort beats selection here).
-Screening: with per-track noise given, each pair's deviation is first computed on every ``stride``-th frame; a
-pair whose screened deviation exceeds ``screen`` times its noise deviation is certainly not rigid (its q is 1 to
-many digits) and keeps the screened value; only the others pay for the exact statistics.
+distances by a numba kernel, median and MAD from row sorts (numpy's SIMD sort beats selection here), blocks in
+two threads (the kernel and the sorts release the GIL; the kernel is serial, so no threading layer is involved).
+Screening: with per-track noise given (each track's largest deviation in any direction, so that a pair's noise
+deviation is at most ``sqrt(sigma_i^2 + sigma_j^2)``), each pair's deviation is first computed on every
+``stride``-th frame; a pair whose screened deviation exceeds ``screen`` times that bound is certainly not rigid
+(F >= screen^2: its q is 1 to six digits or more) and keeps the screened value; only the others pay for the exact
+statistics.
 """
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
-from scipy import stats
+from scipy import special
 
 MAD_TO_SIGMA = 1.4826
 BLOCK_PAIRS = 100_000  # pairs per block: at 200 frames their distances take 80 MB
+SCREEN = 3.0  # a screened deviation this many times the noise bound clears a pair
+SCREEN_MIN_FRAMES = 8  # a screened deviation needs this many shared frames
 Q_SATURATED_F = 100.0  # beyond it q > 1 - 1e-5 for the degrees of freedom used (>= 9): q is set to 1
-# One parallel kernel at a time: numba's fallback threading layer (workqueue, where neither OpenMP nor TBB is
-# installed, as in a slim container) gives wrong results when two threads launch kernels at once.
-_KERNEL = threading.Lock()
 
 
 def _robust_rows(d: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -44,7 +45,7 @@ def _robust_rows(d: np.ndarray, n: np.ndarray) -> np.ndarray:
     return MAD_TO_SIGMA * 0.5 * (d[rows, lo] + d[rows, hi])
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, nogil=True)
 def _pair_distances(
     pts: np.ndarray, vis: np.ndarray, ii: np.ndarray, jj: np.ndarray, stride: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -55,7 +56,7 @@ def _pair_distances(
     d = np.empty((len(ii), tt), np.float32)
     n = np.zeros(len(ii), np.int32)
     n_all = np.zeros(len(ii), np.int32)
-    for k in numba.prange(len(ii)):
+    for k in range(len(ii)):
         i, j = ii[k], jj[k]
         c = 0
         for t in range(T):
@@ -87,16 +88,14 @@ def _block(
     exact = np.ones(len(ii), bool)
     counts = None
     if sigma is not None and stride > 1:
-        with _KERNEL:
-            d, ns, counts = _pair_distances(pts, vis, ii, jj, stride)
-        can = ns >= min_frames
+        d, ns, counts = _pair_distances(pts, vis, ii, jj, stride)
+        can = ns >= min(min_frames, SCREEN_MIN_FRAMES)
         quick = _robust_rows(d[can], ns[can])
         s0 = np.sqrt(sigma[ii[can]] ** 2 + sigma[jj[can]] ** 2)
         clear = np.flatnonzero(can)[quick > screen * s0]
         dev[clear] = quick[quick > screen * s0]
         exact[clear] = False
-    with _KERNEL:
-        d, n, _ = _pair_distances(pts, vis, ii[exact], jj[exact], 1)
+    d, n, _ = _pair_distances(pts, vis, ii[exact], jj[exact], 1)
     ok = n >= min_frames
     sel = np.flatnonzero(exact)
     dev[sel[ok]] = _robust_rows(d[ok], n[ok])
@@ -111,12 +110,13 @@ def pairwise_deviation(
     visible: np.ndarray,
     sigma: np.ndarray | None = None,
     min_frames: int = 10,
-    screen: float = 8.0,
-    stride: int = 4,
+    screen: float = SCREEN,
+    stride: int = 8,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Robust deviations ``s`` (N, N) float32 metres (NaN where a pair shares fewer than ``min_frames``
     frames, and on the diagonal) and shared frame counts ``n`` (N, N) int32 of tracks ``points`` (T, N, 3)
-    with ``visible`` (T, N). With per-track noise ``sigma`` (N,) metres, clearly non-rigid pairs are screened
+    with ``visible`` (T, N). With per-track noise ``sigma`` (N,) metres (the largest in any direction), clearly
+    non-rigid pairs are screened
     (see the module docstring); without it every pair is exact."""
     N = visible.shape[1]
     pts = np.ascontiguousarray(np.transpose(points, (1, 0, 2)), dtype=np.float32)
@@ -135,9 +135,24 @@ def pairwise_deviation(
         s[ii, jj] = s[jj, ii] = dev
         cnt[ii, jj] = cnt[jj, ii] = n
 
-    with ThreadPoolExecutor(max_workers=2) as pool:  # numpy's sorts release the GIL
+    with ThreadPoolExecutor(max_workers=2) as pool:
         list(pool.map(run, blocks))
     return s, cnt
+
+
+def _f_cdf(x: np.ndarray, dfn: np.ndarray, dfd: int, parts: int = 2) -> np.ndarray:
+    """The F distribution's CDF at ``x`` with ``(dfn, dfd)`` degrees of freedom, in ``parts`` threads (the ufunc
+    releases the GIL)."""
+    out = np.empty(len(x))
+    cuts = np.linspace(0, len(x), parts + 1).astype(int)
+
+    def run(k: int) -> None:
+        a, b = cuts[k], cuts[k + 1]
+        special.fdtr(dfn[a:b], dfd, x[a:b], out=out[a:b])
+
+    with ThreadPoolExecutor(max_workers=parts) as pool:
+        list(pool.map(run, range(parts)))
+    return out
 
 
 def dissimilarity(
@@ -162,7 +177,7 @@ def dissimilarity(
     F = np.square(si[need]) / np.maximum(np.square(s0k), 1e-18)
     qk = np.ones(len(F))
     finite = np.isfinite(F) & (F < Q_SATURATED_F)
-    qk[finite] = stats.f.cdf(F[finite], n[ii, jj][finite] - 1, max(n_noise - 1, 1))
+    qk[finite] = _f_cdf(F[finite], n[ii, jj][finite] - 1, max(n_noise - 1, 1))
     q = np.ones(s.shape, np.float32)
     q[ii, jj] = q[jj, ii] = qk
     np.fill_diagonal(q, 0.0)

@@ -38,14 +38,15 @@ def test_refinement_recovers_the_chain_model(rng):
     )
     values = estimate_frames(start, m.tracks.points, m.tracks.visible, sequence=True).positions
     before = np.abs(values - m.values)
-    model, refined = refine(start, m.tracks.points, m.tracks.visible, values, scale=0.003)
+    model = refine(start, m.tracks.points, m.tracks.visible, values, scale=0.003)
+    refined = estimate_frames(model, m.tracks.points, m.tracks.visible, values, sequence=True).positions
     for a, b in zip(model.axes, truth.axes, strict=True):
         assert np.degrees(angle_between(a, b, undirected=True)) < 0.1
     for j in (0, 2):  # the revolute axes pass through their points again
         d = model.points[j] - truth.points[j]
         assert np.linalg.norm(d - np.dot(d, truth.axes[j]) * truth.axes[j]) < 0.001
     after = np.abs(refined - m.values)
-    assert np.all(after[0] == 0.0)  # the reference frame stays the zero configuration
+    assert np.degrees(after[0, [0, 2]]).max() < 0.05 and after[0, 1] < 0.0003  # frame 0 stays the zero
     floor = np.abs(estimate_frames(truth, m.tracks.points, m.tracks.visible).positions - m.values)  # the true model's
     for cols in ([0, 2], [1]):
         assert np.median(after[:, cols]) < 1.2 * np.median(floor[:, cols]) < 0.5 * np.median(before[:, cols])

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from services.structure.statistics import dissimilarity, pairwise_deviation
+from services.structure.statistics import SCREEN, dissimilarity, pairwise_deviation
 
 
 def reference_deviation(P, V, i, j):
@@ -26,10 +26,10 @@ def test_streaming_median_mad_equals_numpy(rng, frames, screened):
                 continue
             ref, count = reference_deviation(P, V, i, j)
             assert n[i, j] == count
-            if not screened or s[i, j] <= 8 * np.sqrt(2) * 1e-3:
+            if not screened or s[i, j] <= SCREEN * np.sqrt(2) * 1e-3:
                 assert s[i, j] == pytest.approx(ref, rel=1e-5, abs=1e-7)
             else:
-                assert s[i, j] > 8 * np.sqrt(2) * 1e-3 and ref > 2e-3  # screened pairs are clearly non-rigid
+                assert s[i, j] > SCREEN * np.sqrt(2) * 1e-3 and ref > 2e-3  # screened pairs are clearly non-rigid
 
 
 def test_pairs_with_too_few_common_frames_are_unmeasured():
@@ -56,28 +56,20 @@ def test_q_separates_rigid_from_moving_pairs(rng):
     assert q[:3, 3:].min() > 0.999
 
 
-def test_blocks_in_parallel_are_right_on_numba_fallback_threading_layer(tmp_path, rng):
-    """Several blocks of pairs run at once; numba's workqueue layer (what a machine without OpenMP or TBB gets)
-    must not see two kernels launched together (it gave out-of-range statistics in a slim container)."""
-    import os
-    import subprocess
-    import sys
+def test_blocks_are_right_when_learnings_run_at_once(rng):
+    """Blocks of pairs run in threads, and two learnings may run at once (the service and a CLI in one process):
+    every statistic must still be the exact one (a parallel numba kernel on its fallback threading layer gave
+    out-of-range statistics in a slim container when two threads launched it together)."""
+    from concurrent.futures import ThreadPoolExecutor
 
     T, N = 30, 900  # several blocks of pairs
     P = rng.normal(size=(T, N, 3)).astype(np.float32)
     V = rng.random((T, N)) > 0.2
-    np.savez(tmp_path / "in.npz", P=P, V=V)
-    code = (
-        "import numpy as np, numba, sys; from services.structure.statistics import pairwise_deviation as pd;"
-        f"a = np.load({str(tmp_path / 'in.npz')!r}); s, n = pd(a['P'], a['V'], np.full({N}, 1e-3));"
-        f"np.save({str(tmp_path / 's.npy')!r}, s); print(numba.threading_layer())"
-    )
-    env = {**os.environ, "NUMBA_THREADING_LAYER": "workqueue", "NUMBA_NUM_THREADS": "2"}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0 and out.stdout.strip() == "workqueue", out.stderr[-2000:]
-    s = np.load(tmp_path / "s.npy")
-    for i, j in rng.integers(0, N, (300, 2)):
-        if i != j:
-            ref, _ = reference_deviation(P, V, i, j)
-            screened = s[i, j] > 8 * np.sqrt(2) * 1e-3 and ref > 2e-3  # clearly non-rigid, kept approximate
-            assert screened or s[i, j] == pytest.approx(ref, rel=1e-5)
+    with ThreadPoolExecutor(2) as pool:
+        results = list(pool.map(lambda _: pairwise_deviation(P, V, np.full(N, 1e-3)), range(2)))
+    for s, _ in results:
+        for i, j in rng.integers(0, N, (300, 2)):
+            if i != j:
+                ref, _ = reference_deviation(P, V, i, j)
+                screened = s[i, j] > SCREEN * np.sqrt(2) * 1e-3 and ref > 2e-3  # clearly non-rigid, kept approximate
+                assert screened or s[i, j] == pytest.approx(ref, rel=1e-5)
