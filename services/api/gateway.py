@@ -16,7 +16,7 @@ import numpy as np
 from services.structure.estimator import Estimate, estimate, spread
 from services.structure.model import Model
 from services.tracker.klt import KltTracker, Reference, Sighting
-from services.tracker.lift import LiftConfig, sample_depth, smooth_depth_mask
+from services.tracker.lift import LiftConfig, sample_depth
 from shared.dataset import depth_from_mm, read_rgb
 from shared.geometry import pixel_to_world, world_to_pixel
 from shared.messages import JointState
@@ -194,7 +194,7 @@ def _camera_points(
         served.references[camera.id], rgb, guess, None if last is None else last.sightings.get(camera.id)
     )
     depth = depth_from_mm(depth_mm)
-    d = sample_depth(depth, smooth_depth_mask(depth, LiftConfig()), seen.uv)
+    d = sample_depth(depth, seen.uv, LiftConfig())
     ok = seen.visible & np.isfinite(d)
     points = np.full((len(sel), 3), np.nan)
     points[ok] = pixel_to_world(camera.K, camera.T_world_cam, seen.uv[ok], d[ok])

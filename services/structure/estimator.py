@@ -183,53 +183,44 @@ def _normal_equations(
     p that joint j moves has ``dp/dq_j = a_j x (p - c_j)`` (revolute, axis a_j through c_j at the current
     configuration) or ``a_j`` (prismatic), so both sums follow from each body's weighted moments of p (order 0 to
     2), of the residual ``y - p`` and of ``p x (y - p)``; ``spans`` are the bodies' keypoints (contiguous)."""
-    F, J = len(pred), len(model.children)
-    moments = {}
-    for b, span in spans.items():
+    moments = []
+    for span in spans.values():
         wb, pb = w[:, span], pred[:, span]
         e = Y[:, span] - pb
         wp = wb[..., None] * pb
-        moments[b] = (
-            wb.sum(1),
-            wp.sum(1),
-            np.swapaxes(wp, 1, 2) @ pb,
-            (wb[..., None] * e).sum(1),
-            _cross(wp, e).sum(1),
+        moments.append(
+            (wb.sum(1), wp.sum(1), np.swapaxes(wp, 1, 2) @ pb, (wb[..., None] * e).sum(1), _cross(wp, e).sum(1))
         )
-
-    def total(bodies: set[int]) -> list[np.ndarray]:
-        got = [moments[b] for b in bodies if b in moments]
-        if not got:
-            return [np.zeros(F), np.zeros((F, 3)), np.zeros((F, 3, 3)), np.zeros((F, 3)), np.zeros((F, 3))]
-        return [np.sum([m[i] for m in got], axis=0) for i in range(5)]
-
-    moved = [set(bb.tolist()) for bb in model.beyond()]
-    axis, centre = [], []
-    for j in range(J):
-        R, t = poses[model.parents[j]]
-        axis.append(R @ model.axes[j])
-        centre.append(R @ model.points[j] + t)
-    revolute = [t == "revolute" for t in model.joint_types]
-    H = np.zeros((F, J, J))
-    g = np.zeros((F, J))
-    for j in range(J):
-        W, P, _, E, G = total(moved[j])
-        g[:, j] = _dot(axis[j], G - _cross(centre[j], E)) if revolute[j] else _dot(axis[j], E)
-        for k in range(j, J):
-            W, P, Q, _, _ = total(moved[j] & moved[k])
-            a, b = axis[j], axis[k]
-            if revolute[j] and revolute[k]:  # (a x u).(b x v) = (a.b)(u.v) - (a.v)(b.u), u = p - c_j, v = p - c_k
-                cj, ck = centre[j], centre[k]
-                uv = np.trace(Q, axis1=1, axis2=2) - _dot(cj + ck, P) + W * _dot(cj, ck)
-                aQb = np.einsum("fi,fik,fk->f", a, Q, b)
-                av_bu = aQb - _dot(a, ck) * _dot(b, P) - _dot(b, cj) * _dot(a, P) + W * _dot(a, ck) * _dot(b, cj)
-                h = _dot(a, b) * uv - av_bu
-            elif revolute[j] or revolute[k]:  # (a x (p - c)).b for the revolute one's a and c
-                ar, cr, ap = (a, centre[j], b) if revolute[j] else (b, centre[k], a)
-                h = _dot(ap, _cross(ar, P - W[:, None] * cr))
-            else:
-                h = W * _dot(a, b)
-            H[:, j, k] = H[:, k, j] = h
+    Wb, Pb, Qb, Eb, Gb = (np.stack(m, 1) for m in zip(*moments, strict=True))  # (F, B, ...) per body
+    M = np.array([np.isin(list(spans), bb) for bb in model.beyond()], np.float64)  # (J, B): which bodies j moves
+    # sums over the keypoints that joints j and k both move, (F, J, J, ...)
+    W = np.einsum("jb,kb,fb->fjk", M, M, Wb)
+    P = np.einsum("jb,kb,fbi->fjki", M, M, Pb)
+    Q = np.einsum("jb,kb,fbil->fjkil", M, M, Qb)
+    E = np.einsum("jb,fbi->fji", M, Eb)
+    G = np.einsum("jb,fbi->fji", M, Gb)
+    axis = np.stack([poses[p][0] @ model.axes[j] for j, p in enumerate(model.parents)], 1)  # (F, J, 3)
+    centre = np.stack([poses[p][0] @ model.points[j] + poses[p][1] for j, p in enumerate(model.parents)], 1)
+    revolute = np.array([t == "revolute" for t in model.joint_types])
+    g = np.where(revolute, _dot(axis, G - _cross(centre, E)), _dot(axis, E))
+    aa = np.einsum("fji,fki->fjk", axis, axis)
+    ac = np.einsum("fji,fki->fjk", axis, centre)  # a_j . c_k
+    aP_j = np.einsum("fji,fjki->fjk", axis, P)
+    aP_k = np.einsum("fki,fjki->fjk", axis, P)
+    # both revolute: (a x u).(b x v) = (a.b)(u.v) - (a.v)(b.u), u = p - c_j, v = p - c_k
+    uv = (
+        np.einsum("fjkii->fjk", Q)
+        - np.einsum("fji,fjki->fjk", centre, P)
+        - np.einsum("fki,fjki->fjk", centre, P)
+        + W * np.einsum("fji,fki->fjk", centre, centre)
+    )
+    av_bu = np.einsum("fji,fjkil,fkl->fjk", axis, Q, axis) - ac * aP_k - np.swapaxes(ac, 1, 2) * aP_j
+    av_bu += W * ac * np.swapaxes(ac, 1, 2)
+    both = aa * uv - av_bu
+    # j revolute, k prismatic: (a_j x (p - c_j)) . a_k
+    one = _dot(_cross(axis[:, :, None], P - W[..., None] * centre[:, :, None]), axis[:, None])
+    rj, rk = revolute[:, None], revolute[None, :]
+    H = np.where(rj & rk, both, np.where(rj, one, np.where(rk, np.swapaxes(one, 1, 2), W * aa)))
     return H, g
 
 

@@ -53,8 +53,9 @@ def query_mask(depth: np.ndarray, config: LiftConfig) -> np.ndarray:
     return cv2.erode(smooth, box, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
 
 
-def sample_depth(depth: np.ndarray, smooth: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Depth (N,) metres at sub-pixel ``uv`` (N, 2), bilinear; NaN where the cell is not all smooth."""
+def sample_depth(depth: np.ndarray, uv: np.ndarray, config: LiftConfig) -> np.ndarray:
+    """Depth (N,) metres at sub-pixel ``uv`` (N, 2), bilinear; NaN where a pixel of the 2x2 cell is not in
+    :func:`smooth_depth_mask`, which is evaluated in the windows around the cells alone, not over the image."""
     h, w = depth.shape
     out = np.full(len(uv), np.nan, np.float32)
     finite = np.isfinite(uv).all(1)
@@ -63,12 +64,28 @@ def sample_depth(depth: np.ndarray, smooth: np.ndarray, uv: np.ndarray) -> np.nd
     inside = finite & (u >= 0) & (v >= 0) & (u < w - 1) & (v < h - 1)
     u0, v0 = np.floor(u[inside]).astype(int), np.floor(v[inside]).astype(int)
     fu, fv = u[inside] - u0, v[inside] - v0
-    ok = smooth[v0, u0] & smooth[v0, u0 + 1] & smooth[v0 + 1, u0] & smooth[v0 + 1, u0 + 1]
+    r = config.edge_window // 2
+    span = np.arange(-r, r + 2)  # the windows of both cell rows (columns) together
+    rows = np.clip(v0[:, None] + span, 0, h - 1)  # clipping repeats an edge pixel already in the window
+    cols = np.clip(u0[:, None] + span, 0, w - 1)
+    win = depth[rows[:, :, None], cols[:, None, :]]  # (M, 2r + 2, 2r + 2)
+    valid = np.isfinite(win) & (win >= config.d_min) & (win <= config.d_max)
+    hi = np.where(valid, win, 0.0)
+    lo = np.where(valid, win, 1e6)
+    e = config.edge_window
+    corners = np.empty((len(u0), 2, 2))
+    ok = np.ones(len(u0), bool)
+    for dy in (0, 1):
+        for dx in (0, 1):
+            d = win[:, r + dy, r + dx]
+            jump = hi[:, dy : dy + e, dx : dx + e].max((1, 2)) - lo[:, dy : dy + e, dx : dx + e].min((1, 2))
+            ok &= valid[:, r + dy, r + dx] & (jump <= config.edge_abs + config.edge_rel * np.nan_to_num(d))
+            corners[:, dy, dx] = d
     d = (
-        depth[v0, u0] * (1 - fu) * (1 - fv)
-        + depth[v0, u0 + 1] * fu * (1 - fv)
-        + depth[v0 + 1, u0] * (1 - fu) * fv
-        + depth[v0 + 1, u0 + 1] * fu * fv
+        corners[:, 0, 0] * (1 - fu) * (1 - fv)
+        + corners[:, 0, 1] * fu * (1 - fv)
+        + corners[:, 1, 0] * (1 - fu) * fv
+        + corners[:, 1, 1] * fu * fv
     )
     out[np.flatnonzero(inside)] = np.where(ok, d, np.nan)
     return out
@@ -114,7 +131,7 @@ def lift_camera(
     vis = visible.copy()
     for k in range(T):
         idx = np.flatnonzero(visible[k])
-        d = sample_depth(depth[k], smooth_depth_mask(depth[k], config), uv[k, idx])
+        d = sample_depth(depth[k], uv[k, idx], config)
         ok = np.isfinite(d)
         points[k, idx[ok]] = pixel_to_world(camera.K, camera.T_world_cam, uv[k, idx[ok]], d[ok])
         vis[k, idx[~ok]] = False

@@ -21,8 +21,7 @@ def _step_depth():
 
 def test_silhouette_points_are_rejected():
     depth = _step_depth()
-    smooth = smooth_depth_mask(depth, LiftConfig())
-    d = sample_depth(depth, smooth, np.array([[10.0, 20.0], [31.6, 20.0], [32.2, 20.0], [50.0, 20.0]]))
+    d = sample_depth(depth, np.array([[10.0, 20.0], [31.6, 20.0], [32.2, 20.0], [50.0, 20.0]]), LiftConfig())
     assert d[0] == pytest.approx(2.0) and d[3] == pytest.approx(1.2)
     assert np.isnan(d[1]) and np.isnan(d[2])
 
@@ -58,9 +57,35 @@ def test_invalid_and_out_of_range_depth_is_rejected():
     depth = np.full((48, 64), 2.0, np.float32)
     depth[10:20, 10:20] = np.nan
     depth[30:40, 40:50] = 9.0
-    smooth = smooth_depth_mask(depth, LiftConfig(d_max=6.0))
-    d = sample_depth(depth, smooth, np.array([[15.0, 15.0], [45.0, 35.0], [30.0, 30.0]]))
+    d = sample_depth(depth, np.array([[15.0, 15.0], [45.0, 35.0], [30.0, 30.0]]), LiftConfig(d_max=6.0))
     assert np.isnan(d[:2]).all() and d[2] == pytest.approx(2.0)
+
+
+def test_depth_sampling_checks_smoothness_as_the_image_mask_does(rng):
+    """The local windows give what the whole-image mask gives, image borders, holes and steps included."""
+    depth = (1.0 + rng.random((40, 50)) * 0.02).astype(np.float32)
+    depth[5:15, 20:35] = 1.5  # a step
+    depth[25:30, 5:12] = np.nan  # a hole
+    depth[:, 45:] = 7.0  # out of range at the right border
+    config = LiftConfig()
+    smooth = smooth_depth_mask(depth, config)
+    uv = np.c_[rng.uniform(-1, 51, 4000), rng.uniform(-1, 41, 4000)]
+    u0, v0 = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+    inside = (u0 >= 0) & (v0 >= 0) & (u0 < 49) & (v0 < 39)
+    got = sample_depth(depth, uv, config)
+    assert np.isnan(got[~inside]).all()
+    uc, vc = u0[inside], v0[inside]
+    cell_smooth = smooth[vc, uc] & smooth[vc, uc + 1] & smooth[vc + 1, uc] & smooth[vc + 1, uc + 1]
+    np.testing.assert_array_equal(np.isfinite(got[inside]), cell_smooth)
+    fu, fv = uv[inside, 0] - uc, uv[inside, 1] - vc
+    bilinear = (
+        depth[vc, uc] * (1 - fu) * (1 - fv)
+        + depth[vc, uc + 1] * fu * (1 - fv)
+        + depth[vc + 1, uc] * (1 - fu) * fv
+        + depth[vc + 1, uc + 1] * fu * fv
+    )
+    np.testing.assert_allclose(got[inside][cell_smooth], bilinear[cell_smooth], rtol=1e-6)
+    assert 0.2 < cell_smooth.mean() < 0.95  # both kinds are there
 
 
 def test_rgb_and_depth_of_different_sizes_are_refused():
