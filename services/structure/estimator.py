@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 from services.structure.rigid import kabsch
 
 ITERATIONS = 30
-TOLERANCE = 1e-9  # radians or metres: a step this small ends the refinement
+TOLERANCE = 1e-6  # radians or metres: when every frame's step is this small, the refinement ends
 
 
 @dataclass(frozen=True)

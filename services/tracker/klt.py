@@ -125,10 +125,11 @@ class KltTracker:
 
     def relocate(self, ref: Reference, image: np.ndarray, guess: np.ndarray, last: Sighting | None = None) -> Sighting:
         """Find the reference points in a new ``image`` (H, W, 3) uint8. Points seen in the ``last`` image of
-        the same camera are followed from there (a small motion); the others are searched for from the reference
-        frame, starting at ``guess`` (N, 2) (where a model predicts them). Both with the forward-backward and
-        patch checks, then all found points are checked against (and refined on) the reference patch warped by
-        their neighbours' motion, as in :meth:`track`."""
+        the same camera are followed from there (a small motion, checked by their patches alone: the backward
+        LK would double the cost, and the reference check below catches what it would); the others are searched
+        for from the reference frame, starting at ``guess`` (N, 2) (where a model predicts them), with the
+        forward-backward and patch checks. Then all found points are checked against (and refined on) the
+        reference patch warped by their neighbours' motion, as in :meth:`track`."""
         g = gray(image)
         n = len(ref.queries)
         frames = [ref.gray, g] if last is None else [ref.gray, g, last.gray]
@@ -137,7 +138,7 @@ class KltTracker:
         uv[0], vis[0] = ref.queries, True
         if last is not None:
             live = np.flatnonzero(last.visible)
-            idx, pts = self._step(frames, 2, 1, live, last.uv[live])
+            idx, pts = self._step(frames, 2, 1, live, last.uv[live], back=False)
             uv[1, idx], vis[1, idx] = pts, True
         lost = np.flatnonzero(~vis[1])
         init = np.asarray(guess, np.float32).reshape(-1, 2)[lost]
@@ -169,9 +170,10 @@ class KltTracker:
         return np.argsort(d, axis=1)[:, :k]
 
     def _follow(
-        self, src: np.ndarray, dst: np.ndarray, p0: np.ndarray, init: np.ndarray | None = None
+        self, src: np.ndarray, dst: np.ndarray, p0: np.ndarray, init: np.ndarray | None = None, back: bool = True
     ) -> tuple[np.ndarray, np.ndarray]:
-        """LK from image ``src`` to ``dst`` with the forward-backward check: positions (N, 2), ok (N,)."""
+        """LK from image ``src`` to ``dst`` with the forward-backward check (unless not ``back``): positions
+        (N, 2), ok (N,)."""
         if len(p0) == 0:
             return p0.copy(), np.zeros(0, bool)
         p0r = p0.astype(np.float32).reshape(-1, 1, 2)
@@ -180,20 +182,28 @@ class KltTracker:
         else:
             guess = init.astype(np.float32).reshape(-1, 1, 2).copy()
             p1, st1, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0r, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)  # type: ignore[call-overload]
-        back, st2, _ = cv2.calcOpticalFlowPyrLK(
-            dst, src, p1, p0r.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk
-        )  # type: ignore[call-overload]
-        p1 = p1.reshape(-1, 2)
-        fb = np.linalg.norm(back.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
-        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.config.fb_max) & self._inside(p1, src.shape)
-        return p1, ok
+        ok = (st1.ravel() == 1) & self._inside(p1.reshape(-1, 2), src.shape)
+        if back:
+            p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
+                dst, src, p1, p0r.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk
+            )  # type: ignore[call-overload]
+            fb = np.linalg.norm(p0b.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
+            ok &= (st2.ravel() == 1) & (fb < self.config.fb_max)
+        return p1.reshape(-1, 2), ok
 
     def _step(
-        self, frames: list[np.ndarray], a: int, b: int, idx: np.ndarray, p0: np.ndarray, init: np.ndarray | None = None
+        self,
+        frames: list[np.ndarray],
+        a: int,
+        b: int,
+        idx: np.ndarray,
+        p0: np.ndarray,
+        init: np.ndarray | None = None,
+        back: bool = True,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Follow tracks ``idx`` from ``p0`` in frame ``a`` to frame ``b`` with both checks; the accepted
-        indices and their positions."""
-        p1, ok = self._follow(frames[a], frames[b], p0, init)
+        """Follow tracks ``idx`` from ``p0`` in frame ``a`` to frame ``b`` with both checks (the forward-backward
+        one unless not ``back``); the accepted indices and their positions."""
+        p1, ok = self._follow(frames[a], frames[b], p0, init, back)
         if init is not None:
             ok &= np.linalg.norm(p1 - init, axis=1) < self.config.reid_shift
         if not ok.any():
