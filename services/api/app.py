@@ -26,8 +26,7 @@ from services.api.gateway import (
     ModelHolder,
     TooLarge,
     WrongType,
-    decode_image_set,
-    estimate_images,
+    estimate_image_set,
     estimate_keypoints,
 )
 from services.api.settings import ApiSettings
@@ -187,9 +186,10 @@ def create_app(settings: ApiSettings, holder: ModelHolder, bus: Runs | None = No
                 )
             in_flight += 1
         try:  # decoding and estimating run in worker threads: health endpoints answer meanwhile
-            images = await run_in_threadpool(decode_image_set, files, served, settings.max_file_bytes)
             last = holder.last(served.model.version)
-            state, sightings = await run_in_threadpool(estimate_images, served, images, last, started)
+            state, sightings = await run_in_threadpool(
+                estimate_image_set, served, files, settings.max_file_bytes, last, started
+            )
         except TooLarge as exc:
             raise HTTPException(413, str(exc)) from exc
         except WrongType as exc:

@@ -201,35 +201,6 @@ def _camera_points(
     return points, seen
 
 
-def estimate_images(
-    served: Served, images: dict[str, tuple[np.ndarray, np.ndarray]], last: Last | None, started: float | None = None
-) -> tuple[JointState, dict[str, Sighting]]:
-    """Joint values from one image set: ``images[camera_id]`` = (RGB (H, W, 3) uint8, depth (H, W) uint16 mm).
-    Each camera's model keypoints are followed from where the ``last`` image set showed them, or found from the
-    model's reference frame starting where the model puts them at the last estimate; lifted with the depth (the
-    cameras in parallel); and the joints estimated from all cameras together. Also returns this set's sightings,
-    the start of the next. The latency counts from ``started`` (``time.perf_counter()``; default: now)."""
-    t = time.perf_counter() if started is None else started
-    model = served.model
-    cameras = served.cameras
-    jobs = {}
-    for cid in images:
-        sel = served.keypoints[cid]
-        if len(sel) == 0:
-            continue  # the camera sees none of the keypoints that tell joint values
-        if cid not in served.references:
-            raise GatewayError(f"the model has no reference image of camera {cid!r}: it cannot estimate from images")
-        jobs[cid] = sel
-    points = np.full((len(model.kinematics.X), 3), np.nan)
-    found = served.pool.map(lambda cid: _camera_points(served, cameras[cid], jobs[cid], *images[cid], last), jobs)
-    sightings = {}
-    for cid, (p, seen) in zip(jobs, found, strict=True):
-        points[jobs[cid]] = p
-        sightings[cid] = seen
-    est = estimate(model.kinematics, points, np.isfinite(points).all(1), None if last is None else last.positions)
-    return joint_state(model, est, t), sightings
-
-
 class TooLarge(GatewayError):
     """An uploaded file over the per-file limit (an HTTP 413)."""
 
@@ -241,12 +212,11 @@ class WrongType(GatewayError):
 IMAGE_TYPES = {"rgb": ("image/png", "image/jpeg"), "depth": ("image/png",)}
 
 
-def decode_image_set(
+def _image_pairs(
     files: dict[str, tuple[bytes, str | None]], served: Served, max_file_bytes: int
-) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """``files[field] = (bytes, content type)`` with fields ``rgb_<camera_id>`` and ``depth_<camera_id>`` ->
-    per camera (RGB (H, W, 3) uint8, depth (H, W) uint16 mm), checked against the model's cameras. The files
-    are decoded in parallel."""
+) -> dict[str, dict[str, bytes]]:
+    """``files[field] = (bytes, content type)`` with fields ``rgb_<camera_id>`` and ``depth_<camera_id>`` -> per
+    camera its two files, checked against the model's cameras, the per-file limit and the content types."""
     cameras = served.cameras
     pairs: dict[str, dict[str, tuple[bytes, str | None]]] = {}
     for field, item in files.items():
@@ -267,28 +237,63 @@ def decode_image_set(
                 raise TooLarge(f"{kind}_{cid} is {len(data)} bytes, over the {max_file_bytes}-byte limit")
             if ctype and ctype not in IMAGE_TYPES[kind]:
                 raise WrongType(f"{kind}_{cid} is {ctype}; it must be one of {', '.join(IMAGE_TYPES[kind])}")
-    jobs = [(cid, kind, data) for cid, got in pairs.items() for kind, (data, _) in got.items()]
-    images = served.pool.map(
-        lambda job: cv2.imdecode(np.frombuffer(job[2], np.uint8), cv2.IMREAD_UNCHANGED) if job[2] else None, jobs
-    )
-    decoded: dict[str, dict[str, np.ndarray]] = {}
-    for (cid, kind, _), img in zip(jobs, images, strict=True):
+    return {cid: {kind: data for kind, (data, _) in got.items()} for cid, got in pairs.items()}
+
+
+def _decode_pair(camera: Camera, pair: dict[str, bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """One camera's (RGB (H, W, 3) uint8, depth (H, W) uint16 mm), checked against the camera."""
+    cid = camera.id
+    images = {}
+    for kind in IMAGE_TYPES:
+        data = pair[kind]
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
         if img is None:
             raise GatewayError(f"{kind}_{cid} is not a readable image")
-        cam = cameras[cid]
-        if img.shape[:2] != (cam.height, cam.width):
+        if img.shape[:2] != (camera.height, camera.width):
             raise GatewayError(
-                f"{kind}_{cid} is {img.shape[1]}x{img.shape[0]}; camera {cid} is {cam.width}x{cam.height}"
+                f"{kind}_{cid} is {img.shape[1]}x{img.shape[0]}; camera {cid} is {camera.width}x{camera.height}"
             )
-        decoded.setdefault(cid, {})[kind] = img
-    out = {}
-    for cid, pair in decoded.items():
-        rgb, depth = pair["rgb"], pair["depth"]
-        if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] not in (3, 4):
-            raise GatewayError(f"rgb_{cid} must be an 8-bit colour image, got {rgb.dtype} with shape {rgb.shape}")
-        if depth.dtype != np.uint16 or depth.ndim != 2:
-            raise GatewayError(
-                f"depth_{cid} must be a single-channel 16-bit PNG in millimetres, got {depth.dtype} {depth.shape}"
-            )
-        out[cid] = (cv2.cvtColor(rgb[..., :3], cv2.COLOR_BGR2RGB), depth)
-    return out
+        images[kind] = img
+    rgb, depth = images["rgb"], images["depth"]
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] not in (3, 4):
+        raise GatewayError(f"rgb_{cid} must be an 8-bit colour image, got {rgb.dtype} with shape {rgb.shape}")
+    if depth.dtype != np.uint16 or depth.ndim != 2:
+        raise GatewayError(
+            f"depth_{cid} must be a single-channel 16-bit PNG in millimetres, got {depth.dtype} {depth.shape}"
+        )
+    return cv2.cvtColor(rgb[..., :3], cv2.COLOR_BGR2RGB), depth
+
+
+def estimate_image_set(
+    served: Served,
+    files: dict[str, tuple[bytes, str | None]],
+    max_file_bytes: int,
+    last: Last | None,
+    started: float | None = None,
+) -> tuple[JointState, dict[str, Sighting]]:
+    """Joint values from one image set, ``files`` as for :func:`_image_pairs`. Each camera's pair is decoded,
+    checked, and its model keypoints followed from where the ``last`` image set showed them, or found from the
+    model's reference frame starting where the model puts them at the last estimate, then lifted with the depth:
+    one task per camera, in parallel. The joints are estimated from all cameras together. Also returns this set's
+    sightings, the start of the next. The latency counts from ``started`` (``time.perf_counter()``; default: now)."""
+    t = time.perf_counter() if started is None else started
+    pairs = _image_pairs(files, served, max_file_bytes)
+    model = served.model
+    for cid in pairs:
+        if len(served.keypoints[cid]) and cid not in served.references:
+            raise GatewayError(f"the model has no reference image of camera {cid!r}: it cannot estimate from images")
+
+    def camera(cid: str) -> tuple[np.ndarray, Sighting] | None:
+        rgb, depth = _decode_pair(served.cameras[cid], pairs[cid])
+        sel = served.keypoints[cid]
+        if len(sel) == 0:
+            return None  # the camera sees none of the keypoints that tell joint values
+        return _camera_points(served, served.cameras[cid], sel, rgb, depth, last)
+
+    points = np.full((len(model.kinematics.X), 3), np.nan)
+    sightings = {}
+    for cid, found in zip(pairs, served.pool.map(camera, pairs), strict=True):
+        if found is not None:
+            points[served.keypoints[cid]], sightings[cid] = found
+    est = estimate(model.kinematics, points, np.isfinite(points).all(1), None if last is None else last.positions)
+    return joint_state(model, est, t), sightings
