@@ -16,6 +16,7 @@ lowers the frame's cost), all as batched array operations over frames.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -72,6 +73,7 @@ class KinematicModel:
             out[b] = T
         return out
 
+    @cached_property
     def beyond(self) -> list[np.ndarray]:
         """Per joint, the bodies (sorted) that it moves: its child and everything further down the chain."""
         moved = {c: {c} for c in self.children}
@@ -192,7 +194,7 @@ def _normal_equations(
             (wb.sum(1), wp.sum(1), np.swapaxes(wp, 1, 2) @ pb, (wb[..., None] * e).sum(1), _cross(wp, e).sum(1))
         )
     Wb, Pb, Qb, Eb, Gb = (np.stack(m, 1) for m in zip(*moments, strict=True))  # (F, B, ...) per body
-    M = np.array([np.isin(list(spans), bb) for bb in model.beyond()], np.float64)  # (J, B): which bodies j moves
+    M = np.array([np.isin(list(spans), bb) for bb in model.beyond], np.float64)  # (J, B): which bodies j moves
     # sums over the keypoints that joints j and k both move, (F, J, J, ...)
     W = np.einsum("jb,kb,fb->fjk", M, M, Wb)
     P = np.einsum("jb,kb,fbi->fjki", M, M, Pb)
@@ -303,7 +305,7 @@ def estimate_frames(
     bodies = [model.base, *model.children]
     counts = np.stack([(seen & (model.body == b)).sum(1) for b in bodies], 1)
     visible = counts >= 3
-    beyond = model.beyond()
+    beyond = model.beyond
     observable = np.stack([visible[:, np.isin(bodies, bb)].any(1) for bb in beyond], 1).reshape(F, J)
     start = np.zeros((F, J)) if q0 is None else np.nan_to_num(np.broadcast_to(np.asarray(q0, np.float64), (F, J)))
     closed = _closed_form(model, Y, seen)

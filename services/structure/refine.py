@@ -115,11 +115,11 @@ def refine(
     Y = np.where(use[..., None], Y, 0.0)
     free = np.isfinite(values)
     free[reference] = False
-    for j, beyond in enumerate(model.beyond()):  # a joint is free in a frame where a body it moves is seen
+    for j, beyond in enumerate(model.beyond):  # a joint is free in a frame where a body it moves is seen
         free[:, j] &= use[:, np.isin(body, beyond)].any(1)
     q = np.where(free, np.nan_to_num(values), 0.0)
     q[reference] = 0.0
-    moved = [np.isin(body, b) for b in model.beyond()]
+    moved = [np.isin(body, b) for b in model.beyond]
     P_joint = sum(4 if t == "revolute" else 2 for t in model.joint_types)
     P = P_joint + 6 * len(spans)
     w_use = use.astype(np.float64)
