@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.structure import clustering as cl
+from services.structure.assign import reassign
 from services.structure.chain import Chain, build_chain, union_rigid
 from services.structure.estimator import KinematicModel, estimate_frames
 from services.structure.joints import Body, JointFit, analyse_pair
@@ -226,6 +227,9 @@ def learn(
     pairwise = np.stack([j.values for j in chain.joints], 1) if chain.joints else np.zeros((tracks.frames, 0))
     kin = refine(kin, tracks.points, tracks.visible, pairwise, ref, scale=3 * noise.sigma)
     values = _joint_values(kin, tracks, pairwise)
+    kin = reassign(kin, tracks.points, tracks.visible, values, noise.sigma, config.min_pair_frames)
+    kin = refine(kin, tracks.points, tracks.visible, values, ref, scale=3 * noise.sigma)
+    values = _joint_values(kin, tracks, values)
     return Learned(config, noise, q, clusters, kin.body, bodies, stationary, base, fits, chain, values, kin)
 
 

@@ -1,0 +1,71 @@
+"""Keypoints given to the chain's bodies by how well they move with each, once the chain's model is known.
+
+Clustering decides from pairwise distances alone, and near a joint it errs: the points of a small link that
+turns little about its own axis stay nearly rigid with the link before it and join its cluster, and some points
+stay unassigned. With the chain's joint values of every frame, each body's pose is known in every frame, so each
+keypoint's observations can be brought into each body's reference coordinates, ``x_k = R_b(k)^T (y_k - t_b(k))``:
+on the body it belongs to they stand still (up to noise), on any other they move. Each keypoint goes to the body
+on which it scatters least, if that scatter is within its noise; otherwise it is left out.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from services.structure.estimator import KinematicModel
+
+SCATTER_OF_NOISE = 1.54  # median distance of a 3D Gaussian sample from its centre, in per-axis sigmas
+TOLERANCE = 2.0  # a keypoint may scatter this many times what its noise alone gives
+
+
+def _median_over_frames(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Median over axis 0 of ``x`` (T, N, ...) where ``valid`` (T, N); NaN for a keypoint never valid."""
+    count = valid.sum(0)
+    v = np.sort(np.where(valid.reshape(*valid.shape, *([1] * (x.ndim - 2))), x, np.inf), axis=0)
+    lo = np.maximum(count - 1, 0) // 2
+    hi = np.minimum(np.maximum(count, 1) // 2, len(x) - 1)
+    shape = (1, *lo.shape, *([1] * (x.ndim - 2)))
+    take = np.broadcast_to(lo.reshape(shape), (1, *x.shape[1:]))
+    take_hi = np.broadcast_to(hi.reshape(shape), (1, *x.shape[1:]))
+    med = 0.5 * (np.take_along_axis(v, take, 0)[0] + np.take_along_axis(v, take_hi, 0)[0])
+    return np.where((count > 0).reshape(count.shape + (1,) * (x.ndim - 2)), med, np.nan)
+
+
+def reassign(
+    model: KinematicModel,
+    points: np.ndarray,
+    visible: np.ndarray,
+    values: np.ndarray,
+    sigma: np.ndarray,
+    min_frames: int = 10,
+) -> KinematicModel:
+    """The model with its keypoints (N) given to the chain's bodies (base first) as the module docstring says,
+    from the learning frames ``points`` (T, N, 3), ``visible`` (T, N) at joint values ``values`` (T, J) (frames
+    with a NaN value are not used), ``sigma`` (N,) the keypoints' per-axis noise. Keypoints of bodies outside
+    the chain keep theirs."""
+    chain_bodies = [model.base, *model.children]
+    movable = np.isin(model.body, chain_bodies) | (model.body < 0)
+    usable = np.isfinite(values).all(1)
+    pts = np.asarray(points[usable][:, movable], np.float64)
+    vis = np.asarray(visible[usable][:, movable], bool) & np.isfinite(pts).all(-1)
+    enough = vis.sum(0) >= min_frames
+    poses = model.poses(values[usable])
+    scatter = np.full((len(chain_bodies), pts.shape[1]), np.inf)
+    centres = np.full((len(chain_bodies), pts.shape[1], 3), np.nan)
+    for i, b in enumerate(chain_bodies):
+        R, t = poses[b]
+        x = np.einsum("tji,tnj->tni", R, np.where(vis[..., None], pts, 0.0) - t[:, None])  # R^T (y - t)
+        c = _median_over_frames(x, vis)
+        scatter[i] = _median_over_frames(np.linalg.norm(x - c, axis=-1), vis)
+        centres[i] = c
+    best = np.argmin(scatter, 0)
+    cols = np.arange(pts.shape[1])
+    fits = enough & (scatter[best, cols] <= TOLERANCE * SCATTER_OF_NOISE * np.asarray(sigma)[movable])
+    body = model.body.copy()
+    X = model.X.copy()
+    idx = np.flatnonzero(movable)
+    body[idx] = np.where(fits, np.asarray(chain_bodies)[best], -1)
+    X[idx] = np.where(fits[:, None], centres[best, cols], np.nan)
+    return dataclasses.replace(model, X=X, body=body)

@@ -1,0 +1,35 @@
+"""Keypoints given to the bodies they move with, once the chain's model and joint values are known."""
+
+import dataclasses
+
+import numpy as np
+
+from services.structure.assign import reassign
+from tests.unit.structure.synthetic import Joint, chain, true_model
+
+JOINTS = [
+    Joint("revolute", (0, 0, 1), (0, 0, 0.15), cycles=0.8),
+    Joint("revolute", (0, 1, 0), (0, 0, 0.45), amplitude=0.5, cycles=1.9),
+]
+
+
+def test_mislabelled_unassigned_and_foreign_keypoints(rng):
+    m = chain(JOINTS, frames=60, noise=0.001)
+    model = true_model(m)
+    body = model.body.copy()
+    X = model.X.copy()
+    on2 = np.flatnonzero(m.label == 2)
+    wrong, loose = on2[:8], on2[8:14]
+    body[wrong] = 1  # clustered with the link before (near the joint they move little)
+    body[loose], X[loose] = -1, np.nan  # left unassigned by clustering
+    points = m.tracks.points.copy()
+    foreign = np.flatnonzero(m.label == 1)[:5]  # points that follow no body: a tracker gone astray
+    points[:, foreign] += rng.normal(0, 0.05, (len(points), len(foreign), 3))
+    start = dataclasses.replace(model, body=body, X=X)
+    got = reassign(start, points, m.tracks.visible, m.values, np.full(len(X), 0.001))
+    assert (got.body[wrong] == 2).all() and (got.body[loose] == 2).all()
+    assert (got.body[foreign] == -1).all() and np.isnan(got.X[foreign]).all()
+    rest = np.setdiff1d(np.arange(len(X)), foreign)
+    np.testing.assert_array_equal(got.body[rest], m.label[rest])
+    # the coordinates given are where the keypoints sit in the reference configuration
+    np.testing.assert_allclose(got.X[loose], m.tracks.points[0, loose], atol=0.003)
