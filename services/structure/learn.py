@@ -225,11 +225,13 @@ def learn(
         points=np.array([j.point if j.point is not None else np.zeros(3) for j in chain.joints]).reshape(-1, 3),
     )
     pairwise = np.stack([j.values for j in chain.joints], 1) if chain.joints else np.zeros((tracks.frames, 0))
-    kin = refine(kin, tracks.points, tracks.visible, pairwise, ref, scale=3 * noise.sigma)
+    first = refine(kin, tracks.points, tracks.visible, pairwise, ref, scale=3 * noise.sigma)
+    f = first.frames
+    kin = reassign(first.model, tracks.points[f], tracks.visible[f], first.values, noise.sigma, config.min_pair_frames)
+    start = pairwise.copy()
+    start[f] = first.values
+    kin = refine(kin, tracks.points, tracks.visible, start, ref, scale=3 * noise.sigma).model
     values = _joint_values(kin, tracks, pairwise)
-    kin = reassign(kin, tracks.points, tracks.visible, values, noise.sigma, config.min_pair_frames)
-    kin = refine(kin, tracks.points, tracks.visible, values, ref, scale=3 * noise.sigma)
-    values = _joint_values(kin, tracks, values)
     return Learned(config, noise, q, clusters, kin.body, bodies, stationary, base, fits, chain, values, kin)
 
 

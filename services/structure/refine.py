@@ -13,6 +13,7 @@ differences, the joint values' analytically. A few keypoints per body, spread ov
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -24,6 +25,13 @@ MAX_FRAMES = 100
 ITERATIONS = 12
 CONVERGED = 1e-6  # a step that lowers the cost by less than this share ends the refinement
 STEP = 1e-6  # forward-difference step of the model parameters (radians of axis tilt, metres of offset)
+
+
+@dataclass(frozen=True)
+class Refined:
+    model: KinematicModel
+    frames: np.ndarray  # (F,) the learning frames refined on
+    values: np.ndarray  # (F, J) their joint values, NaN where not known
 
 
 def _across(a: np.ndarray) -> np.ndarray:
@@ -88,17 +96,17 @@ def refine(
     per_body: int = POINTS_PER_BODY,
     max_frames: int = MAX_FRAMES,
     iterations: int = ITERATIONS,
-) -> KinematicModel:
+) -> Refined:
     """The model refined on the learning frames ``points`` (T, N, 3), ``visible`` (T, N) (at most ``max_frames``
     of them, spread over the sequence), together with their joint values, starting from ``values`` (T, J) (NaN
-    where a joint is not known: those stay fixed). The joint values of frame ``reference`` stay 0: it defines
+    where a joint is not known: those stay NaN). The joint values of frame ``reference`` stay 0: it defines
     the configuration the keypoints' coordinates are given in. ``scale`` (metres; one, or one per keypoint (N,))
     is where the Cauchy loss stops trusting a residual: about three times the keypoint's noise."""
     J = len(model.children)
-    if J == 0:
-        return model
     T = len(points)
     frames = np.unique(np.r_[np.linspace(0, T - 1, min(T, max_frames)).astype(int), reference])
+    if J == 0:
+        return Refined(model, frames, values[frames])
     reference = int(np.searchsorted(frames, reference))
     points, visible, values = points[frames], visible[frames], values[frames]
     keep = [np.flatnonzero((model.body == b) & np.isfinite(model.X).all(1)) for b in model.children]
@@ -198,4 +206,4 @@ def refine(
     for b, (R, t) in gauge.items():
         on = model.body == b
         X_all[on] = X_all[on] @ R.T + t
-    return dataclasses.replace(model, X=X_all)
+    return Refined(dataclasses.replace(model, X=X_all), frames, np.where(np.isfinite(values), q, np.nan))

@@ -38,7 +38,7 @@ def test_refinement_recovers_the_chain_model(rng):
     )
     values = estimate_frames(start, m.tracks.points, m.tracks.visible, sequence=True).positions
     before = np.abs(values - m.values)
-    model = refine(start, m.tracks.points, m.tracks.visible, values, scale=0.003)
+    model = refine(start, m.tracks.points, m.tracks.visible, values, scale=0.003).model
     refined = estimate_frames(model, m.tracks.points, m.tracks.visible, values, sequence=True).positions
     for a, b in zip(model.axes, truth.axes, strict=True):
         assert np.degrees(angle_between(a, b, undirected=True)) < 0.1
