@@ -33,6 +33,8 @@ from services.tracker.interface import TrackerError, Tracks2D, check_frames
 from services.tracker.queries import describe, gray
 
 RECENT = 5  # frames: lost tracks are also re-identified against the frame they were last seen in, this recently
+COHERENT_PX = 3.0  # a neighbour predicts a lost track's motion if it had moved like the track, within this ...
+COHERENT_SHARE = 0.3  # ... plus this share of the track's own motion (rotation spreads a body's motions)
 
 
 @dataclass(frozen=True)
@@ -113,7 +115,7 @@ class KltTracker:
             self._sweep(grays, ref_frame, list(order), uv, vis, reference, neighbours)
         if self.config.backward:
             self._fill_gaps(grays, ref_frame, uv, vis, reference, neighbours)
-        self._guess_hidden(uv, vis, neighbours)
+        self._guess_hidden(uv, vis, neighbours, ref_frame)
         return Tracks2D(uv=uv, visible=vis, descriptors=describe(grays[ref_frame], queries))
 
     def reference(self, image: np.ndarray, queries: np.ndarray) -> Reference:
@@ -297,7 +299,7 @@ class KltTracker:
                 self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
             lost = np.flatnonzero(~vis[k] & (last_seen >= 0))
             if len(lost):
-                pred = self._predict(np.full(len(lost), k), lost, last_seen[lost], uv, vis, neighbours)
+                pred = self._predict(np.full(len(lost), k), lost, last_seen[lost], uv, vis, neighbours, ref)
                 # first against the reference frame (a clean view of the point), then against the frame it was
                 # last seen in (closer in appearance when the body has turned since the reference frame)
                 idx, pts = self._step(grays, ref, k, lost, uv[ref, lost], init=pred)
@@ -343,13 +345,22 @@ class KltTracker:
         uv: np.ndarray,
         vis: np.ndarray,
         neighbours: np.ndarray,
+        ref: int,
     ) -> np.ndarray:
         """Positions (L, 2) of tracks ``idx`` in ``frames`` (L,), from where they were in frames ``since`` (L,)
-        moved by the median motion of their neighbours visible in both (no motion if none are)."""
+        moved by the median motion of their neighbours visible in both (no motion if none are). Only neighbours
+        that had moved like the track from the reference frame ``ref`` up to ``since`` count: image neighbours
+        on another body (a link passing over the floor) would drag the prediction along, and on a repetitive
+        texture the search then finds a copy of the patch there."""
         js = neighbours[idx]  # (L, K)
         if js.shape[1] == 0:
             return uv[since, idx].copy()
-        ok = vis[since[:, None], js] & vis[frames[:, None], js]
+        own = uv[since, idx] - uv[ref, idx]  # (L, 2)
+        theirs = uv[since[:, None], js] - uv[ref, js]  # (L, K, 2)
+        alike = np.linalg.norm(theirs - own[:, None], axis=-1) <= COHERENT_PX + COHERENT_SHARE * np.linalg.norm(
+            own, axis=-1, keepdims=True
+        )
+        ok = vis[since[:, None], js] & vis[frames[:, None], js] & vis[ref, js] & alike
         moved = np.where(ok[..., None], uv[frames[:, None], js] - uv[since[:, None], js], np.nan)
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: no neighbour to move with
@@ -376,10 +387,10 @@ class KltTracker:
                     uv[dst, idx], vis[dst, idx] = pts, True
                     self._verify(grays[dst], dst, idx, uv, vis, ref, reference, neighbours)
 
-    def _guess_hidden(self, uv: np.ndarray, vis: np.ndarray, neighbours: np.ndarray) -> None:
+    def _guess_hidden(self, uv: np.ndarray, vis: np.ndarray, neighbours: np.ndarray, ref: int) -> None:
         """Position guesses for hidden frames of tracks seen at least once (visibility stays False)."""
         for i in np.flatnonzero((~vis).any(0) & vis.any(0)):
             seen = np.flatnonzero(vis[:, i])
             hidden = np.flatnonzero(~vis[:, i])
             nearest = seen[np.abs(seen[None, :] - hidden[:, None]).argmin(1)]
-            uv[hidden, i] = self._predict(hidden, np.full(len(hidden), i), nearest, uv, vis, neighbours)
+            uv[hidden, i] = self._predict(hidden, np.full(len(hidden), i), nearest, uv, vis, neighbours, ref)

@@ -98,3 +98,19 @@ def test_featureless_image_is_refused():
     flat = np.full((4, 64, 64, 3), 128, np.uint8)
     with pytest.raises(TrackerError, match="featureless"):
         select_queries(flat, 100)
+
+
+def test_a_lost_track_moves_like_the_neighbours_that_moved_like_it():
+    """A floor point next to a link that passes over it: its image neighbours on the link must not drag the
+    prediction of where to search for it (on a repetitive texture the search would find a copy there)."""
+    T = 4
+    uv = np.zeros((T, 5, 2), np.float32)
+    uv[:, 0] = [100, 100]  # the floor point, lost in frames 2 and 3
+    for j, x in ((1, 110), (2, 90), (3, 100)):  # three neighbours on the moving link, 12 px a frame
+        uv[:, j] = np.c_[x + 12 * np.arange(T), np.full(T, 95)]
+    uv[:, 4] = [100, 110]  # one neighbour on the floor
+    vis = np.ones((T, 5), bool)
+    vis[2:, 0] = False
+    neighbours = np.array([[1, 2, 3, 4]])
+    pred = KltTracker()._predict(np.array([3]), np.array([0]), np.array([1]), uv, vis, neighbours, 0)
+    np.testing.assert_allclose(pred, [[100, 100]], atol=1e-4)
