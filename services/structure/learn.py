@@ -155,6 +155,46 @@ def learn(
         raise LearnError(f"unknown clustering {config.clustering!r}: use quasi-clique or complete")
     log.info("clustering %s: %d bodies, %d tracks unassigned", clusters.method, clusters.clusters, clusters.unassigned)
     level = float(np.median(noise.sigma))
+    built = _built(tracks, clusters.labels, config, noise, level)
+    counts = np.bincount(built.kinematics.body[built.kinematics.body >= 0], minlength=len(built.bodies))
+    thin = [b for b in [built.base, *built.kinematics.children] if counts[b] < config.min_body]
+    if thin:  # reassignment emptied a body (its tracks move with another one): learn again without it
+        log.info("bodies %s lost their keypoints to others: learning again without them", thin)
+        labels = np.where(np.isin(built.kinematics.body, thin), -1, built.kinematics.body)
+        kept = np.unique(labels[labels >= 0])
+        built = _built(tracks, np.where(labels >= 0, np.searchsorted(kept, labels), -1), config, noise, level)
+    k = built.kinematics
+    return Learned(
+        config,
+        noise,
+        q,
+        clusters,
+        k.body,
+        built.bodies,
+        built.stationary,
+        built.base,
+        built.fits,
+        built.chain,
+        built.values,
+        k,
+    )
+
+
+@dataclass(frozen=True)
+class _Built:
+    bodies: list[Body]
+    stationary: list[bool]
+    base: int
+    fits: dict[tuple[int, int], JointFit]
+    chain: Chain
+    values: np.ndarray
+    kinematics: KinematicModel
+
+
+def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: NoiseModel, level: float) -> _Built:
+    """From track ``labels`` (N,) (-1 unassigned) to the model: bodies posed, stationary and rigidly joined ones
+    merged, joints fitted, the chain, its refinement, the keypoints reassigned, refined again, joint values."""
+    ref = config.reference_frame
 
     def make_bodies(labels: np.ndarray) -> tuple[list[Body], list[np.ndarray]]:
         bodies, members = [], []
@@ -165,7 +205,7 @@ def learn(
                 members.append(got[1])
         return bodies, members
 
-    bodies, members = make_bodies(clusters.labels)
+    bodies, members = make_bodies(labels)
     if not bodies:
         raise LearnError("no rigid body found: no cluster has 3 tracks seen in the reference frame")
     world = _world(tracks.frames)
@@ -232,7 +272,7 @@ def learn(
     start[f] = first.values
     kin = refine(kin, tracks.points, tracks.visible, start, ref, scale=3 * noise.sigma).model
     values = _joint_values(kin, tracks, pairwise)
-    return Learned(config, noise, q, clusters, kin.body, bodies, stationary, base, fits, chain, values, kin)
+    return _Built(bodies, stationary, base, fits, chain, values, kin)
 
 
 def _joint_values(kin: KinematicModel, tracks: Tracks3D, start: np.ndarray) -> np.ndarray:

@@ -1,5 +1,7 @@
 """Learning on synthetic mechanisms with known answers."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -109,3 +111,27 @@ def test_nan_points_are_treated_as_missing():
     tracks = Tracks3D.create(pts, np.ones(m.tracks.visible.shape, bool))
     assert not tracks.visible[5:9, :10].any()
     assert learn(tracks).chain.joints[0].type == "revolute"
+
+
+def test_a_body_emptied_by_reassignment_is_dropped_and_the_chain_learned_again(monkeypatch):
+    """When reassignment leaves a chain body with fewer than ``min_body`` keypoints (its tracks move with other
+    bodies: a cluster split off by noise), learning runs again without it instead of keeping an empty body."""
+    import services.structure.learn as learn_module
+
+    joints = [Joint("revolute", (0, 0, 1), (0, 0, 0.15)), Joint("revolute", (0, 1, 0), (0, 0, 0.45), cycles=1.5)]
+    m = chain(joints, frames=80)
+    real, calls = learn_module.reassign, []
+
+    def emptying(model, *args, **kwargs):  # the first reassignment takes every keypoint off the last body
+        got = real(model, *args, **kwargs)
+        calls.append(model.children[-1])
+        if len(calls) == 1:
+            got = dataclasses.replace(got, body=np.where(got.body == model.children[-1], -1, got.body))
+        return got
+
+    monkeypatch.setattr(learn_module, "reassign", emptying)
+    L = learn(m.tracks)
+    assert len(calls) == 2 and len(L.bodies) == 2 and len(L.chain.joints) == 1
+    on_last = m.label == 2
+    assert (L.labels[on_last] == -1).mean() > 0.9  # the emptied body's tracks fit neither remaining body
+    assert np.degrees(angle_between(L.chain.joints[0].axis, (0, 0, 1), undirected=True)) < 0.5
