@@ -15,22 +15,10 @@ import dataclasses
 import numpy as np
 
 from services.structure.estimator import KinematicModel
+from services.structure.rigid import row_median
 
 SCATTER_OF_NOISE = 1.54  # median distance of a 3D Gaussian sample from its centre, in per-axis sigmas
 TOLERANCE = 2.0  # a keypoint may scatter this many times what its noise alone gives
-
-
-def _median_over_frames(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Median over axis 0 of ``x`` (T, N, ...) where ``valid`` (T, N); NaN for a keypoint never valid."""
-    count = valid.sum(0)
-    v = np.sort(np.where(valid.reshape(*valid.shape, *([1] * (x.ndim - 2))), x, np.inf), axis=0)
-    lo = np.maximum(count - 1, 0) // 2
-    hi = np.minimum(np.maximum(count, 1) // 2, len(x) - 1)
-    shape = (1, *lo.shape, *([1] * (x.ndim - 2)))
-    take = np.broadcast_to(lo.reshape(shape), (1, *x.shape[1:]))
-    take_hi = np.broadcast_to(hi.reshape(shape), (1, *x.shape[1:]))
-    med = 0.5 * (np.take_along_axis(v, take, 0)[0] + np.take_along_axis(v, take_hi, 0)[0])
-    return np.where((count > 0).reshape(count.shape + (1,) * (x.ndim - 2)), med, np.nan)
 
 
 def reassign(
@@ -57,8 +45,9 @@ def reassign(
     for i, b in enumerate(chain_bodies):
         R, t = poses[b]
         x = np.einsum("tji,tnj->tni", R, np.where(vis[..., None], pts, 0.0) - t[:, None])  # R^T (y - t)
-        c = _median_over_frames(x, vis)
-        scatter[i] = _median_over_frames(np.linalg.norm(x - c, axis=-1), vis)
+        n = x.shape[1]
+        c = row_median(np.moveaxis(x, 0, -1).reshape(3 * n, -1), np.repeat(vis.T, 3, axis=0)).reshape(n, 3)
+        scatter[i] = row_median(np.linalg.norm(x - c, axis=-1).T, vis.T)
         centres[i] = c
     best = np.argmin(scatter, 0)
     cols = np.arange(pts.shape[1])

@@ -173,6 +173,28 @@ def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return (u * v).sum(-1)
 
 
+def body_spans(body: np.ndarray) -> dict[int, slice]:
+    """The keypoints of each body, from body labels ``body`` (n,) sorted by body, as slices."""
+    spans = {}
+    for b in np.unique(body):
+        on = np.flatnonzero(body == b)
+        spans[int(b)] = slice(on[0], on[-1] + 1)
+    return spans
+
+
+def predict(
+    model: KinematicModel, X: np.ndarray, spans: dict[int, slice], q: np.ndarray
+) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, np.ndarray]]]:
+    """Where the chain puts keypoints ``X`` (n, 3) (bodies' keypoints in ``spans``) at joint values ``q`` (F, J):
+    positions (F, n, 3), and the bodies' poses."""
+    poses = model.poses(q)
+    pred = np.empty((len(q), len(X), 3))
+    for b, span in spans.items():
+        R, t = poses[b]
+        pred[:, span] = X[span] @ np.swapaxes(R, -1, -2) + t[:, None]
+    return pred, poses
+
+
 def _normal_equations(
     model: KinematicModel,
     poses: dict[int, tuple[np.ndarray, np.ndarray]],
@@ -239,27 +261,16 @@ def _refine(
     """Levenberg-Marquardt on the soft-L1 cost of frames ``Y`` (F, n, 3) of keypoints ``X`` (n, 3) on bodies
     ``body`` (n,) (sorted), counted where ``use`` (F, n); only the joints ``free`` (F, J) move, from ``q`` (F, J).
     Returns the joint values (F, J) and the keypoint residuals (F, n) metres."""
-    F, n, J = len(Y), len(X), q.shape[1]
+    F, J = len(Y), q.shape[1]
     Y = np.where(use[..., None], Y, 0.0)
     w_use = use.astype(np.float64)
-    spans = {}
-    for b in np.unique(body):
-        on = np.flatnonzero(body == b)
-        spans[int(b)] = slice(on[0], on[-1] + 1)
+    spans = body_spans(body)
     mask = free[:, :, None] & free[:, None, :]
-
-    def predict(q: np.ndarray) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, np.ndarray]]]:
-        poses = model.poses(q)
-        pred = np.empty((F, n, 3))
-        for b, span in spans.items():
-            R, t = poses[b]
-            pred[:, span] = X[span] @ np.swapaxes(R, -1, -2) + t[:, None]
-        return pred, poses
 
     def cost(r: np.ndarray) -> np.ndarray:
         return (w_use * (np.sqrt(1 + (r / scale) ** 2) - 1)).sum(1)
 
-    pred, poses = predict(q)
+    pred, poses = predict(model, X, spans, q)
     r = np.linalg.norm(pred - Y, axis=-1)
     c = cost(r)
     damping = np.full(F, 1e-3)
@@ -269,7 +280,7 @@ def _refine(
         H, g = np.where(mask, H, 0.0), np.where(free, g, 0.0)
         diag = np.einsum("faa->fa", H)
         step = np.linalg.solve(H + (damping[:, None] * diag + 1e-12)[..., None] * np.eye(J), g[..., None])[..., 0]
-        pred_new, poses_new = predict(q + step)
+        pred_new, poses_new = predict(model, X, spans, q + step)
         r_new = np.linalg.norm(pred_new - Y, axis=-1)
         c_new = cost(r_new)
         better = c_new < c

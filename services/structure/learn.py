@@ -2,7 +2,8 @@
 
 noise level -> pairwise statistics -> clustering into bodies -> body poses (Kabsch) -> stationary bodies and
 rigidly joined clusters merged -> joint models for every body pair -> chain -> the chain's model and joint values
-refined over all frames together -> joint values per frame from all keypoints.
+refined over all frames together -> keypoints reassigned to the bodies they move with, the model refined again
+(and learned again without a body that reassignment emptied) -> joint values per frame from all keypoints.
 """
 
 from __future__ import annotations

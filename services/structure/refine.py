@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from services.structure.estimator import KinematicModel, spread
+from services.structure.estimator import KinematicModel, body_spans, predict, spread
 
 POINTS_PER_BODY = 80
 MAX_FRAMES = 100
@@ -56,15 +56,6 @@ def _moved(model: KinematicModel, delta: np.ndarray) -> KinematicModel:
             points[j] = model.points[j] + delta[k : k + 2] @ basis
             k += 2
     return dataclasses.replace(model, axes=axes, points=points)
-
-
-def _predict(model: KinematicModel, X: np.ndarray, spans: dict[int, slice], q: np.ndarray) -> tuple[np.ndarray, dict]:
-    poses = model.poses(q)
-    pred = np.empty((len(q), len(X), 3))
-    for b, span in spans.items():
-        R, t = poses[b]
-        pred[:, span] = X[span] @ np.swapaxes(R, -1, -2) + t[:, None]
-    return pred, poses
 
 
 def _rigid_steps(X: np.ndarray, spans: dict[int, slice], delta: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
@@ -113,10 +104,7 @@ def refine(
     idx = np.concatenate([spread(k, per_body) for k in keep])
     idx = idx[np.argsort(model.body[idx], kind="stable")]
     body, X = model.body[idx], model.X[idx]
-    spans = {}
-    for b in np.unique(body):
-        on = np.flatnonzero(body == b)
-        spans[int(b)] = slice(on[0], on[-1] + 1)
+    spans = body_spans(body)
     s2 = np.square(np.broadcast_to(np.asarray(scale, np.float64), model.body.shape)[idx])
     Y = np.asarray(points[:, idx], np.float64)
     use = np.asarray(visible[:, idx], bool) & np.isfinite(Y).all(-1)
@@ -138,7 +126,7 @@ def refine(
         r = np.linalg.norm(pred - Y, axis=-1)
         return float((w_use * np.log1p(r**2 / s2)).sum())
 
-    pred, poses = _predict(model, X, spans, q)
+    pred, poses = predict(model, X, spans, q)
     current = cost(pred)
     damping = 1e-3
     for _ in range(iterations):
@@ -159,7 +147,7 @@ def refine(
         for p in range(P_joint):
             delta = np.zeros(P_joint)
             delta[p] = STEP
-            B[..., p] = (_predict(_moved(model, delta), X, spans, q)[0] - pred) / STEP
+            B[..., p] = (predict(_moved(model, delta), X, spans, q)[0] - pred) / STEP
         for i, (b, span) in enumerate(spans.items()):  # a keypoint set turned by w and shifted by s: R_b (w x u + s)
             R = poses[b][0]
             u = X[span] - X[span].mean(0)
@@ -189,7 +177,7 @@ def refine(
             trial = _moved(model, dm[:P_joint])
             steps = _rigid_steps(X, spans, dm[P_joint:])
             trial_X = _apply(X, spans, steps)
-            trial_pred, trial_poses = _predict(trial, trial_X, spans, q + dq)
+            trial_pred, trial_poses = predict(trial, trial_X, spans, q + dq)
             c = cost(trial_pred)
             if c < current:
                 gain = (current - c) / current

@@ -59,7 +59,7 @@ def non_collinear(X: np.ndarray, w: np.ndarray, min_spread: float = 0.005) -> np
     return np.sqrt(np.maximum(ev[..., 1], 0)) > min_spread
 
 
-def _row_median(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+def row_median(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Median (T,) of each row's ``valid`` entries of ``values`` (T, n); NaN for a row with none."""
     count = valid.sum(1)
     v = np.sort(np.where(valid, values, np.inf), axis=1)
@@ -80,7 +80,7 @@ def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float
     R, t = kabsch(Xb, Yf, w)
     for _ in range(iterations):
         r = np.linalg.norm(X @ np.swapaxes(R, 1, 2) + t[:, None] - Yf, axis=-1)
-        scale = MAD_TO_SIGMA * _row_median(r, visible)
+        scale = MAD_TO_SIGMA * row_median(r, visible)
         cut = np.maximum(3 * np.nan_to_num(scale, nan=noise), 3 * noise)
         w = (visible & (r <= cut[:, None])).astype(np.float64)
         R, t = kabsch(Xb, Yf, w)

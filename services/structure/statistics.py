@@ -116,8 +116,7 @@ def pairwise_deviation(
     """Robust deviations ``s`` (N, N) float32 metres (NaN where a pair shares fewer than ``min_frames``
     frames, and on the diagonal) and shared frame counts ``n`` (N, N) int32 of tracks ``points`` (T, N, 3)
     with ``visible`` (T, N). With per-track noise ``sigma`` (N,) metres (the largest in any direction), clearly
-    non-rigid pairs are screened
-    (see the module docstring); without it every pair is exact."""
+    non-rigid pairs are screened (see the module docstring); without it every pair is exact."""
     N = visible.shape[1]
     pts = np.ascontiguousarray(np.transpose(points, (1, 0, 2)), dtype=np.float32)
     vis = np.ascontiguousarray(visible.T) & np.isfinite(pts).all(-1)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from services.structure.rigid import _row_median, kabsch, robust_poses
+from services.structure.rigid import kabsch, robust_poses, row_median
 
 
 def test_kabsch_matches_scipy_align_vectors(rng):
@@ -51,11 +51,11 @@ def test_collinear_points_give_no_pose():
 
 
 @pytest.mark.parametrize("n", [7, 8])
-def test_row_median_of_valid_entries_equals_numpy(rng, n):
+def testrow_median_of_valid_entries_equals_numpy(rng, n):
     values = rng.normal(size=(20, n))
     valid = rng.random((20, n)) > 0.3
     valid[3] = False
-    got = _row_median(values, valid)
+    got = row_median(values, valid)
     with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
         want = np.nanmedian(np.where(valid, values, np.nan), axis=1)
     np.testing.assert_allclose(got, want, equal_nan=True)
