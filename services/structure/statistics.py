@@ -29,80 +29,98 @@ MAD_TO_SIGMA = 1.4826
 BLOCK_PAIRS = 100_000  # pairs per block: at 200 frames their distances take 80 MB
 SCREEN = 3.0  # a screened deviation this many times the noise bound clears a pair
 SCREEN_MIN_FRAMES = 8  # a screened deviation needs this many shared frames
-Q_SATURATED_F = 100.0  # beyond it q > 1 - 1e-5 for the degrees of freedom used (>= 9): q is set to 1
+Q_SATURATED = 1 - 1e-6  # q beyond it is set to 1 (F is then past the F quantile of this order)
 
 
 def _robust_rows(d: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """1.4826 * MAD of each row of ``d`` (R, T) whose first ``n`` (R,) sorted values are the valid ones
-    (invalid entries are +inf). Sorts ``d`` in place."""
+    """1.4826 * MAD (R,) float32 of each row of ``d`` (R, T) whose ``n`` (R,) valid values are finite and the
+    others +inf (NaN where ``n`` is 0). Sorts ``d`` in place (numpy's SIMD sort); the MAD then needs no second
+    sort: the absolute deviations from the median, read outwards from it, are two sorted runs to merge."""
     d.sort(axis=-1)
-    rows = np.arange(len(d))
-    lo, hi = np.maximum(n - 1, 0) // 2, n // 2
-    med = 0.5 * (d[rows, lo] + d[rows, hi])
-    np.subtract(d, med[:, None], out=d)
-    np.abs(d, out=d)  # inf stays inf, so it sorts last again
-    d.sort(axis=-1)
-    return MAD_TO_SIGMA * 0.5 * (d[rows, lo] + d[rows, hi])
+    return _mad_of_sorted(d, n)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _kth_deviation(row: np.ndarray, med: float, left: int, right: int, m: int, k: int) -> float:
+    """The k-th smallest (0-based) of the runs ``med - row[left], med - row[left - 1], ...`` and ``row[right] -
+    med, row[right + 1] - med, ...`` (up to ``row[m - 1]``), both ascending: bisection on how many come from the
+    first."""
+    na, nb = left + 1, m - right
+    lo, hi = max(0, k + 1 - nb), min(k + 1, na)
+    while lo < hi:
+        i = (lo + hi) // 2
+        if med - row[left - i] < row[right + k - i] - med:  # the first run's next beats the second's last
+            lo = i + 1
+        else:
+            hi = i
+    a = med - row[left - lo + 1] if lo > 0 else -np.inf
+    b = row[right + k - lo] - med if k + 1 - lo > 0 else -np.inf
+    return max(a, b)
 
 
 @numba.njit(cache=True, nogil=True)
-def _pair_distances(
-    pts: np.ndarray, vis: np.ndarray, ii: np.ndarray, jj: np.ndarray, stride: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Distances (K, ceil(T / stride)) float32 of pairs (ii[k], jj[k]) on every ``stride``-th frame, +inf where
-    either is not visible; the number of those frames both are visible in (K,), and of all frames (K,)."""
-    T = vis.shape[1]
-    tt = (T + stride - 1) // stride
-    d = np.empty((len(ii), tt), np.float32)
+def _mad_of_sorted(d: np.ndarray, n: np.ndarray) -> np.ndarray:
+    out = np.empty(len(n), np.float32)
+    for r in range(len(n)):
+        m = n[r]
+        if m == 0:
+            out[r] = np.nan
+            continue
+        row = d[r]
+        c = (m - 1) // 2
+        med = 0.5 * (row[c] + row[m // 2])
+        lo = _kth_deviation(row, med, c, c + 1, m, c)
+        hi = lo if m % 2 else _kth_deviation(row, med, c, c + 1, m, m // 2)
+        out[r] = MAD_TO_SIGMA * 0.5 * (lo + hi)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _pair_distances(xyz: np.ndarray, ii: np.ndarray, jj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (K, T) float32 of pairs (ii[k], jj[k]) of tracks ``xyz`` (3, N, T), NaN where a track is not
+    seen; +inf where either is not seen, and the number of frames both are seen in (K,)."""
+    x, y, z = xyz[0], xyz[1], xyz[2]
+    T = xyz.shape[2]
+    d = np.empty((len(ii), T), np.float32)
     n = np.zeros(len(ii), np.int32)
-    n_all = np.zeros(len(ii), np.int32)
     for k in range(len(ii)):
         i, j = ii[k], jj[k]
+        xi, yi, zi, xj, yj, zj, row = x[i], y[i], z[i], x[j], y[j], z[j], d[k]
         c = 0
         for t in range(T):
-            c += vis[i, t] & vis[j, t]
-        n_all[k] = c
-        c = 0
-        for u in range(tt):
-            t = u * stride
-            if vis[i, t] and vis[j, t]:
-                dx = pts[i, t, 0] - pts[j, t, 0]
-                dy = pts[i, t, 1] - pts[j, t, 1]
-                dz = pts[i, t, 2] - pts[j, t, 2]
-                d[k, u] = np.sqrt(dx * dx + dy * dy + dz * dz)
-                c += 1
-            else:
-                d[k, u] = np.inf
+            dx, dy, dz = xi[t] - xj[t], yi[t] - yj[t], zi[t] - zj[t]
+            v = np.sqrt(dx * dx + dy * dy + dz * dz)
+            seen = v == v
+            row[t] = v if seen else np.inf
+            c += seen
         n[k] = c
-    return d, n, n_all
+    return d, n
 
 
 def _block(
-    pts: np.ndarray, vis: np.ndarray, sigma: np.ndarray | None, rows: range, min_frames: int, screen: float, stride: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Pairs (i, j > i) of rows ``rows``: their indices, deviations and shared frame counts."""
-    N = vis.shape[0]
+    xyz: np.ndarray,
+    screened: np.ndarray | None,
+    sigma: np.ndarray | None,
+    rows: range,
+    min_frames: int,
+    screen: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs (i, j > i) of rows ``rows``: their indices and deviations."""
+    N = xyz.shape[1]
     ii = np.concatenate([np.full(N - i - 1, i, np.int64) for i in rows])
     jj = np.concatenate([np.arange(i + 1, N, dtype=np.int64) for i in rows])
     dev = np.full(len(ii), np.nan, np.float32)
     exact = np.ones(len(ii), bool)
-    counts = None
-    if sigma is not None and stride > 1:
-        d, ns, counts = _pair_distances(pts, vis, ii, jj, stride)
-        can = ns >= min(min_frames, SCREEN_MIN_FRAMES)
-        quick = _robust_rows(d[can], ns[can])
-        s0 = np.sqrt(sigma[ii[can]] ** 2 + sigma[jj[can]] ** 2)
-        clear = np.flatnonzero(can)[quick > screen * s0]
-        dev[clear] = quick[quick > screen * s0]
-        exact[clear] = False
-    d, n, _ = _pair_distances(pts, vis, ii[exact], jj[exact], 1)
-    ok = n >= min_frames
+    if screened is not None and sigma is not None:
+        d, ns = _pair_distances(screened, ii, jj)
+        quick = _robust_rows(d, ns)
+        far = (ns >= min(min_frames, SCREEN_MIN_FRAMES)) & (quick > screen * np.sqrt(sigma[ii] ** 2 + sigma[jj] ** 2))
+        dev[far] = quick[far]
+        exact[far] = False
     sel = np.flatnonzero(exact)
-    dev[sel[ok]] = _robust_rows(d[ok], n[ok])
-    if counts is None:
-        counts = np.zeros(len(ii), np.int32)
-        counts[sel] = n
-    return ii, jj, dev, counts
+    d, n = _pair_distances(xyz, ii[sel], jj[sel])
+    dev[sel] = np.where(n >= min_frames, _robust_rows(d, n), np.nan)
+    return ii, jj, dev
 
 
 def pairwise_deviation(
@@ -118,11 +136,15 @@ def pairwise_deviation(
     with ``visible`` (T, N). With per-track noise ``sigma`` (N,) metres (the largest in any direction), clearly
     non-rigid pairs are screened (see the module docstring); without it every pair is exact."""
     N = visible.shape[1]
-    pts = np.ascontiguousarray(np.transpose(points, (1, 0, 2)), dtype=np.float32)
-    vis = np.ascontiguousarray(visible.T) & np.isfinite(pts).all(-1)
+    pts = np.asarray(points, np.float32)
+    seen = np.asarray(visible, bool) & np.isfinite(pts).all(-1)
+    xyz = np.ascontiguousarray(np.where(seen[..., None], pts, np.nan).transpose(2, 1, 0))  # (3, N, T)
+    screened = np.ascontiguousarray(xyz[:, :, ::stride]) if sigma is not None and stride > 1 else None
     sig = None if sigma is None else np.asarray(sigma, np.float32)
+    frames = seen.astype(np.float32)
+    cnt = np.rint(frames.T @ frames).astype(np.int32)  # exact: counts stay far below 2^24
+    np.fill_diagonal(cnt, 0)
     s = np.full((N, N), np.nan, np.float32)
-    cnt = np.zeros((N, N), np.int32)
     blocks, start = [], 0
     while start < N:
         b = max(1, BLOCK_PAIRS // max(1, N - start))
@@ -130,9 +152,8 @@ def pairwise_deviation(
         start += b
 
     def run(rows: range) -> None:
-        ii, jj, dev, n = _block(pts, vis, sig, rows, max(min_frames, 2), screen, stride)
+        ii, jj, dev = _block(xyz, screened, sig, rows, max(min_frames, 2), screen)
         s[ii, jj] = s[jj, ii] = dev
-        cnt[ii, jj] = cnt[jj, ii] = n
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         list(pool.map(run, blocks))
@@ -154,6 +175,23 @@ def _f_cdf(x: np.ndarray, dfn: np.ndarray, dfd: int, parts: int = 2) -> np.ndarr
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _unsaturated(s: np.ndarray, n: np.ndarray, bound: np.ndarray, saturation: np.ndarray) -> np.ndarray:
+    """Pairs (K, 2) i < j with a finite ``s`` whose F may stay below ``saturation[n - 1]`` (indexed by the
+    numerator's degrees of freedom) with any noise
+    deviation up to ``sqrt(bound_i + bound_j)``."""
+    N = len(s)
+    out = np.empty((N * (N - 1) // 2, 2), np.int64)
+    k = 0
+    for i in range(N):
+        for j in range(i + 1, N):
+            v = s[i, j]
+            if v == v and v * v < saturation[n[i, j] - 1] * (bound[i] + bound[j]):
+                out[k, 0], out[k, 1] = i, j
+                k += 1
+    return out[:k].copy()
+
+
 def dissimilarity(
     s: np.ndarray,
     n: np.ndarray,
@@ -161,22 +199,22 @@ def dissimilarity(
     n_noise: int,
     sigma_max: np.ndarray | None = None,
 ) -> np.ndarray:
-    """q (N, N) float32 in [0, 1]: ``CDF_F(s^2 / s0^2; n - 1, n_noise - 1)``, 1 where a pair is unmeasured, 0 on
-    the diagonal. ``s0`` is the rigid pairs' expected deviation: an (N, N) array, or a function of the pairs'
-    indices (i, j) -> (K,) evaluated only where needed: with ``sigma_max`` (N,), the largest per-track deviation,
-    pairs whose F is beyond saturation even at the largest possible s0 get q = 1 without it."""
-    iu, ju = np.triu_indices(len(s), 1)
-    si = s[iu, ju].astype(np.float64)
-    need = np.isfinite(si)
-    if sigma_max is not None:
-        bound = np.square(sigma_max[iu]) + np.square(sigma_max[ju])
-        need &= np.square(si) < Q_SATURATED_F * bound
-    ii, jj = iu[need], ju[need]
+    """q (N, N) float32 in [0, 1]: ``CDF_F(s^2 / s0^2; n - 1, n_noise - 1)``, 1 where a pair is unmeasured or q
+    exceeds ``Q_SATURATED``, 0 on the diagonal. ``s0`` is the rigid pairs' expected deviation: an (N, N) array,
+    or a function of the pairs' indices (i, j) -> (K,) evaluated only where needed: with ``sigma_max`` (N,), the
+    largest per-track deviation, pairs saturated even at the largest possible s0 get q = 1 without it."""
+    dfd = max(n_noise - 1, 1)
+    with np.errstate(invalid="ignore"):
+        saturation = np.nan_to_num(special.fdtri(np.arange(max(int(n.max()), 1)), dfd, Q_SATURATED), nan=np.inf)
+    bound = np.full(len(s), np.inf) if sigma_max is None else np.square(np.asarray(sigma_max, np.float64))
+    pairs = _unsaturated(s, n, bound, saturation)
+    ii, jj = pairs[:, 0], pairs[:, 1]
     s0k = s0(ii, jj) if callable(s0) else s0[ii, jj]
-    F = np.square(si[need]) / np.maximum(np.square(s0k), 1e-18)
+    F = np.square(s[ii, jj].astype(np.float64)) / np.maximum(np.square(s0k), 1e-18)
+    dfn = n[ii, jj] - 1
     qk = np.ones(len(F))
-    finite = np.isfinite(F) & (F < Q_SATURATED_F)
-    qk[finite] = _f_cdf(F[finite], n[ii, jj][finite] - 1, max(n_noise - 1, 1))
+    below = np.flatnonzero(saturation[dfn] > F)
+    qk[below] = _f_cdf(F[below], dfn[below], dfd)
     q = np.ones(s.shape, np.float32)
     q[ii, jj] = q[jj, ii] = qk
     np.fill_diagonal(q, 0.0)

@@ -73,3 +73,24 @@ def test_blocks_are_right_when_learnings_run_at_once(rng):
                 ref, _ = reference_deviation(P, V, i, j)
                 screened = s[i, j] > SCREEN * np.sqrt(2) * 1e-3 and ref > 2e-3  # clearly non-rigid, kept approximate
                 assert screened or s[i, j] == pytest.approx(ref, rel=1e-5)
+
+
+@pytest.mark.parametrize("bounded", [False, True])
+def test_q_is_the_f_cdf_up_to_saturation(rng, bounded):
+    """q equals the F distribution's CDF for every pair; pairs set to 1 without it (saturated, or cleared by
+    the per-track noise bound) are within 1e-6 of it."""
+    from scipy import stats
+
+    N, n_noise = 60, 30
+    s0 = rng.uniform(1e-3, 2e-3, (N, N))
+    s0 = (s0 + s0.T) / 2
+    s = (s0 * rng.choice([0.5, 1.0, 1.3, 2.0, 5.0], (N, N))).astype(np.float32)
+    s = np.triu(s, 1) + np.triu(s, 1).T
+    n = rng.integers(2, 200, (N, N)).astype(np.int32)
+    n = np.triu(n, 1) + np.triu(n, 1).T
+    sigma_max = np.full(N, 2e-3 / np.sqrt(2)) if bounded else None  # sqrt(2 sigma_max^2) >= every s0
+    q = dissimilarity(s, n, s0, n_noise, sigma_max)
+    ref = stats.f.cdf(np.square(s / s0), n - 1, n_noise - 1)
+    off = ~np.eye(N, dtype=bool)
+    assert np.abs(q - ref)[off].max() < 2e-6
+    assert ((q > 0.01) & (q < 0.99))[off].mean() > 0.1  # the test covers the CDF's body, not only its tails
