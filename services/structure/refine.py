@@ -2,13 +2,15 @@
 
 The joints found pair by pair carry each pair's own noise: a small body's rotations are noisy, so its joint axis
 comes out a degree or so off, and every frame's joint values inherit the error. Here the axes (two angles each),
-the points on the revolute axes (two offsets across each axis) and every frame's joint values are adjusted
-together to minimise the robust (soft-L1) distance between where the chain puts each keypoint and where it was
-observed, over all frames: a frame's joint values depend on the model, and all frames together pin the model
-down. Levenberg-Marquardt with the frames' joint values eliminated by the Schur complement (the normal equations
-are block-arrow shaped: a small dense model block, one small block per frame); the model's Jacobian by forward
-differences, the joint values' analytically. A few keypoints per body, spread over it, carry the model.
-"""
+the points on the revolute axes (two offsets across each axis), a rigid correction of each body's keypoint set
+(six) and every frame's joint values are adjusted together to minimise the robust (Cauchy) distance between
+where the chain puts each keypoint and where it was observed, over all frames: a frame's joint values depend on
+the model, and all frames together pin the model down. Levenberg-Marquardt with the frames' joint values
+eliminated by the Schur complement (the normal equations are block-arrow shaped: a small dense model block, one
+small block per frame). Every parameter moves bodies rigidly, so the normal equations come from each body's
+twist per parameter and the body's weighted point moments (order 0 to 2), at a cost that does not grow with the
+keypoints: the axes' twists by forward differences of the bodies' poses, the others' analytically. A few
+keypoints per body, spread over it, carry the model."""
 
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from services.structure.estimator import KinematicModel, body_spans, predict, spread
+from services.structure.estimator import KinematicModel, _cross, body_spans, predict, spread
 
 POINTS_PER_BODY = 80
 MAX_FRAMES = 100
@@ -77,6 +79,43 @@ def _apply(X: np.ndarray, spans: dict[int, slice], steps: dict[int, tuple[np.nda
     return out
 
 
+def _skew(v: np.ndarray) -> np.ndarray:
+    """``[v]_x`` (..., 3, 3) of vectors (..., 3): ``[v]_x u = v x u``."""
+    out = np.zeros((*v.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    return out - np.swapaxes(out, -1, -2)
+
+
+def _twist(before: tuple[np.ndarray, np.ndarray], after: tuple[np.ndarray, np.ndarray], step: float) -> np.ndarray:
+    """The twist (F, 6) ``(w, v)`` that takes poses ``before`` to ``after`` ((F, 3, 3), (F, 3)) per unit of a
+    parameter changed by ``step``: a point p of the body moves by ``w x p + v``."""
+    (R0, t0), (R1, t1) = before, after
+    S = (R1 - R0) @ np.swapaxes(R0, -1, -2) / step
+    w = 0.5 * np.stack([S[:, 2, 1] - S[:, 1, 2], S[:, 0, 2] - S[:, 2, 0], S[:, 1, 0] - S[:, 0, 1]], -1)
+    return np.concatenate([w, (t1 - t0) / step - _cross(w, t0)], -1)
+
+
+def _moments(pred: np.ndarray, e: np.ndarray, w: np.ndarray, spans: dict[int, slice]) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame and body, ``sum w G^T G`` (F, B, 6, 6) and ``sum w G^T e`` (F, B, 6) over the body's keypoints p
+    with residuals e, where ``G = [-[p]_x, I]`` maps a twist (w, v) to the point's motion: the normal equations'
+    share of each body, whatever moves it, from the weighted moments of its points (order 0 to 2)."""
+    F = len(pred)
+    M = np.zeros((F, len(spans), 6, 6))
+    g = np.empty((F, len(spans), 6))
+    for i, span in enumerate(spans.values()):
+        wb, pb, eb = w[:, span], pred[:, span], e[:, span]
+        wp = wb[..., None] * pb
+        W, S = wb.sum(1), wp.sum(1)
+        Q = np.swapaxes(wp, 1, 2) @ pb
+        M[:, i, :3, :3] = np.trace(Q, axis1=1, axis2=2)[:, None, None] * np.eye(3) - Q
+        M[:, i, :3, 3:] = _skew(S)
+        M[:, i, 3:, :3] = -_skew(S)
+        M[:, i, 3:, 3:] = W[:, None, None] * np.eye(3)
+        g[:, i, :3] = _cross(wp, eb).sum(1)
+        g[:, i, 3:] = (wb[..., None] * eb).sum(1)
+    return M, g
+
+
 def refine(
     model: KinematicModel,
     points: np.ndarray,
@@ -115,11 +154,10 @@ def refine(
         free[:, j] &= use[:, np.isin(body, beyond)].any(1)
     q = np.where(free, np.nan_to_num(values), 0.0)
     q[reference] = 0.0
-    moved = [np.isin(body, b) for b in model.beyond]
     P_joint = sum(4 if t == "revolute" else 2 for t in model.joint_types)
     P = P_joint + 6 * len(spans)
     w_use = use.astype(np.float64)
-    F, n = use.shape
+    F = len(use)
     gauge = {b: (np.eye(3), np.zeros(3)) for b in spans}  # the rigid corrections of each body's keypoints
 
     def cost(pred: np.ndarray) -> float:
@@ -131,40 +169,35 @@ def refine(
     damping = 1e-3
     for _ in range(iterations):
         e = np.where(use[..., None], Y - pred, 0.0)
-        sw = np.sqrt(w_use / (s2 + np.sum(e**2, -1)))[..., None]  # the Cauchy loss as reweighted least squares
-        A = np.zeros((F, n, 3, J))
+        w = w_use / (s2 + np.sum(e**2, -1))  # the Cauchy loss as reweighted least squares
+        Z = np.zeros((F, len(spans), 6, J + P))  # every parameter's twist of every body, per frame
         for j in range(J):
             R, t = poses[model.parents[j]]
             a = R @ model.axes[j]
-            column = A[..., j]
-            if model.joint_types[j] == "revolute":
-                centre = R @ model.points[j] + t
-                column[:, moved[j]] = np.cross(a[:, None], pred[:, moved[j]] - centre[:, None])
-            else:
-                column[:, moved[j]] = a[:, None]
-        A *= free[:, None, None, :]
-        B = np.zeros((F, n, 3, P))
+            revolute = model.joint_types[j] == "revolute"
+            twist = np.concatenate([a, -_cross(a, R @ model.points[j] + t)] if revolute else [0 * a, a], -1)
+            for k in np.flatnonzero(np.isin(list(spans), model.beyond[j])):
+                Z[:, k, :, j] = twist
+        Z[..., :J] *= free[:, None, None, :]
         for p in range(P_joint):
             delta = np.zeros(P_joint)
             delta[p] = STEP
-            B[..., p] = (predict(_moved(model, delta), X, spans, q)[0] - pred) / STEP
+            moved_poses = _moved(model, delta).poses(q)
+            for i, b in enumerate(spans):
+                Z[:, i, :, J + p] = _twist(poses[b], moved_poses[b], STEP)
         for i, (b, span) in enumerate(spans.items()):  # a keypoint set turned by w and shifted by s: R_b (w x u + s)
-            R = poses[b][0]
-            u = X[span] - X[span].mean(0)
-            skew = np.zeros((len(u), 3, 3))
-            skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = u[:, 2], -u[:, 1], u[:, 0]
-            skew -= np.swapaxes(skew, 1, 2)  # skew @ w = w x u: the keypoint's motion as the set turns by w
-            col = P_joint + 6 * i
-            B[:, span, :, col : col + 3] = R[:, None] @ skew[None]
-            B[:, span, :, col + 3 : col + 6] = R[:, None]
-        A = (sw[..., None] * A).reshape(F, 3 * n, J)
-        B = (sw[..., None] * B).reshape(F, 3 * n, P)
-        r = (sw * e).reshape(F, 3 * n)
-        V = np.swapaxes(A, 1, 2) @ A
-        W = np.swapaxes(B, 1, 2) @ A
-        U = B.reshape(-1, P).T @ B.reshape(-1, P)
-        gq = (np.swapaxes(A, 1, 2) @ r[..., None])[..., 0]
-        gm = B.reshape(-1, P).T @ r.reshape(-1)
+            R, t = poses[b]
+            m = R @ X[span].mean(0) + t
+            col = J + P_joint + 6 * i
+            Z[:, i, :3, col : col + 3] = R
+            Z[:, i, 3:, col : col + 3] = _skew(m) @ R
+            Z[:, i, 3:, col + 3 : col + 6] = R
+        M, g_body = _moments(pred, e, w, spans)
+        Zt = np.swapaxes(Z, 2, 3)
+        H = (Zt @ (M @ Z)).sum(1)
+        g = (Zt @ g_body[..., None]).sum(1)[..., 0]
+        V, W, U = H[:, :J, :J], H[:, J:, :J], H[:, J:, J:].sum(0)
+        gq, gm = g[:, :J], g[:, J:].sum(0)
         gain = 0.0
         while True:
             Vd = V + (damping * np.einsum("fjj->fj", V) + ~free + 1e-12)[..., None] * np.eye(J)

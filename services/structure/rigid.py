@@ -9,9 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 MAD_TO_SIGMA = 1.4826
+MIN_SPREAD = 0.005  # metres: the second principal spread of a frame's inliers that makes them a plane
 
 
 def kabsch(X: np.ndarray, Y: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -20,11 +22,16 @@ def kabsch(X: np.ndarray, Y: np.ndarray, w: np.ndarray | None = None) -> tuple[n
     X = np.asarray(X, np.float64)
     Y = np.asarray(Y, np.float64)
     w = np.ones(X.shape[:-1]) if w is None else np.asarray(w, np.float64)
-    ws = np.maximum(w.sum(-1, keepdims=True), 1e-12)
+    ws = w.sum(-1)
     wX = w[..., None] * X
-    cx = wX.sum(-2) / ws
-    cy = (w[..., None] * Y).sum(-2) / ws
-    H = np.swapaxes(wX, -1, -2) @ Y - ws[..., None] * cx[..., :, None] * cy[..., None, :]
+    return _from_moments(ws, wX.sum(-2), (w[..., None] * Y).sum(-2), np.swapaxes(wX, -1, -2) @ Y)
+
+
+def _from_moments(ws: np.ndarray, sx: np.ndarray, sy: np.ndarray, sxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Kabsch from the weighted sums of 1, x, y and x y^T ((...,), (..., 3), (..., 3), (..., 3, 3))."""
+    ws = np.maximum(ws, 1e-12)[..., None]
+    cx, cy = sx / ws, sy / ws
+    H = sxy - ws[..., None] * cx[..., :, None] * cy[..., None, :]
     U, _, Vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
     D = np.zeros_like(H)
@@ -34,6 +41,44 @@ def kabsch(X: np.ndarray, Y: np.ndarray, w: np.ndarray | None = None) -> tuple[n
     R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
     t = cy - (R @ cx[..., None])[..., 0]
     return R, t
+
+
+@numba.njit(cache=True, nogil=True)
+def _moments(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per frame the weighted sums of 1, x, y, x y^T and x x^T of keypoints ``X`` (n, 3) observed at ``Y``
+    (T, n, 3) with weights ``w`` (T, n)."""
+    T, n = w.shape
+    ws, sx, sy = np.zeros(T), np.zeros((T, 3)), np.zeros((T, 3))
+    sxy, sxx = np.zeros((T, 3, 3)), np.zeros((T, 3, 3))
+    for t in range(T):
+        for i in range(n):
+            wi = w[t, i]
+            if wi == 0.0:
+                continue
+            ws[t] += wi
+            for a in range(3):
+                wx = wi * X[i, a]
+                sx[t, a] += wx
+                sy[t, a] += wi * Y[t, i, a]
+                for b in range(3):
+                    sxy[t, a, b] += wx * Y[t, i, b]
+                    sxx[t, a, b] += wx * X[i, b]
+    return ws, sx, sy, sxy, sxx
+
+
+@numba.njit(cache=True, nogil=True)
+def _residuals(X: np.ndarray, Y: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``|R_k x_i + t_k - y_ki|`` (T, n)."""
+    T, n = Y.shape[0], Y.shape[1]
+    out = np.empty((T, n))
+    for k in range(T):
+        for i in range(n):
+            s = 0.0
+            for a in range(3):
+                v = R[k, a, 0] * X[i, 0] + R[k, a, 1] * X[i, 1] + R[k, a, 2] * X[i, 2] + t[k, a] - Y[k, i, a]
+                s += v * v
+            out[k, i] = np.sqrt(s)
+    return out
 
 
 @dataclass(frozen=True)
@@ -46,17 +91,6 @@ class BodyPoses:
     valid: np.ndarray
     residual: np.ndarray
     inliers: np.ndarray
-
-
-def non_collinear(X: np.ndarray, w: np.ndarray, min_spread: float = 0.005) -> np.ndarray:
-    """(...,) True where the weighted points (..., n, 3) span a plane: the second principal spread exceeds
-    ``min_spread`` metres."""
-    ws = np.maximum(w.sum(-1, keepdims=True), 1e-12)
-    c = (w[..., None] * X).sum(-2) / ws
-    Xc = X - c[..., None, :]
-    C = np.swapaxes(w[..., None] * Xc, -1, -2) @ Xc / ws[..., None]
-    ev = np.linalg.eigvalsh(C)
-    return np.sqrt(np.maximum(ev[..., 1], 0)) > min_spread
 
 
 def row_median(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -72,22 +106,27 @@ def row_median(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
 def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float, iterations: int = 3) -> BodyPoses:
     """Poses of one body in every frame. ``X``: (n, 3) reference coordinates; ``Y``: (T, n, 3) observations;
     ``visible``: (T, n). Outliers (mismatched or drifting keypoints) are dropped by refitting on the points within
-    ``max(3 * noise, 3 * robust residual scale)``. A frame needs >= 3 non-collinear inliers."""
-    T, n = visible.shape
+    ``max(3 * noise, 3 * robust residual scale)``. A frame needs >= 3 inliers that span a plane (their second
+    principal spread above ``MIN_SPREAD``)."""
+    X = np.ascontiguousarray(X, np.float64)
+    Yf = np.ascontiguousarray(np.where(visible[..., None], Y, 0.0), np.float64)
     w = visible.astype(np.float64)
-    Yf = np.where(visible[..., None], Y, 0.0)
-    Xb = np.broadcast_to(X, (T, n, 3))
-    R, t = kabsch(Xb, Yf, w)
+    moments = _moments(X, Yf, w)
+    R, t = _from_moments(*moments[:4])
     for _ in range(iterations):
-        r = np.linalg.norm(X @ np.swapaxes(R, 1, 2) + t[:, None] - Yf, axis=-1)
+        r = _residuals(X, Yf, R, t)
         scale = MAD_TO_SIGMA * row_median(r, visible)
         cut = np.maximum(3 * np.nan_to_num(scale, nan=noise), 3 * noise)
         w = (visible & (r <= cut[:, None])).astype(np.float64)
-        R, t = kabsch(Xb, Yf, w)
-    r = np.linalg.norm(X @ np.swapaxes(R, 1, 2) + t[:, None] - Yf, axis=-1)
+        moments = _moments(X, Yf, w)
+        R, t = _from_moments(*moments[:4])
+    r = _residuals(X, Yf, R, t)
     inl = w > 0
     count = inl.sum(1)
-    valid = (count >= 3) & non_collinear(Xb, w)
+    ws, sx, _, _, sxx = moments
+    c = sx / np.maximum(ws, 1e-12)[:, None]
+    spread = np.linalg.eigvalsh(sxx / np.maximum(ws, 1e-12)[:, None, None] - c[:, :, None] * c[:, None, :])
+    valid = (count >= 3) & (np.sqrt(np.maximum(spread[:, 1], 0)) > MIN_SPREAD)
     residual = np.sqrt((np.where(inl, r, 0.0) ** 2).sum(1) / np.maximum(count, 1))
     R[~valid] = np.nan
     t[~valid] = np.nan
