@@ -14,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from services.structure.estimator import KinematicModel
+from services.structure.estimator import KinematicModel, norm
 from services.structure.rigid import row_median
 
 SCATTER_OF_NOISE = 1.54  # median distance of a 3D Gaussian sample from its centre, in per-axis sigmas
@@ -47,7 +47,7 @@ def reassign(
         x = np.einsum("tji,tnj->tni", R, np.where(vis[..., None], pts, 0.0) - t[:, None])  # R^T (y - t)
         n = x.shape[1]
         c = row_median(np.moveaxis(x, 0, -1).reshape(3 * n, -1), np.repeat(vis.T, 3, axis=0)).reshape(n, 3)
-        scatter[i] = row_median(np.linalg.norm(x - c, axis=-1).T, vis.T)
+        scatter[i] = row_median(norm(x - c).T, vis.T)
         centres[i] = c
     best = np.argmin(scatter, 0)
     cols = np.arange(pts.shape[1])

@@ -5,7 +5,8 @@ bodies were added."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -17,19 +18,24 @@ class Chain:
     order: list[int]  # body ids, base first
     joints: list[JointFit]  # in chain order; joints[i].child == order[i + 1]
     unconnected: list[int]  # bodies no 1-DoF joint reaches
+    fits: dict[tuple[int, int], JointFit] = field(default_factory=dict)  # every fit the joints were chosen from
 
 
-def build_chain(base: int, bodies: list[int], fits: dict[tuple[int, int], JointFit]) -> Chain:
-    """``fits[(l, m)]``: the joint fit of body m relative to body l, for every ordered pair."""
+def build_chain(base: int, bodies: list[int], fit_pair: Callable[[int, int], JointFit]) -> Chain:
+    """``fit_pair(l, m)``: the joint fit of body m relative to body l; called once for each pair (tree body,
+    body outside it) that the growing tree meets, which is one direction of each pair at most."""
     order = [base]
     joints: list[JointFit] = []
     remaining = set(bodies) - {base}
+    fits: dict[tuple[int, int], JointFit] = {}
     while remaining:
         best: JointFit | None = None
         for parent in order:
-            for child in remaining:
-                fit = fits.get((parent, child))
-                if fit is None or fit.type not in ("revolute", "prismatic"):
+            for child in sorted(remaining):
+                if (parent, child) not in fits:
+                    fits[parent, child] = fit_pair(parent, child)
+                fit = fits[parent, child]
+                if fit.type not in ("revolute", "prismatic"):
                     continue
                 if best is None or fit.cost < best.cost:
                     best = fit
@@ -38,7 +44,7 @@ def build_chain(base: int, bodies: list[int], fits: dict[tuple[int, int], JointF
         order.append(best.child)
         joints.append(best)
         remaining.discard(best.child)
-    return Chain(order, joints, sorted(remaining))
+    return Chain(order, joints, sorted(remaining), fits)
 
 
 def union_rigid(n: int, rigid_pairs: list[tuple[int, int]]) -> np.ndarray:

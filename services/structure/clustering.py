@@ -62,11 +62,16 @@ def complete_linkage(q: np.ndarray, threshold: float, min_size: int = 3) -> Clus
     return Clustering(_renumber(labels, min_size), "complete", None, threshold, Z)
 
 
+def _square(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``a[np.ix_(idx, idx)]``, by two takes (a few times faster on large boolean matrices)."""
+    return a.take(idx, 0).take(idx, 1)
+
+
 def _densest_by_peeling(adj: np.ndarray, alive: np.ndarray, eps: float = 0.05) -> np.ndarray:
     """Indices of the densest subgraph found by batched greedy peeling of the alive vertices."""
     members = np.flatnonzero(alive)
     best, best_density = members, -1.0
-    sub = adj[np.ix_(members, members)]
+    sub = _square(adj, members)
     deg = sub.sum(1).astype(np.float64)
     keep = np.ones(len(members), bool)
     while keep.any():
@@ -87,8 +92,8 @@ def _trim(
 ) -> np.ndarray:
     """Remove the worst member until every member passes the rigidity test with at least ``gamma`` of the
     co-members it was measured with (and at least ``min_links`` of them), missing at most ``max_missing``."""
-    sub = adj[np.ix_(members, members)]
-    known = measured[np.ix_(members, members)]
+    sub = _square(adj, members)
+    known = _square(measured, members)
     deg = sub.sum(1).astype(np.int64)
     seen = known.sum(1).astype(np.int64)
     keep = np.ones(len(members), bool)

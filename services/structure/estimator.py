@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 
+import numba
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -170,7 +171,12 @@ def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return (u * v).sum(-1)
+    return np.einsum("...i,...i->...", u, v)
+
+
+def norm(v: np.ndarray) -> np.ndarray:
+    """Lengths (...,) of vectors (..., 3) (a few times faster than ``np.linalg.norm`` on a short last axis)."""
+    return np.sqrt(_dot(v, v))
 
 
 def body_spans(body: np.ndarray) -> dict[int, slice]:
@@ -195,6 +201,51 @@ def predict(
     return pred, poses
 
 
+def point_moments(
+    p: np.ndarray, e: np.ndarray, w: np.ndarray, spans: dict[int, slice]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per frame and body (of ``spans``, contiguous keypoints), weighted sums over its keypoints at ``p``
+    (F, n, 3) with residuals ``e`` (F, n, 3) and weights ``w`` (F, n): of w (F, B), w p (F, B, 3), w p p^T
+    (F, B, 3, 3), w e (F, B, 3) and w p x e (F, B, 3)."""
+    bounds = np.array([[s.start, s.stop] for s in spans.values()], np.int64).reshape(-1, 2)
+    return _point_moments(
+        np.ascontiguousarray(p, np.float64), np.ascontiguousarray(e, np.float64), np.asarray(w, np.float64), bounds
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _point_moments(
+    p: np.ndarray, e: np.ndarray, w: np.ndarray, bounds: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    F, B = p.shape[0], len(bounds)
+    W, P, Q = np.zeros((F, B)), np.zeros((F, B, 3)), np.zeros((F, B, 3, 3))
+    E, G = np.zeros((F, B, 3)), np.zeros((F, B, 3))
+    for f in range(F):
+        for b in range(B):
+            for i in range(bounds[b, 0], bounds[b, 1]):
+                wi = w[f, i]
+                if wi == 0.0:
+                    continue
+                x, y, z = p[f, i, 0], p[f, i, 1], p[f, i, 2]
+                ex, ey, ez = e[f, i, 0], e[f, i, 1], e[f, i, 2]
+                W[f, b] += wi
+                P[f, b, 0] += wi * x
+                P[f, b, 1] += wi * y
+                P[f, b, 2] += wi * z
+                for a in range(3):
+                    wa = wi * p[f, i, a]
+                    Q[f, b, a, 0] += wa * x
+                    Q[f, b, a, 1] += wa * y
+                    Q[f, b, a, 2] += wa * z
+                E[f, b, 0] += wi * ex
+                E[f, b, 1] += wi * ey
+                E[f, b, 2] += wi * ez
+                G[f, b, 0] += wi * (y * ez - z * ey)
+                G[f, b, 1] += wi * (z * ex - x * ez)
+                G[f, b, 2] += wi * (x * ey - y * ex)
+    return W, P, Q, E, G
+
+
 def _normal_equations(
     model: KinematicModel,
     poses: dict[int, tuple[np.ndarray, np.ndarray]],
@@ -207,15 +258,7 @@ def _normal_equations(
     p that joint j moves has ``dp/dq_j = a_j x (p - c_j)`` (revolute, axis a_j through c_j at the current
     configuration) or ``a_j`` (prismatic), so both sums follow from each body's weighted moments of p (order 0 to
     2), of the residual ``y - p`` and of ``p x (y - p)``; ``spans`` are the bodies' keypoints (contiguous)."""
-    moments = []
-    for span in spans.values():
-        wb, pb = w[:, span], pred[:, span]
-        e = Y[:, span] - pb
-        wp = wb[..., None] * pb
-        moments.append(
-            (wb.sum(1), wp.sum(1), np.swapaxes(wp, 1, 2) @ pb, (wb[..., None] * e).sum(1), _cross(wp, e).sum(1))
-        )
-    Wb, Pb, Qb, Eb, Gb = (np.stack(m, 1) for m in zip(*moments, strict=True))  # (F, B, ...) per body
+    Wb, Pb, Qb, Eb, Gb = point_moments(pred, Y - pred, w, spans)  # (F, B, ...) per body
     M = np.array([np.isin(list(spans), bb) for bb in model.beyond], np.float64)  # (J, B): which bodies j moves
     # sums over the keypoints that joints j and k both move, (F, J, J, ...)
     W = np.einsum("jb,kb,fb->fjk", M, M, Wb)
@@ -271,7 +314,7 @@ def _refine(
         return (w_use * (np.sqrt(1 + (r / scale) ** 2) - 1)).sum(1)
 
     pred, poses = predict(model, X, spans, q)
-    r = np.linalg.norm(pred - Y, axis=-1)
+    r = norm(pred - Y)
     c = cost(r)
     damping = np.full(F, 1e-3)
     for _ in range(ITERATIONS):
@@ -281,7 +324,7 @@ def _refine(
         diag = np.einsum("faa->fa", H)
         step = np.linalg.solve(H + (damping[:, None] * diag + 1e-12)[..., None] * np.eye(J), g[..., None])[..., 0]
         pred_new, poses_new = predict(model, X, spans, q + step)
-        r_new = np.linalg.norm(pred_new - Y, axis=-1)
+        r_new = norm(pred_new - Y)
         c_new = cost(r_new)
         better = c_new < c
         q = _where(better, q + step, q)

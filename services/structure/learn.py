@@ -57,7 +57,7 @@ class Learned:
     bodies: list[Body]
     stationary: list[bool]
     base: int
-    fits: dict[tuple[int, int], JointFit]
+    fits: dict[tuple[int, int], JointFit]  # the pairs the chain was chosen from
     chain: Chain
     joint_values: np.ndarray  # (T, J) chain order
     kinematics: KinematicModel = field(repr=False)
@@ -245,13 +245,11 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
         labels[mem] = b
     base = int(np.argmax([len(b.X) if st else -1 for b, st in zip(bodies, stationary, strict=True)]))
     bodies[base] = _fixed(bodies[base])  # the cameras are fixed: a stationary body's pose is known exactly
-    fits = {
-        (a, b): analyse_pair(a, b, bodies[a], bodies[b], tracks.frames, config.fit_tolerance)
-        for a in range(len(bodies))
-        for b in range(len(bodies))
-        if a != b
-    }
-    chain = build_chain(base, list(range(len(bodies))), fits)
+    chain = build_chain(
+        base,
+        list(range(len(bodies))),
+        lambda a, b: analyse_pair(a, b, bodies[a], bodies[b], tracks.frames, config.fit_tolerance),
+    )
     X = np.full((tracks.count, 3), np.nan)
     for b, mem in enumerate(members):
         X[mem] = bodies[b].X
@@ -273,7 +271,7 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     start[f] = first.values
     kin = refine(kin, tracks.points, tracks.visible, start, ref, scale=3 * noise.sigma).model
     values = _joint_values(kin, tracks, pairwise)
-    return _Built(bodies, stationary, base, fits, chain, values, kin)
+    return _Built(bodies, stationary, base, chain.fits, chain, values, kin)
 
 
 def _joint_values(kin: KinematicModel, tracks: Tracks3D, start: np.ndarray) -> np.ndarray:

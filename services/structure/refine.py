@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from services.structure.estimator import KinematicModel, _cross, body_spans, predict, spread
+from services.structure.estimator import KinematicModel, _cross, body_spans, norm, point_moments, predict, spread
 
 POINTS_PER_BODY = 80
 MAX_FRAMES = 100
@@ -99,20 +99,13 @@ def _moments(pred: np.ndarray, e: np.ndarray, w: np.ndarray, spans: dict[int, sl
     """Per frame and body, ``sum w G^T G`` (F, B, 6, 6) and ``sum w G^T e`` (F, B, 6) over the body's keypoints p
     with residuals e, where ``G = [-[p]_x, I]`` maps a twist (w, v) to the point's motion: the normal equations'
     share of each body, whatever moves it, from the weighted moments of its points (order 0 to 2)."""
-    F = len(pred)
-    M = np.zeros((F, len(spans), 6, 6))
-    g = np.empty((F, len(spans), 6))
-    for i, span in enumerate(spans.values()):
-        wb, pb, eb = w[:, span], pred[:, span], e[:, span]
-        wp = wb[..., None] * pb
-        W, S = wb.sum(1), wp.sum(1)
-        Q = np.swapaxes(wp, 1, 2) @ pb
-        M[:, i, :3, :3] = np.trace(Q, axis1=1, axis2=2)[:, None, None] * np.eye(3) - Q
-        M[:, i, :3, 3:] = _skew(S)
-        M[:, i, 3:, :3] = -_skew(S)
-        M[:, i, 3:, 3:] = W[:, None, None] * np.eye(3)
-        g[:, i, :3] = _cross(wp, eb).sum(1)
-        g[:, i, 3:] = (wb[..., None] * eb).sum(1)
+    W, S, Q, E, G = point_moments(pred, e, w, spans)
+    M = np.zeros((*W.shape, 6, 6))
+    M[..., :3, :3] = np.trace(Q, axis1=-2, axis2=-1)[..., None, None] * np.eye(3) - Q
+    M[..., :3, 3:] = _skew(S)
+    M[..., 3:, :3] = -_skew(S)
+    M[..., 3:, 3:] = W[..., None, None] * np.eye(3)
+    g = np.concatenate([G, E], -1)
     return M, g
 
 
@@ -161,7 +154,7 @@ def refine(
     gauge = {b: (np.eye(3), np.zeros(3)) for b in spans}  # the rigid corrections of each body's keypoints
 
     def cost(pred: np.ndarray) -> float:
-        r = np.linalg.norm(pred - Y, axis=-1)
+        r = norm(pred - Y)
         return float((w_use * np.log1p(r**2 / s2)).sum())
 
     pred, poses = predict(model, X, spans, q)

@@ -140,6 +140,6 @@ def body_coordinates(Y: np.ndarray, visible: np.ndarray, poses: BodyPoses) -> np
     ok = visible & poses.valid[:, None]
     Rt = np.swapaxes(np.nan_to_num(poses.R), 1, 2)
     x = (np.nan_to_num(Y) - np.nan_to_num(poses.t)[:, None]) @ np.swapaxes(Rt, 1, 2)
-    x = np.where(ok[..., None], x, np.nan)
-    with np.errstate(all="ignore"):
-        return np.nanmedian(x, axis=0)
+    T, n = ok.shape
+    rows = np.ascontiguousarray(np.moveaxis(x, 0, -1)).reshape(n * 3, T)
+    return row_median(rows, np.repeat(ok.T, 3, axis=0)).reshape(n, 3)
