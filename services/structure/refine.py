@@ -39,9 +39,9 @@ class Refined:
 def _across(a: np.ndarray) -> np.ndarray:
     """Two unit vectors (2, 3) perpendicular to the unit vector ``a`` and to each other."""
     helper = np.eye(3)[int(np.argmin(np.abs(a)))]
-    u = np.cross(a, helper)
-    u /= np.linalg.norm(u)
-    return np.stack([u, np.cross(a, u)])
+    u = _cross(a, helper)
+    u /= norm(u)
+    return np.stack([u, _cross(a, u)])
 
 
 def _moved(model: KinematicModel, delta: np.ndarray) -> KinematicModel:
