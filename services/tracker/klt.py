@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from services.tracker import align
 from services.tracker.interface import TrackerError, Tracks2D, check_frames
 from services.tracker.queries import describe, gray
 
@@ -93,7 +94,6 @@ class KltTracker:
         }
         half = (c.patch - 1) / 2
         self._oy, self._ox = np.mgrid[-half : half + 1, -half : half + 1].astype(np.float32)
-        self._wide = np.mgrid[-half - 1 : half + 2, -half - 1 : half + 2].astype(np.float32)
 
     def track(self, frames: np.ndarray, queries: np.ndarray, ref_frame: int = 0) -> Tracks2D:
         frames = check_frames(frames)
@@ -229,53 +229,18 @@ class KltTracker:
         A[ok.sum(1) < 3] = np.eye(2)
         return A.astype(np.float32)
 
-    def _sample(self, img: np.ndarray, centres: np.ndarray, A: np.ndarray, border: int = 0) -> np.ndarray:
-        """Patches (L, P, P) of ``img`` at ``centres`` (L, 2) on the grid warped by ``A`` (L, 2, 2); with
-        ``border`` 1, (L, P + 2, P + 2) with a ring of one more sample around."""
-        oy, ox = (self._oy, self._ox) if border == 0 else self._wide
-        p = ox.shape[0]
-        ox, oy = ox[None], oy[None]
-        mx = centres[:, 0, None, None] + A[:, 0, 0, None, None] * ox + A[:, 0, 1, None, None] * oy
-        my = centres[:, 1, None, None] + A[:, 1, 0, None, None] * ox + A[:, 1, 1, None, None] * oy
-        out = cv2.remap(
-            img,
-            mx.reshape(-1, p).astype(np.float32),
-            my.reshape(-1, p).astype(np.float32),
-            cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        )
-        return out.reshape(len(centres), p, p)
-
     def _anchor(
         self, img: np.ndarray, uv: np.ndarray, A: np.ndarray, reference: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Align each track's reference patch, warped by its local affine motion ``A``, to the current frame
-        (Gauss-Newton on the translation, zero-mean patches). Returns refined positions (L, 2) and the NCC
-        of the aligned patches (L,): the appearance check against the reference frame."""
+        (:func:`align.anchor`). Returns refined positions (L, 2), kept only where the aligned patches match
+        and the refinement moved the track little, and the NCC of the aligned patches (L,): the appearance check
+        against the reference frame."""
         c = self.config
-        tmpl = reference - reference.mean(axis=(1, 2), keepdims=True)
-        pos = uv.astype(np.float32).copy()
-        for _ in range(c.anchor_iterations):
-            wide = self._sample(img, pos, A, border=1)
-            patch = wide[:, 1:-1, 1:-1] - wide[:, 1:-1, 1:-1].mean(axis=(1, 2), keepdims=True)
-            gu = 0.5 * (wide[:, 1:-1, 2:] - wide[:, 1:-1, :-2])  # along the warped grid's axes
-            gv = 0.5 * (wide[:, 2:, 1:-1] - wide[:, :-2, 1:-1])
-            Ainv = np.linalg.inv(A)  # image gradient = A^-T (grid gradient)
-            gx = Ainv[:, 0, 0, None, None] * gu + Ainv[:, 1, 0, None, None] * gv
-            gy = Ainv[:, 0, 1, None, None] * gu + Ainv[:, 1, 1, None, None] * gv
-            scale = np.sqrt((tmpl**2).sum((1, 2)) / np.maximum((patch**2).sum((1, 2)), 1e-6))[:, None, None]
-            r = scale * patch - tmpl
-            gx, gy = scale * gx, scale * gy
-            H = np.stack(
-                [[(gx * gx).sum((1, 2)), (gx * gy).sum((1, 2))], [(gx * gy).sum((1, 2)), (gy * gy).sum((1, 2))]]
-            ).transpose(2, 0, 1)
-            b = -np.stack([(gx * r).sum((1, 2)), (gy * r).sum((1, 2))], 1)
-            step = np.linalg.solve(H + 1e-3 * np.eye(2), b[..., None])[..., 0]
-            pos += np.clip(step, -1.0, 1.0)
-        score = _ncc(reference, self._sample(img, pos, A))
+        pos, score = align.anchor(img, uv, A.astype(np.float64), reference, c.anchor_iterations)
         moved = np.linalg.norm(pos - uv, axis=1)
         ok = (score >= c.anchor_ncc) & (moved < c.anchor_shift)
-        return np.where(ok[:, None], pos, uv), score
+        return np.where(ok[:, None], pos, uv).astype(np.float32), score
 
     # -- the passes -------------------------------------------------------------------------------------
     def _sweep(
@@ -332,9 +297,8 @@ class KltTracker:
         """Appearance check against the reference frame and drift removal for tracks ``idx`` in frame k."""
         if len(idx) == 0:
             return
-        f = img.astype(np.float32)
         A = self._local_affine(k, idx, uv, vis, ref, neighbours)
-        uv[k, idx], score = self._anchor(f, uv[k, idx], A, reference[idx])
+        uv[k, idx], score = self._anchor(img, uv[k, idx], A, reference[idx])
         vis[k, idx[score < self.config.reference_ncc_min]] = False
 
     def _predict(
