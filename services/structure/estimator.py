@@ -20,7 +20,6 @@ from functools import cached_property
 
 import numba
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from services.structure.rigid import kabsch
 
@@ -138,8 +137,10 @@ def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray) -> np.n
         if not both.any():
             continue
         RpT = np.swapaxes(Rp[both], 1, 2)
-        if model.joint_types[j] == "revolute":
-            q[both, j] = Rotation.from_matrix(RpT @ Rc[both]).as_rotvec() @ model.axes[j]
+        if model.joint_types[j] == "revolute":  # the angle of the relative rotation about the axis
+            Rr = RpT @ Rc[both]
+            sin = 0.5 * (Rr[:, [2, 0, 1], [1, 2, 0]] - Rr[:, [1, 2, 0], [2, 0, 1]]) @ model.axes[j]
+            q[both, j] = np.arctan2(sin, 0.5 * (np.trace(Rr, axis1=1, axis2=2) - 1.0))
         else:
             q[both, j] = (RpT @ (tc[both] - tp[both])[..., None])[..., 0] @ model.axes[j]
     return q
@@ -246,6 +247,11 @@ def _point_moments(
     return W, P, Q, E, G
 
 
+def _moves(model: KinematicModel, spans: dict[int, slice]) -> np.ndarray:
+    """(J, B) 1.0 where joint j moves body b (of ``spans``), else 0.0."""
+    return np.array([np.isin(list(spans), bb) for bb in model.beyond], np.float64).reshape(-1, len(spans))
+
+
 def _normal_equations(
     model: KinematicModel,
     poses: dict[int, tuple[np.ndarray, np.ndarray]],
@@ -253,13 +259,14 @@ def _normal_equations(
     pred: np.ndarray,
     Y: np.ndarray,
     w: np.ndarray,
+    M: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton's ``H = J^T W J`` (F, J, J) and ``g = J^T W (y - p)`` (F, J) without the Jacobian: a keypoint
     p that joint j moves has ``dp/dq_j = a_j x (p - c_j)`` (revolute, axis a_j through c_j at the current
     configuration) or ``a_j`` (prismatic), so both sums follow from each body's weighted moments of p (order 0 to
-    2), of the residual ``y - p`` and of ``p x (y - p)``; ``spans`` are the bodies' keypoints (contiguous)."""
+    2), of the residual ``y - p`` and of ``p x (y - p)``; ``spans`` are the bodies' keypoints (contiguous), ``M``
+    (J, B) 1 where joint j moves body b of ``spans``."""
     Wb, Pb, Qb, Eb, Gb = point_moments(pred, Y - pred, w, spans)  # (F, B, ...) per body
-    M = np.array([np.isin(list(spans), bb) for bb in model.beyond], np.float64)  # (J, B): which bodies j moves
     # sums over the keypoints that joints j and k both move, (F, J, J, ...)
     W = np.einsum("jb,kb,fb->fjk", M, M, Wb)
     P = np.einsum("jb,kb,fbi->fjki", M, M, Pb)
@@ -309,6 +316,7 @@ def _refine(
     w_use = use.astype(np.float64)
     spans = body_spans(body)
     mask = free[:, :, None] & free[:, None, :]
+    moves = _moves(model, spans)
 
     def cost(r: np.ndarray) -> np.ndarray:
         return (w_use * (np.sqrt(1 + (r / scale) ** 2) - 1)).sum(1)
@@ -319,7 +327,7 @@ def _refine(
     damping = np.full(F, 1e-3)
     for _ in range(ITERATIONS):
         w = w_use / np.sqrt(1 + (r / scale) ** 2)  # the soft-L1 loss as reweighted least squares
-        H, g = _normal_equations(model, poses, spans, pred, Y, w)
+        H, g = _normal_equations(model, poses, spans, pred, Y, w, moves)
         H, g = np.where(mask, H, 0.0), np.where(free, g, 0.0)
         diag = np.einsum("faa->fa", H)
         step = np.linalg.solve(H + (damping[:, None] * diag + 1e-12)[..., None] * np.eye(J), g[..., None])[..., 0]

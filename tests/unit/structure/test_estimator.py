@@ -5,7 +5,7 @@ import dataclasses
 
 import numpy as np
 
-from services.structure.estimator import _normal_equations, estimate, estimate_frames
+from services.structure.estimator import _moves, _normal_equations, estimate, estimate_frames
 from tests.unit.structure.synthetic import Joint, chain, true_model
 
 JOINTS = [
@@ -37,7 +37,7 @@ def test_normal_equations_match_a_numerical_jacobian(rng):
     pred = _predict(model, q)
     Y = pred + rng.normal(0, 0.01, pred.shape)
     w = rng.random(pred.shape[:2])
-    H, g = _normal_equations(model, model.poses(q), spans, pred, Y, w)
+    H, g = _normal_equations(model, model.poses(q), spans, pred, Y, w, _moves(model, spans))
     jac = np.empty((*pred.shape, 3))
     for j in range(3):
         dq = np.zeros(3)
