@@ -33,6 +33,8 @@ from services.tracker import align
 from services.tracker.interface import TrackerError, Tracks2D, check_frames
 from services.tracker.queries import describe, gray
 
+LONG_LOST = 8  # frames: a track lost longer is searched for only every SEARCH_EVERY-th frame (staggered) ...
+SEARCH_EVERY = 3  # ... and the frames it was missed in are recovered by the gap filling
 RECENT = 5  # frames: lost tracks are also re-identified against the frame they were last seen in, this recently
 COHERENT_PX = 3.0  # a neighbour predicts a lost track's motion if it had moved like the track, within this ...
 COHERENT_SHARE = 0.3  # ... plus this share of the track's own motion (rotation spreads a body's motions)
@@ -262,7 +264,9 @@ class KltTracker:
             if len(idx):
                 uv[k, idx], vis[k, idx] = pts, True
                 self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
-            lost = np.flatnonzero(~vis[k] & (last_seen >= 0))
+            gone = np.abs(k - last_seen)
+            due = (gone <= LONG_LOST) | ((np.arange(len(gone)) + k) % SEARCH_EVERY == 0)
+            lost = np.flatnonzero(~vis[k] & (last_seen >= 0) & due)
             if len(lost):
                 pred = self._predict(np.full(len(lost), k), lost, last_seen[lost], uv, vis, neighbours, ref)
                 # first against the reference frame (a clean view of the point), then against the frame it was
@@ -352,9 +356,12 @@ class KltTracker:
                     self._verify(grays[dst], dst, idx, uv, vis, ref, reference, neighbours)
 
     def _guess_hidden(self, uv: np.ndarray, vis: np.ndarray, neighbours: np.ndarray, ref: int) -> None:
-        """Position guesses for hidden frames of tracks seen at least once (visibility stays False)."""
-        for i in np.flatnonzero((~vis).any(0) & vis.any(0)):
-            seen = np.flatnonzero(vis[:, i])
-            hidden = np.flatnonzero(~vis[:, i])
-            nearest = seen[np.abs(seen[None, :] - hidden[:, None]).argmin(1)]
-            uv[hidden, i] = self._predict(hidden, np.full(len(hidden), i), nearest, uv, vis, neighbours, ref)
+        """Position guesses for hidden frames of tracks seen at least once (visibility stays False): from the
+        nearest frame the track was seen in (the earlier one on a tie), moved with its neighbours."""
+        T = len(vis)
+        frames = np.arange(T)[:, None]
+        before = np.maximum.accumulate(np.where(vis, frames, -1), axis=0)
+        after = np.minimum.accumulate(np.where(vis, frames, T)[::-1], axis=0)[::-1]
+        nearest = np.where((before >= 0) & ((after >= T) | (frames - before <= after - frames)), before, after)
+        hidden, idx = np.nonzero(~vis & vis.any(0))
+        uv[hidden, idx] = self._predict(hidden, idx, nearest[hidden, idx], uv, vis, neighbours, ref)
