@@ -82,6 +82,8 @@ class Sighting:
     gray: np.ndarray  # (H, W) uint8, the image
     uv: np.ndarray  # (N, 2) float32 pixels
     visible: np.ndarray  # (N,) bool
+    missed: np.ndarray  # (N,) int, the images in a row (this one included) each point was not found in
+    count: int  # images relocated in since the first (0)
 
 
 class KltTracker:
@@ -132,7 +134,8 @@ class KltTracker:
         the same camera are followed from there (a small motion, checked by their patches alone: the backward
         LK would double the cost, and the reference check below catches what it would); the others are searched
         for from the reference frame, starting at ``guess`` (N, 2) (where a model predicts them), with the
-        forward-backward and patch checks. Then all found points are checked against (and refined on) the
+        forward-backward and patch checks (a point missed in ``LONG_LOST`` images in a row, in every
+        ``SEARCH_EVERY``-th image only). Then all found points are checked against (and refined on) the
         reference patch warped by their neighbours' motion, as in :meth:`track`."""
         g = gray(image)
         n = len(ref.queries)
@@ -140,16 +143,19 @@ class KltTracker:
         uv = np.full((2, n, 2), np.nan, np.float32)
         vis = np.zeros((2, n), bool)
         uv[0], vis[0] = ref.queries, True
+        count = 0 if last is None else last.count + 1
+        missed = np.zeros(n, int) if last is None else last.missed
         if last is not None:
             live = np.flatnonzero(last.visible)
             idx, pts = self._step(frames, 2, 1, live, last.uv[live], back=False)
             uv[1, idx], vis[1, idx] = pts, True
-        lost = np.flatnonzero(~vis[1])
+        due = (missed < LONG_LOST) | ((np.arange(n) + count) % SEARCH_EVERY == 0)  # as in :meth:`track`
+        lost = np.flatnonzero(~vis[1] & due)
         init = np.asarray(guess, np.float32).reshape(-1, 2)[lost]
         idx, pts = self._step(frames, 0, 1, lost, ref.queries[lost], init=init)
         uv[1, idx], vis[1, idx] = pts, True
         self._verify(g, 1, np.flatnonzero(vis[1]), uv, vis, 0, ref.patches, ref.neighbours)
-        return Sighting(g, uv[1], vis[1])
+        return Sighting(g, uv[1], vis[1], np.where(vis[1], 0, missed + 1), count)
 
     # -- building blocks --------------------------------------------------------------------------------
     def _patches(self, img: np.ndarray, pts: np.ndarray) -> np.ndarray:
