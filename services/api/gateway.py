@@ -168,15 +168,12 @@ def _guess(model: Model, camera: Camera, sel: np.ndarray, q0: np.ndarray | None)
     if q0 is None:
         return uv
     k = model.kinematics
-    poses = k.body_poses(q0)
-    out = uv.copy()
-    for b, T in poses.items():
-        on = k.body[sel] == b
-        if on.any():
-            p = k.X[sel][on] @ T[:3, :3].T + T[:3, 3]
-            proj, _ = world_to_pixel(camera.K, camera.T_world_cam, p)
-            out[on] = np.where(np.isfinite(proj), proj, uv[on])
-    return out
+    poses = k.poses(q0)
+    bodies, at = np.unique(k.body[sel], return_inverse=True)
+    R = np.stack([poses[b][0] for b in bodies])[at]
+    t = np.stack([poses[b][1] for b in bodies])[at]
+    proj, _ = world_to_pixel(camera.K, camera.T_world_cam, np.einsum("nij,nj->ni", R, k.X[sel]) + t)
+    return np.where(np.isfinite(proj), proj, uv)
 
 
 def _camera_points(
