@@ -12,7 +12,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pyspng
 
 from services.structure.estimator import Estimate, estimate, spread
 from services.structure.model import Model
@@ -238,17 +237,9 @@ def _image_pairs(
     return {cid: {kind: data for kind, (data, _) in got.items()} for cid, got in pairs.items()}
 
 
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-
-
 def _decode(data: bytes, kind: str) -> np.ndarray | None:
-    """An uploaded image as an array (None where unreadable): a colour PNG by libspng (RGB order, a third
-    faster than OpenCV's libpng here), anything else by OpenCV (colour converted to RGB order)."""
-    if kind == "rgb" and data.startswith(PNG_SIGNATURE):
-        try:
-            return pyspng.load(data)
-        except RuntimeError:
-            return None
+    """An uploaded image as an array (None where unreadable), colour in RGB order. OpenCV decodes (and, unlike
+    libspng's Python binding, releases the GIL meanwhile: the cameras' images decode in parallel)."""
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if kind == "rgb" and img is not None and img.ndim == 3 and img.shape[2] in (3, 4):
         return cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2RGB)
@@ -275,7 +266,7 @@ def _decode_pair(camera: Camera, pair: dict[str, bytes]) -> tuple[np.ndarray, np
         raise GatewayError(
             f"depth_{cid} must be a single-channel 16-bit PNG in millimetres, got {depth.dtype} {depth.shape}"
         )
-    return (rgb if rgb.shape[2] == 3 else np.ascontiguousarray(rgb[..., :3])), depth
+    return rgb, depth
 
 
 def estimate_image_set(
