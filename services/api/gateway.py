@@ -179,7 +179,7 @@ def _camera_points(
     served: Served,
     camera: Camera,
     sel: np.ndarray,
-    rgb: np.ndarray,
+    image: np.ndarray,
     depth_mm: np.ndarray,
     last: Last | None,
 ) -> tuple[np.ndarray, Sighting]:
@@ -188,7 +188,7 @@ def _camera_points(
     q0 = None if last is None else last.positions
     guess = _guess(served.model, camera, sel, q0)
     seen = served.tracker.relocate(
-        served.references[camera.id], rgb, guess, None if last is None else last.sightings.get(camera.id)
+        served.references[camera.id], image, guess, None if last is None else last.sightings.get(camera.id)
     )
     depth = depth_from_mm(depth_mm)
     d = sample_depth(depth, seen.uv, LiftConfig())
@@ -237,21 +237,30 @@ def _image_pairs(
     return {cid: {kind: data for kind, (data, _) in got.items()} for cid, got in pairs.items()}
 
 
-def _decode(data: bytes, kind: str) -> np.ndarray | None:
-    """An uploaded image as an array (None where unreadable), colour in RGB order. OpenCV decodes (and, unlike
-    libspng's Python binding, releases the GIL meanwhile: the cameras' images decode in parallel)."""
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
-    if kind == "rgb" and img is not None and img.ndim == 3 and img.shape[2] in (3, 4):
-        return cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2RGB)
-    return img
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_COLOURS = {0: "grey", 2: "RGB", 3: "palette", 4: "grey-alpha", 6: "RGBA"}  # IHDR colour types
+
+
+def _png_header(data: bytes) -> tuple[int, int, int, int] | None:
+    """Width, height, bit depth and colour type from a PNG's header (None for anything else)."""
+    if len(data) < 26 or not data.startswith(PNG_SIGNATURE) or data[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big"), data[24], data[25]
 
 
 def _decode_pair(camera: Camera, pair: dict[str, bytes]) -> tuple[np.ndarray, np.ndarray]:
-    """One camera's (RGB (H, W, 3) uint8, depth (H, W) uint16 mm), checked against the camera."""
+    """One camera's (image (H, W) uint8 grey, depth (H, W) uint16 mm), checked against the camera. The RGB image
+    is decoded straight to grey (the keypoint search works on intensities); a PNG's header tells whether it was
+    an 8-bit colour image."""
     cid = camera.id
+    head = _png_header(pair["rgb"])
+    if head is not None and (head[2] != 8 or head[3] not in (2, 3, 6)):
+        colour = PNG_COLOURS.get(head[3], f"colour type {head[3]}")
+        raise GatewayError(f"rgb_{cid} must be an 8-bit colour image; this PNG is {colour}, {head[2]} bits per sample")
     images = {}
-    for kind in IMAGE_TYPES:
-        img = _decode(pair[kind], kind)
+    for kind, flag in (("rgb", cv2.IMREAD_GRAYSCALE), ("depth", cv2.IMREAD_UNCHANGED)):
+        data = pair[kind]
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), flag) if data else None
         if img is None:
             raise GatewayError(f"{kind}_{cid} is not a readable image")
         if img.shape[:2] != (camera.height, camera.width):
@@ -259,14 +268,12 @@ def _decode_pair(camera: Camera, pair: dict[str, bytes]) -> tuple[np.ndarray, np
                 f"{kind}_{cid} is {img.shape[1]}x{img.shape[0]}; camera {cid} is {camera.width}x{camera.height}"
             )
         images[kind] = img
-    rgb, depth = images["rgb"], images["depth"]
-    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] not in (3, 4):
-        raise GatewayError(f"rgb_{cid} must be an 8-bit colour image, got {rgb.dtype} with shape {rgb.shape}")
+    depth = images["depth"]
     if depth.dtype != np.uint16 or depth.ndim != 2:
         raise GatewayError(
             f"depth_{cid} must be a single-channel 16-bit PNG in millimetres, got {depth.dtype} {depth.shape}"
         )
-    return rgb, depth
+    return images["rgb"], depth
 
 
 def estimate_image_set(
@@ -289,11 +296,11 @@ def estimate_image_set(
             raise GatewayError(f"the model has no reference image of camera {cid!r}: it cannot estimate from images")
 
     def camera(cid: str) -> tuple[np.ndarray, Sighting] | None:
-        rgb, depth = _decode_pair(served.cameras[cid], pairs[cid])
+        image, depth = _decode_pair(served.cameras[cid], pairs[cid])
         sel = served.keypoints[cid]
         if len(sel) == 0:
             return None  # the camera sees none of the keypoints that tell joint values
-        return _camera_points(served, served.cameras[cid], sel, rgb, depth, last)
+        return _camera_points(served, served.cameras[cid], sel, image, depth, last)
 
     points = np.full((len(model.kinematics.X), 3), np.nan)
     sightings = {}

@@ -130,14 +130,14 @@ class KltTracker:
         return Reference(g, queries, self._patches(g, queries), self._neighbour_graph(queries))
 
     def relocate(self, ref: Reference, image: np.ndarray, guess: np.ndarray, last: Sighting | None = None) -> Sighting:
-        """Find the reference points in a new ``image`` (H, W, 3) uint8. Points seen in the ``last`` image of
+        """Find the reference points in a new ``image`` (H, W, 3) uint8 RGB, or (H, W) grey. Points seen in the ``last`` image of
         the same camera are followed from there (a small motion, checked by their patches alone: the backward
         LK would double the cost, and the reference check below catches what it would); the others are searched
         for from the reference frame, starting at ``guess`` (N, 2) (where a model predicts them), with the
         forward-backward and patch checks (a point missed in ``LONG_LOST`` images in a row, in every
         ``SEARCH_EVERY``-th image only). Then all found points are checked against (and refined on) the
         reference patch warped by their neighbours' motion, as in :meth:`track`."""
-        g = gray(image)
+        g = image if image.ndim == 2 else gray(image)
         n = len(ref.queries)
         frames = [ref.gray, g] if last is None else [ref.gray, g, last.gray]
         uv = np.full((2, n, 2), np.nan, np.float32)

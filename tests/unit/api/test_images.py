@@ -91,6 +91,22 @@ def test_bad_image_requests(served):
             422,
             "320x240",
         ),
+        (
+            {
+                "rgb_" + cam: ("a.png", _png(np.zeros((240, 320), np.uint8)), "image/png"),
+                "depth_" + cam: good["depth_" + cam],
+            },
+            422,
+            "8-bit colour image; this PNG is grey, 8 bits per sample",
+        ),
+        (
+            {
+                "rgb_" + cam: ("a.png", _png(np.zeros((240, 320, 3), np.uint16)), "image/png"),
+                "depth_" + cam: good["depth_" + cam],
+            },
+            422,
+            "8-bit colour image; this PNG is RGB, 16 bits per sample",
+        ),
         ({"rgb_" + cam: good["rgb_" + cam]}, 422, f"without depth_{cam}"),
         ({"rgb_nope": good["rgb_" + cam], "depth_nope": good["depth_" + cam]}, 422, "unknown camera 'nope'"),
         (
