@@ -170,6 +170,7 @@ def create_app(settings: ApiSettings, holder: ModelHolder, bus: Runs | None = No
         all of the model's cameras."""
         nonlocal in_flight
         started = time.perf_counter()
+        arrival = holder.arrival()
         served = holder.served()
         if served is None:
             raise HTTPException(503, "no model yet: learn one first", headers={"Retry-After": "5"})
@@ -199,7 +200,7 @@ def create_app(settings: ApiSettings, holder: ModelHolder, bus: Runs | None = No
         finally:
             with in_flight_lock:
                 in_flight -= 1
-        holder.remember(served.model.version, np.array([p for p in state.position], float), sightings)
+        holder.remember(served.model.version, np.array([p for p in state.position], float), sightings, arrival)
         return _answer(state)
 
     def _answer(state: JointState) -> dict[str, Any]:

@@ -3,6 +3,7 @@ started with) and joint estimates from 3D keypoints of the model's keypoints."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import time
@@ -78,6 +79,7 @@ class ModelHolder:
         self._pool = ThreadPoolExecutor(max_workers=CAMERA_WORKERS, thread_name_prefix="camera")
         self._served = None if model is None else Served.create(model, references or {}, self._pool)
         self._last: dict[str, Last] = {}
+        self._arrivals = itertools.count()
         self._lock = threading.Lock()
 
     def get(self) -> Model | None:
@@ -97,15 +99,25 @@ class ModelHolder:
         with self._lock:
             return self._last.get(version)
 
-    def remember(self, version: str, positions: np.ndarray, sightings: dict[str, Sighting] | None = None) -> None:
+    def arrival(self) -> int:
+        """A number for an image set as it arrives, larger than any before: what :meth:`remember` orders by."""
+        return next(self._arrivals)
+
+    def remember(
+        self, version: str, positions: np.ndarray, sightings: dict[str, Sighting] | None, arrival: int
+    ) -> None:
         """Keep ``positions`` (joints it could not see keep their last value) and the cameras' ``sightings`` as
-        the start of the next estimate of model ``version``."""
+        the start of the next estimate of model ``version``, unless an image set that arrived later than this
+        one (``arrival``) was remembered already: with several estimates in flight, the next starts from the
+        newest, not from whichever finished last."""
         with self._lock:
             previous = self._last.get(version)
+            if previous is not None and arrival < previous.arrival:
+                return
             if previous is not None and previous.positions is not None:
                 positions = np.where(np.isfinite(positions), positions, previous.positions)
             seen = {**(previous.sightings if previous is not None else {}), **(sightings or {})}
-            self._last = {version: Last(positions if np.isfinite(positions).all() else None, seen)}
+            self._last = {version: Last(positions if np.isfinite(positions).all() else None, seen, arrival)}
 
 
 @dataclass(frozen=True)
@@ -115,6 +127,7 @@ class Last:
 
     positions: np.ndarray | None
     sightings: dict[str, Sighting]
+    arrival: int = -1  # of the image set they came from (:meth:`ModelHolder.arrival`)
 
 
 @dataclass(frozen=True)

@@ -181,3 +181,16 @@ def test_estimates_are_published_and_counted(mechanism):
     assert 'obik_requests_total{route="/v1/estimate/keypoints",status="200"} 1.0' in text
     assert f'obik_model_info{{version="{model.version}"}} 1.0' in text
     assert "obik_estimate_seconds_count 1.0" in text
+
+
+def test_the_newest_image_set_is_where_the_next_estimate_starts(mechanism):
+    """With estimates in flight at once, one that arrived earlier but finishes later does not replace the start
+    that a later arrival left; joints an image set could not see keep their last value."""
+    _, _, model = mechanism
+    holder = ModelHolder(model)
+    early, late = holder.arrival(), holder.arrival()
+    holder.remember(model.version, np.array([0.2, 0.3]), {}, late)
+    holder.remember(model.version, np.array([0.1, 0.1]), {}, early)
+    np.testing.assert_allclose(holder.last(model.version).positions, [0.2, 0.3])
+    holder.remember(model.version, np.array([0.4, np.nan]), {}, holder.arrival())
+    np.testing.assert_allclose(holder.last(model.version).positions, [0.4, 0.3])
