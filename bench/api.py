@@ -1,5 +1,6 @@
 """Gateway benchmark: server-side latency of ``POST /v1/estimate`` for 3 cameras at 640x480 (PNG), one client
-posting a held-out sequence in order, and estimates per second with 4 concurrent clients, against
+posting a held-out sequence in order, and estimates per second with 4 concurrent clients (each on its own
+connection, together posting the sequence twice, in order), against
 ``obik serve`` (its own process, real uvicorn on 127.0.0.1; the clients do not share its interpreter). Also the
 joint error of those estimates against the simulator's ground truth.
 Run: ``python -m bench.api`` (records and learns a UR5 multisine model first)."""
@@ -72,14 +73,17 @@ def _measure(api: str, model, held: Dataset) -> dict:
     est = np.array([[np.nan if v is None else v for v in a["position"]] for a in answers])
     errors = np.concatenate([np.degrees(ev.value_error(t.values, est[:, i])) for i, t in matched.items()] or [[np.nan]])
 
-    def post(k: int) -> None:
+    def client(i: int, clients: int = 4, rounds: int = 2) -> None:
+        """One of the clients, each on its own connection (as a controller keeps one), posting every
+        ``clients``-th image set of the held-out sequence: together one stream of image sets, in order."""
         with httpx.Client(timeout=30) as c:
-            c.post(url, files=files[k % held.frames])
+            for k in range(i, rounds * held.frames, clients):
+                c.post(url, files=files[k % held.frames]).raise_for_status()
 
     t = time.perf_counter()
     with ThreadPoolExecutor(4) as pool:
-        list(pool.map(post, range(40)))
-    rate = 40 / (time.perf_counter() - t)
+        list(pool.map(client, range(4)))
+    rate = 2 * held.frames / (time.perf_counter() - t)
     return {
         "latency_ms_p50": statistics.median(latency),
         "latency_ms_p95": float(np.percentile(latency, 95)),

@@ -19,6 +19,8 @@ from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from pydantic import BaseModel, Field
 from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import Headers
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from services.api.gateway import (
     GatewayError,
@@ -73,6 +75,60 @@ class Runs(Protocol):
     def start_run(self, request: LearnRequest) -> str | None: ...
 
 
+class Limits:
+    """Pure ASGI middleware (no per-chunk hops through a stream, as ``BaseHTTPMiddleware`` makes for a
+    megabyte-sized upload): 413 for a body over ``max_body_bytes``, told by its Content-Length or counted as it
+    streams in (a chunked upload has none); 415 for a POST to a route that takes another content type; every
+    answer counted by route and status."""
+
+    def __init__(self, app: ASGIApp, max_body_bytes: int, requests: Counter) -> None:
+        self.app, self.max_body_bytes, self.requests = app, max_body_bytes, requests
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        path, status = scope["path"], 500
+        refusal = self._refusal(scope)
+
+        async def counted(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        received = 0
+
+        async def limited() -> Message:
+            nonlocal received
+            message = await receive()
+            received += len(message.get("body", b""))
+            if received > self.max_body_bytes:  # the routes' exception handling answers it
+                raise HTTPException(413, self._too_large)
+            return message
+
+        try:
+            await (refusal or self.app)(scope, limited, counted)
+        finally:
+            self.requests.labels(path, str(status)).inc()
+
+    @property
+    def _too_large(self) -> str:
+        return f"request body over {self.max_body_bytes} bytes"
+
+    def _refusal(self, scope: Scope) -> JSONResponse | None:
+        headers = Headers(scope=scope)
+        size = headers.get("content-length")
+        if size is not None and size.isdigit() and int(size) > self.max_body_bytes:
+            return JSONResponse({"detail": self._too_large}, 413)
+        kind, path = headers.get("content-type", ""), scope["path"]
+        if scope["method"] == "POST" and path == IMAGES and not kind.startswith("multipart/form-data"):
+            return JSONResponse({"detail": f"{path} takes multipart/form-data, not {kind or 'nothing'}"}, 415)
+        if scope["method"] == "POST" and path in JSON_ROUTES and not kind.startswith("application/json"):
+            return JSONResponse({"detail": f"{path} takes application/json, not {kind or 'nothing'}"}, 415)
+        return None
+
+
 def create_app(settings: ApiSettings, holder: ModelHolder, bus: Runs | None = None) -> FastAPI:
     """The gateway's routes over ``holder``'s current model; with a ``bus``, estimates go out on
     ``obik/joints`` and ``POST /v1/learn`` starts learning runs."""
@@ -82,22 +138,7 @@ def create_app(settings: ApiSettings, holder: ModelHolder, bus: Runs | None = No
     latency = Histogram("obik_estimate_seconds", "estimate latency", registry=registry)
     version = Gauge("obik_model_info", "the model served (label: version)", ["version"], registry=registry)
 
-    @app.middleware("http")
-    async def limits(request: Request, call_next: Any) -> Any:
-        size = request.headers.get("content-length")
-        if size is not None and size.isdigit() and int(size) > settings.max_body_bytes:
-            return JSONResponse({"detail": f"request body over {settings.max_body_bytes} bytes"}, status_code=413)
-        kind = request.headers.get("content-type", "")
-        path = request.url.path
-        if request.method == "POST" and path == IMAGES and not kind.startswith("multipart/form-data"):
-            return JSONResponse(
-                {"detail": f"{path} takes multipart/form-data, not {kind or 'nothing'}"}, status_code=415
-            )
-        if request.method == "POST" and path in JSON_ROUTES and not kind.startswith("application/json"):
-            return JSONResponse({"detail": f"{path} takes application/json, not {kind or 'nothing'}"}, status_code=415)
-        response = await call_next(request)
-        requests.labels(path, str(response.status_code)).inc()
-        return response
+    app.add_middleware(Limits, max_body_bytes=settings.max_body_bytes, requests=requests)
 
     def authorised(authorization: Annotated[str | None, Header()] = None) -> None:
         if settings.api_key is None:

@@ -194,3 +194,19 @@ def test_the_newest_image_set_is_where_the_next_estimate_starts(mechanism):
     np.testing.assert_allclose(holder.last(model.version).positions, [0.2, 0.3])
     holder.remember(model.version, np.array([0.4, np.nan]), {}, holder.arrival())
     np.testing.assert_allclose(holder.last(model.version).positions, [0.4, 0.3])
+
+
+def test_a_chunked_body_over_the_limit_is_refused(mechanism):
+    """Without a Content-Length (a chunked upload) the body is counted as it streams in."""
+    _, _, model = mechanism
+
+    def chunks():
+        for _ in range(20):
+            yield b" " * 100
+
+    r = client(model, max_body_bytes=1000).post(
+        "/v1/estimate/keypoints", content=chunks(), headers={"content-type": "application/json"}
+    )
+    assert r.status_code == 413 and "over 1000 bytes" in r.json()["detail"]
+    metrics = client(model).get("/metrics").text
+    assert "obik_requests_total" in metrics
