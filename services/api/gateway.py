@@ -25,6 +25,7 @@ from shared.rig import Camera, cameras_from_dicts
 
 CAMERA_WORKERS = 4
 BASE_KEYPOINTS = 30  # per camera
+BODY_KEYPOINTS = 40  # per camera and moving body
 
 
 class GatewayError(ValueError):
@@ -45,17 +46,18 @@ class Served:
 
     @classmethod
     def create(cls, model: Model, images: dict[str, np.ndarray], pool: ThreadPoolExecutor) -> Served:
-        """``images``: the reference frame (RGB) of each camera that has one. Image estimates use each camera's
-        keypoints on the bodies the joints move, and up to ``BASE_KEYPOINTS`` on the base (its pose is fixed;
-        they tell that it is seen) but none on bodies no joint reaches: they cannot inform a joint value."""
+        """``images``: the reference frame (RGB) of each camera that has one. Image estimates use up to
+        ``BODY_KEYPOINTS`` of each camera's keypoints on each body the joints move (more add little to a body's
+        pose and cost search time), and up to ``BASE_KEYPOINTS`` on the base (its pose is fixed; they tell that
+        it is seen) but none on bodies no joint reaches: they cannot inform a joint value."""
         k = model.kinematics
         tracker = KltTracker()
         keypoints, refs = {}, {}
         for i, cid in enumerate(model.camera_ids):
             mine = model.camera == i
-            moving = np.flatnonzero(mine & np.isin(k.body, k.children))
+            bodies = [spread(np.flatnonzero(mine & (k.body == b)), BODY_KEYPOINTS) for b in k.children]
             base = spread(np.flatnonzero(mine & (k.body == k.base)), BASE_KEYPOINTS)
-            keypoints[cid] = sel = np.sort(np.concatenate([moving, base]))
+            keypoints[cid] = sel = np.sort(np.concatenate([*bodies, base]))
             if cid in images and len(sel):
                 refs[cid] = tracker.reference(images[cid], model.uv[sel])
         cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])} if model.doc["cameras"] else {}
