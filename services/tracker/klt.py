@@ -23,7 +23,6 @@ hidden frames get a position guess (the nearest visible position moved like the 
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -54,15 +53,6 @@ class KltConfig:
     reid_shift: float = 25.0  # px, the farthest a re-identified track may land from its prediction
     neighbours: int = 8
     backward: bool = True
-
-
-def _ncc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Zero-mean normalised cross-correlation of patch stacks (N, P, P) -> (N,)."""
-    a = a - a.mean(axis=(1, 2), keepdims=True)
-    b = b - b.mean(axis=(1, 2), keepdims=True)
-    num = (a * b).sum(axis=(1, 2))
-    den = np.sqrt((a * a).sum(axis=(1, 2)) * (b * b).sum(axis=(1, 2))) + 1e-6
-    return num / den
 
 
 @dataclass(frozen=True)
@@ -96,8 +86,6 @@ class KltTracker:
             "maxLevel": c.levels,
             "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
         }
-        half = (c.patch - 1) / 2
-        self._oy, self._ox = np.mgrid[-half : half + 1, -half : half + 1].astype(np.float32)
 
     def track(self, frames: np.ndarray, queries: np.ndarray, ref_frame: int = 0) -> Tracks2D:
         frames = check_frames(frames)
@@ -113,7 +101,7 @@ class KltTracker:
         vis = np.zeros((T, n), bool)
         uv[ref_frame] = queries
         vis[ref_frame] = self._inside(queries, (H, W))
-        reference = self._patches(grays[ref_frame], queries)  # float32 (N, P, P)
+        reference = align.patches(grays[ref_frame], queries, self.config.patch)  # float32 (N, P, P)
         neighbours = self._neighbour_graph(queries)
         for order in (range(ref_frame + 1, T), range(ref_frame - 1, -1, -1)):
             self._sweep(grays, ref_frame, list(order), uv, vis, reference, neighbours)
@@ -127,7 +115,7 @@ class KltTracker:
         :meth:`relocate`: what depends on them alone is computed once, not per new image."""
         g = gray(image)
         queries = np.asarray(queries, np.float32).reshape(-1, 2)
-        return Reference(g, queries, self._patches(g, queries), self._neighbour_graph(queries))
+        return Reference(g, queries, align.patches(g, queries, self.config.patch), self._neighbour_graph(queries))
 
     def relocate(self, ref: Reference, image: np.ndarray, guess: np.ndarray, last: Sighting | None = None) -> Sighting:
         """Find the reference points in a new ``image`` (H, W, 3) uint8 RGB, or (H, W) grey. Points seen in the ``last`` image of
@@ -158,14 +146,6 @@ class KltTracker:
         return Sighting(g, uv[1], vis[1], np.where(vis[1], 0, missed + 1), count)
 
     # -- building blocks --------------------------------------------------------------------------------
-    def _patches(self, img: np.ndarray, pts: np.ndarray) -> np.ndarray:
-        """Bilinear patches (N, P, P) float32 of ``img`` centred on ``pts`` (N, 2)."""
-        p = self._ox.shape[0]
-        mx = (pts[:, 0, None, None] + self._ox[None]).reshape(-1, p).astype(np.float32)
-        my = (pts[:, 1, None, None] + self._oy[None]).reshape(-1, p).astype(np.float32)
-        out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return out.reshape(len(pts), p, p).astype(np.float32)
-
     def _inside(self, pts: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
         m = self.config.patch / 2 + 1
         return (pts[:, 0] >= m) & (pts[:, 1] >= m) & (pts[:, 0] < shape[1] - m) & (pts[:, 1] < shape[0] - m)
@@ -219,7 +199,7 @@ class KltTracker:
         if not ok.any():
             return idx[:0], p1[:0]
         idx, p0, p1 = idx[ok], p0[ok], p1[ok]
-        good = _ncc(self._patches(frames[a], p0), self._patches(frames[b], p1)) >= self.config.ncc_min
+        good = align.ncc(frames[a], p0, frames[b], p1, self.config.patch) >= self.config.ncc_min
         return idx[good], p1[good]
 
     def _local_affine(
@@ -335,11 +315,12 @@ class KltTracker:
             own, axis=-1, keepdims=True
         )
         ok = vis[since[:, None], js] & vis[frames[:, None], js] & vis[ref, js] & alike
-        moved = np.where(ok[..., None], uv[frames[:, None], js] - uv[since[:, None], js], np.nan)
-        with warnings.catch_warnings(), np.errstate(all="ignore"):
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: no neighbour to move with
-            shift = np.nanmedian(moved, axis=1)
-        return uv[since, idx] + np.nan_to_num(shift)
+        moved = np.sort(np.where(ok[..., None], uv[frames[:, None], js] - uv[since[:, None], js], np.inf), axis=1)
+        count = ok.sum(1)  # the median of each track's usable neighbours (sorted first); no shift without any
+        lo, hi = np.maximum(count - 1, 0) // 2, np.maximum(count, 1) // 2
+        rows = np.arange(len(idx))
+        shift = 0.5 * (moved[rows, np.minimum(lo, js.shape[1] - 1)] + moved[rows, np.minimum(hi, js.shape[1] - 1)])
+        return uv[since, idx] + np.where(count[:, None] > 0, shift, 0.0)
 
     def _fill_gaps(
         self,
