@@ -99,6 +99,8 @@ def anchor(
         t2 = (tmpl * tmpl).sum()
         a, b, c, d = A[k, 0, 0], A[k, 0, 1], A[k, 1, 0], A[k, 1, 1]
         det = a * d - b * c
+        if abs(det) < 1e-6:  # a degenerate warp (the caller keeps such warps out): the grid's own axes
+            det, a, b, c, d = 1.0, 1.0, 0.0, 0.0, 1.0
         i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det  # A^-1; image gradient = A^-T grid gradient
         for _ in range(iterations):
             _sample(img, pos[k, 0], pos[k, 1], A[k], half + 1, wide)
