@@ -49,36 +49,6 @@ def _sample(img: np.ndarray, cx: float, cy: float, A: np.ndarray, half: int, out
 
 
 @numba.njit(cache=True, nogil=True)
-def patches(img: np.ndarray, pts: np.ndarray, size: int) -> np.ndarray:
-    """Bilinear patches (N, size, size) float32 of ``img`` (H, W) centred on ``pts`` (N, 2) (``size`` odd)."""
-    out = np.empty((len(pts), size, size), np.float32)
-    patch = np.empty((size, size))
-    eye = np.eye(2)
-    for k in range(len(pts)):
-        _sample(img, pts[k, 0], pts[k, 1], eye, size // 2, patch)
-        out[k] = patch
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
-def ncc(a: np.ndarray, pa: np.ndarray, b: np.ndarray, pb: np.ndarray, size: int) -> np.ndarray:
-    """Zero-mean NCC (N,) of the (size x size) patches of image ``a`` at ``pa`` (N, 2) and image ``b`` at
-    ``pb`` (N, 2)."""
-    out = np.empty(len(pa))
-    u = np.empty((size, size))
-    v = np.empty((size, size))
-    eye = np.eye(2)
-    n = size * size
-    for k in range(len(pa)):
-        _sample(a, pa[k, 0], pa[k, 1], eye, size // 2, u)
-        _sample(b, pb[k, 0], pb[k, 1], eye, size // 2, v)
-        u -= u.sum() / n
-        v -= v.sum() / n
-        out[k] = (u * v).sum() / (np.sqrt((u * u).sum() * (v * v).sum()) + 1e-6)
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
 def anchor(
     img: np.ndarray, uv: np.ndarray, A: np.ndarray, reference: np.ndarray, iterations: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -99,7 +69,7 @@ def anchor(
         t2 = (tmpl * tmpl).sum()
         a, b, c, d = A[k, 0, 0], A[k, 0, 1], A[k, 1, 0], A[k, 1, 1]
         det = a * d - b * c
-        if abs(det) < 1e-6:  # a degenerate warp (the caller keeps such warps out): the grid's own axes
+        if abs(det) < 1e-6:  # a degenerate warp (collinear neighbours): the grid's own axes
             det, a, b, c, d = 1.0, 1.0, 0.0, 0.0, 1.0
         i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det  # A^-1; image gradient = A^-T grid gradient
         for _ in range(iterations):

@@ -114,39 +114,3 @@ def test_a_lost_track_moves_like_the_neighbours_that_moved_like_it():
     neighbours = np.array([[1, 2, 3, 4]])
     pred = KltTracker()._predict(np.array([3]), np.array([0]), np.array([1]), uv, vis, neighbours, 0)
     np.testing.assert_allclose(pred, [[100, 100]], atol=1e-4)
-
-
-def fading_patch(rng, frames=40, size=(160, 200)):
-    """A textured patch translating by (1, 0.5) px per frame whose fine texture slowly blurs away (as a surface
-    turning to grazing view loses its detail): far from the reference frame it no longer resembles it, while
-    from frame to frame it changes little, and no point moves but with the patch."""
-    h, w = size
-    bg = texture(rng, h, w, 2.0)
-    patch = texture(rng, 60, 60, 1.0).astype(np.float32)
-    out = []
-    for k in range(frames):
-        look = cv2.GaussianBlur(patch, (0, 0), 0.1 + 3.5 * k / (frames - 1))
-        look = (look - look.mean()) * (patch.std() / max(look.std(), 1e-3)) + patch.mean()  # the same contrast
-        M = np.float32([[1, 0, 40 + k], [0, 1, 40 + 0.5 * k]])
-        warped = cv2.warpAffine(look, M, (w, h), flags=cv2.INTER_LINEAR)
-        mask = cv2.warpAffine(np.ones((60, 60), np.float32), M, (w, h), flags=cv2.INTER_LINEAR)
-        img = bg.astype(np.float32) * (1 - mask) + warped * mask
-        out.append(np.repeat(np.clip(img, 0, 255).astype(np.uint8)[..., None], 3, axis=2))
-    return np.stack(out)
-
-
-def test_a_gradually_changing_look_is_followed_beyond_the_reference_match(rng):
-    """The check against the reference cuts a track whose look has drifted far from the reference patch; the
-    second chance against its look when that check last passed keeps it, on the right point."""
-    from services.tracker.klt import KltConfig
-
-    frames = fading_patch(rng)
-    queries = np.stack(np.meshgrid(np.arange(60, 82, 5.0), np.arange(60, 82, 5.0)), -1).reshape(-1, 2)
-    k = np.arange(len(frames))[:, None]
-    truth = queries[None] + np.stack([1.0 * k, 0.5 * k], -1)
-    without = KltTracker(KltConfig(recent_ncc=2.0, backward=False)).track(frames, queries)  # no second chance
-    tracks = KltTracker(KltConfig(backward=False)).track(frames, queries)
-    assert tracks.visible.sum() > 1.1 * without.visible.sum()
-    err = np.linalg.norm(tracks.uv - truth, axis=-1)
-    kept = tracks.visible & ~without.visible  # in the blurred frames LK itself is less precise
-    assert np.median(err[kept]) < 1.0 and err[kept].max() < 3.0
