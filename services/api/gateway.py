@@ -129,7 +129,7 @@ class Last:
 
     positions: np.ndarray | None
     sightings: dict[str, Sighting]
-    arrival: int = -1  # of the image set they came from (:meth:`ModelHolder.arrival`)
+    arrival: int  # of the image set they came from (:meth:`ModelHolder.arrival`)
 
 
 @dataclass(frozen=True)
@@ -256,11 +256,11 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_COLOURS = {0: "grey", 2: "RGB", 3: "palette", 4: "grey-alpha", 6: "RGBA"}  # IHDR colour types
 
 
-def _png_header(data: bytes) -> tuple[int, int, int, int] | None:
-    """Width, height, bit depth and colour type from a PNG's header (None for anything else)."""
+def _png_format(data: bytes) -> tuple[int, int] | None:
+    """Bit depth and colour type from a PNG's header (None for anything else)."""
     if len(data) < 26 or not data.startswith(PNG_SIGNATURE) or data[12:16] != b"IHDR":
         return None
-    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big"), data[24], data[25]
+    return data[24], data[25]
 
 
 def _decode_pair(camera: Camera, pair: dict[str, bytes]) -> tuple[np.ndarray, np.ndarray]:
@@ -268,10 +268,10 @@ def _decode_pair(camera: Camera, pair: dict[str, bytes]) -> tuple[np.ndarray, np
     is decoded straight to grey (the keypoint search works on intensities); a PNG's header tells whether it was
     an 8-bit colour image."""
     cid = camera.id
-    head = _png_header(pair["rgb"])
-    if head is not None and (head[2] != 8 or head[3] not in (2, 3, 6)):
-        colour = PNG_COLOURS.get(head[3], f"colour type {head[3]}")
-        raise GatewayError(f"rgb_{cid} must be an 8-bit colour image; this PNG is {colour}, {head[2]} bits per sample")
+    png = _png_format(pair["rgb"])
+    if png is not None and (png[0] != 8 or png[1] not in (2, 3, 6)):
+        colour = PNG_COLOURS.get(png[1], f"colour type {png[1]}")
+        raise GatewayError(f"rgb_{cid} must be an 8-bit colour image; this PNG is {colour}, {png[0]} bits per sample")
     images = {}
     for kind, flag in (("rgb", cv2.IMREAD_GRAYSCALE), ("depth", cv2.IMREAD_UNCHANGED)):
         data = pair[kind]

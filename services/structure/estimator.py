@@ -49,7 +49,7 @@ class KinematicModel:
         a = self.axes[j]
         if self.joint_types[j] != "revolute":
             return np.broadcast_to(np.eye(3), (*q.shape, 3, 3)), q[..., None] * a
-        K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        K = _skew(a)
         R = np.eye(3) + np.sin(q)[..., None, None] * K + (1.0 - np.cos(q))[..., None, None] * (K @ K)
         return R, self.points[j] - R @ self.points[j]
 
@@ -62,15 +62,6 @@ class KinematicModel:
             Rp, tp = out[p]
             Rm, tm = self.motions(j, q[..., j])
             out[c] = (Rp @ Rm, (Rp @ tm[..., None])[..., 0] + tp)
-        return out
-
-    def body_poses(self, q: np.ndarray) -> dict[int, np.ndarray]:
-        """``T_body`` (4, 4) of the base and every chain body at joint values ``q`` (J,)."""
-        out = {}
-        for b, (R, t) in self.poses(q).items():
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R, t
-            out[b] = T
         return out
 
     @cached_property
@@ -169,6 +160,13 @@ def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
         ],
         -1,
     )
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """``[v]_x`` (..., 3, 3) of vectors (..., 3): ``[v]_x u = v x u``."""
+    out = np.zeros((*v.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    return out - np.swapaxes(out, -1, -2)
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:

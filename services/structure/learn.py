@@ -174,7 +174,7 @@ def learn(
         built.bodies,
         built.stationary,
         built.base,
-        built.fits,
+        built.chain.fits,
         built.chain,
         built.values,
         k,
@@ -186,7 +186,6 @@ class _Built:
     bodies: list[Body]
     stationary: list[bool]
     base: int
-    fits: dict[tuple[int, int], JointFit]
     chain: Chain
     values: np.ndarray
     kinematics: KinematicModel
@@ -271,7 +270,7 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     start[f] = first.values
     kin = refine(kin, tracks.points, tracks.visible, start, ref, scale=3 * noise.sigma).model
     values = _joint_values(kin, tracks, pairwise)
-    return _Built(bodies, stationary, base, chain.fits, chain, values, kin)
+    return _Built(bodies, stationary, base, chain, values, kin)
 
 
 def _joint_values(kin: KinematicModel, tracks: Tracks3D, start: np.ndarray) -> np.ndarray:

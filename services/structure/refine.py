@@ -20,7 +20,17 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from services.structure.estimator import KinematicModel, _cross, body_spans, norm, point_moments, predict, spread
+from services.structure.estimator import (
+    KinematicModel,
+    _cross,
+    _moves,
+    _skew,
+    body_spans,
+    norm,
+    point_moments,
+    predict,
+    spread,
+)
 
 POINTS_PER_BODY = 80
 MAX_FRAMES = 100
@@ -77,13 +87,6 @@ def _apply(X: np.ndarray, spans: dict[int, slice], steps: dict[int, tuple[np.nda
         R, t = steps[b]
         out[span] = X[span] @ R.T + t
     return out
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """``[v]_x`` (..., 3, 3) of vectors (..., 3): ``[v]_x u = v x u``."""
-    out = np.zeros((*v.shape[:-1], 3, 3))
-    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    return out - np.swapaxes(out, -1, -2)
 
 
 def _twist(before: tuple[np.ndarray, np.ndarray], after: tuple[np.ndarray, np.ndarray], step: float) -> np.ndarray:
@@ -152,6 +155,7 @@ def refine(
     w_use = use.astype(np.float64)
     F = len(use)
     gauge = {b: (np.eye(3), np.zeros(3)) for b in spans}  # the rigid corrections of each body's keypoints
+    moves = _moves(model, spans)  # (J, B): the bodies each joint moves
 
     def cost(pred: np.ndarray) -> float:
         r = norm(pred - Y)
@@ -169,7 +173,7 @@ def refine(
             a = R @ model.axes[j]
             revolute = model.joint_types[j] == "revolute"
             twist = np.concatenate([a, -_cross(a, R @ model.points[j] + t)] if revolute else [0 * a, a], -1)
-            for k in np.flatnonzero(np.isin(list(spans), model.beyond[j])):
+            for k in np.flatnonzero(moves[j]):
                 Z[:, k, :, j] = twist
         Z[..., :J] *= free[:, None, None, :]
         for p in range(P_joint):

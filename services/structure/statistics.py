@@ -7,7 +7,8 @@ probability that the pair's distance varies by more than noise: spread over [0, 
 pairs on different bodies.
 
 The statistics stream over blocks of rows (never the (N, N, T) tensor; memory O(N^2 + block * N * T)), with
-distances by a numba kernel, median and MAD from row sorts (numpy's SIMD sort beats selection here), blocks in
+distances by a numba kernel, the median from row sorts (numpy's SIMD sort beats selection here) and the MAD read
+off the sorted row by bisection (no second sort), blocks in
 two threads (the kernel and the sorts release the GIL; the kernel is serial, so no threading layer is involved).
 Screening: with per-track noise given (each track's largest deviation in any direction, so that a pair's noise
 deviation is at most ``sqrt(sigma_i^2 + sigma_j^2)``), each pair's deviation is first computed on every
@@ -35,7 +36,8 @@ Q_SATURATED = 1 - 1e-6  # q beyond it is set to 1 (F is then past the F quantile
 def _robust_rows(d: np.ndarray, n: np.ndarray) -> np.ndarray:
     """1.4826 * MAD (R,) float32 of each row of ``d`` (R, T) whose ``n`` (R,) valid values are finite and the
     others +inf (NaN where ``n`` is 0). Sorts ``d`` in place (numpy's SIMD sort); the MAD then needs no second
-    sort: the absolute deviations from the median, read outwards from it, are two sorted runs to merge."""
+    sort: the absolute deviations from the median, read outwards from it, are two sorted runs, whose middle
+    values bisection finds."""
     d.sort(axis=-1)
     return _mad_of_sorted(d, n)
 
@@ -77,8 +79,8 @@ def _mad_of_sorted(d: np.ndarray, n: np.ndarray) -> np.ndarray:
 
 @numba.njit(cache=True, nogil=True)
 def _pair_distances(xyz: np.ndarray, ii: np.ndarray, jj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distances (K, T) float32 of pairs (ii[k], jj[k]) of tracks ``xyz`` (3, N, T), NaN where a track is not
-    seen; +inf where either is not seen, and the number of frames both are seen in (K,)."""
+    """Distances (K, T) float32 of pairs (ii[k], jj[k]) of tracks ``xyz`` (3, N, T) (NaN where a track is not
+    seen), +inf where either is not seen, and the number of frames both are seen in (K,)."""
     x, y, z = xyz[0], xyz[1], xyz[2]
     T = xyz.shape[2]
     d = np.empty((len(ii), T), np.float32)
@@ -178,8 +180,7 @@ def _f_cdf(x: np.ndarray, dfn: np.ndarray, dfd: int, parts: int = 2) -> np.ndarr
 @numba.njit(cache=True, nogil=True)
 def _unsaturated(s: np.ndarray, n: np.ndarray, bound: np.ndarray, saturation: np.ndarray) -> np.ndarray:
     """Pairs (K, 2) i < j with a finite ``s`` whose F may stay below ``saturation[n - 1]`` (indexed by the
-    numerator's degrees of freedom) with any noise
-    deviation up to ``sqrt(bound_i + bound_j)``."""
+    numerator's degrees of freedom) with any noise deviation up to ``sqrt(bound_i + bound_j)``."""
     N = len(s)
     out = np.empty((N * (N - 1) // 2, 2), np.int64)
     k = 0

@@ -65,6 +65,12 @@ def _ncc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return num / den
 
 
+def _due(missed: np.ndarray, stamp: int) -> np.ndarray:
+    """Which lost tracks to search for now, from the frames (this one included) each has been missed in: all
+    missed in at most ``LONG_LOST``, the others in every ``SEARCH_EVERY``-th frame (``stamp``), staggered."""
+    return (missed <= LONG_LOST) | ((np.arange(len(missed)) + stamp) % SEARCH_EVERY == 0)
+
+
 @dataclass(frozen=True)
 class Reference:
     """A reference frame prepared for :meth:`KltTracker.relocate`."""
@@ -130,13 +136,13 @@ class KltTracker:
         return Reference(g, queries, self._patches(g, queries), self._neighbour_graph(queries))
 
     def relocate(self, ref: Reference, image: np.ndarray, guess: np.ndarray, last: Sighting | None = None) -> Sighting:
-        """Find the reference points in a new ``image`` (H, W, 3) uint8 RGB, or (H, W) grey. Points seen in the ``last`` image of
-        the same camera are followed from there (a small motion, checked by their patches alone: the backward
-        LK would double the cost, and the reference check below catches what it would); the others are searched
-        for from the reference frame, starting at ``guess`` (N, 2) (where a model predicts them), with the
-        forward-backward and patch checks (a point missed in ``LONG_LOST`` images in a row, in every
-        ``SEARCH_EVERY``-th image only). Then all found points are checked against (and refined on) the
-        reference patch warped by their neighbours' motion, as in :meth:`track`."""
+        """Find the reference points in a new ``image`` (H, W, 3) uint8 RGB, or (H, W) grey. Points seen in the
+        ``last`` image of the same camera are followed from there (a small motion, checked by their patches
+        alone: the backward LK would double the cost, and the reference check below catches what it would); the
+        others are searched for from the reference frame, starting at ``guess`` (N, 2) (where a model predicts
+        them), with the forward-backward and patch checks (a point missed in more than ``LONG_LOST`` images in a
+        row, in every ``SEARCH_EVERY``-th image only, as in :meth:`track`). Then all found points are checked
+        against (and refined on) the reference patch warped by their neighbours' motion, as in :meth:`track`."""
         g = image if image.ndim == 2 else gray(image)
         n = len(ref.queries)
         frames = [ref.gray, g] if last is None else [ref.gray, g, last.gray]
@@ -149,8 +155,7 @@ class KltTracker:
             live = np.flatnonzero(last.visible)
             idx, pts = self._step(frames, 2, 1, live, last.uv[live], back=False)
             uv[1, idx], vis[1, idx] = pts, True
-        due = (missed < LONG_LOST) | ((np.arange(n) + count) % SEARCH_EVERY == 0)  # as in :meth:`track`
-        lost = np.flatnonzero(~vis[1] & due)
+        lost = np.flatnonzero(~vis[1] & _due(missed + 1, count))
         init = np.asarray(guess, np.float32).reshape(-1, 2)[lost]
         idx, pts = self._step(frames, 0, 1, lost, ref.queries[lost], init=init)
         uv[1, idx], vis[1, idx] = pts, True
@@ -270,9 +275,7 @@ class KltTracker:
             if len(idx):
                 uv[k, idx], vis[k, idx] = pts, True
                 self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
-            gone = np.abs(k - last_seen)
-            due = (gone <= LONG_LOST) | ((np.arange(len(gone)) + k) % SEARCH_EVERY == 0)
-            lost = np.flatnonzero(~vis[k] & (last_seen >= 0) & due)
+            lost = np.flatnonzero(~vis[k] & (last_seen >= 0) & _due(np.abs(k - last_seen), k))
             if len(lost):
                 pred = self._predict(np.full(len(lost), k), lost, last_seen[lost], uv, vis, neighbours, ref)
                 # first against the reference frame (a clean view of the point), then against the frame it was
