@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 
 MIN_FRAMES = 10
 MIN_INLIER_RATE = 0.6  # share of its frames in which a keypoint must fit its body's pose
+KEPT_SHARE = 0.5  # a body whose keypoints mostly move with other bodies was a cluster of two links' points
 
 
 class LearnError(ValueError):
@@ -158,9 +159,13 @@ def learn(
     level = float(np.median(noise.sigma))
     built = _built(tracks, clusters.labels, config, noise, level)
     counts = np.bincount(built.kinematics.body[built.kinematics.body >= 0], minlength=len(built.bodies))
-    thin = [b for b in [built.base, *built.kinematics.children] if counts[b] < config.min_body]
-    if thin:  # reassignment emptied a body (its tracks move with another one): learn again without it
-        log.info("bodies %s lost their keypoints to others: learning again without them", thin)
+    thin = [
+        b
+        for b in [built.base, *built.kinematics.children]
+        if counts[b] < max(config.min_body, KEPT_SHARE * len(built.bodies[b].X))
+    ]
+    if thin:  # reassignment took most of a body's tracks (they move with others): learn again without it
+        log.info("bodies %s lost most of their keypoints to others: learning again without them", thin)
         labels = np.where(np.isin(built.kinematics.body, thin), -1, built.kinematics.body)
         kept = np.unique(labels[labels >= 0])
         built = _built(tracks, np.where(labels >= 0, np.searchsorted(kept, labels), -1), config, noise, level)

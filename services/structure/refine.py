@@ -3,9 +3,10 @@
 The joints found pair by pair carry each pair's own noise: a small body's rotations are noisy, so its joint axis
 comes out a degree or so off, and every frame's joint values inherit the error. Here the axes (two angles each),
 the points on the revolute axes (two offsets across each axis), a rigid correction of each body's keypoint set
-(six) and every frame's joint values are adjusted together to minimise the robust (Cauchy) distance between
-where the chain puts each keypoint and where it was observed, over all frames: a frame's joint values depend on
-the model, and all frames together pin the model down. Levenberg-Marquardt with the frames' joint values
+(five: not along its own joint's motion, see ``_gauge_bases``) and every frame's joint values are adjusted
+together to minimise the robust (Cauchy) distance between where the chain puts each keypoint and where it was
+observed, over all frames: a frame's joint values depend on the model, and all frames together pin the model
+down; the joints' zeros are then set where the refined model puts the reference frame. Levenberg-Marquardt with the frames' joint values
 eliminated by the Schur complement (the normal equations are block-arrow shaped: a small dense model block, one
 small block per frame). Every parameter moves bodies rigidly, so the normal equations come from each body's
 twist per parameter and the body's weighted point moments (order 0 to 2), at a cost that does not grow with the
@@ -26,6 +27,7 @@ from services.structure.estimator import (
     _moves,
     _skew,
     body_spans,
+    estimate,
     norm,
     point_moments,
     predict,
@@ -70,14 +72,38 @@ def _moved(model: KinematicModel, delta: np.ndarray) -> KinematicModel:
     return dataclasses.replace(model, axes=axes, points=points)
 
 
-def _rigid_steps(X: np.ndarray, spans: dict[int, slice], delta: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """Per body ``(R, t)``: its keypoints turned by the rotation vector ``delta[6i:6i+3]`` about their centroid
-    and shifted by ``delta[6i+3:6i+6]`` (bodies in the order of ``spans``), as ``x -> R x + t``."""
+GAUGE = 5  # parameters of a body's keypoint-set correction (see _gauge_bases)
+
+
+def _gauge_bases(model: KinematicModel, spans: dict[int, slice]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per body of ``spans``, the directions its keypoint set may turn about (3, kw) and shift along (3, ks),
+    kw + ks = ``GAUGE``: all but the turn about its own revolute axis, or the shift along its own prismatic axis.
+    That motion, with the joint's values shifted in every frame but the reference, fits those frames exactly as
+    before: only the reference frame would hold the joint's zero, and the robust loss, once it disagrees, writes
+    its residuals off (a wrist's zero drifted by 20 deg so). Pinned, the zero stays where the keypoints'
+    coordinates put it, and :func:`rezeroed` then moves it to where the reference frame's estimate does."""
+    bases = []
+    for b in spans:
+        j = model.children.index(b)
+        across = _across(model.axes[j]).T
+        bases.append((across, np.eye(3)) if model.joint_types[j] == "revolute" else (np.eye(3), across))
+    return bases
+
+
+def _rigid_steps(
+    X: np.ndarray, spans: dict[int, slice], delta: np.ndarray, bases: list[tuple[np.ndarray, np.ndarray]]
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Per body ``(R, t)``: its keypoints turned about their centroid by the rotation vector ``Bw @ dw`` and
+    shifted by ``Bs @ ds``, where ``delta[GAUGE i:GAUGE (i + 1)] = (dw, ds)`` and ``(Bw, Bs) = bases[i]`` (bodies in
+    the order of ``spans``), as ``x -> R x + t``."""
     out = {}
     for i, (b, span) in enumerate(spans.items()):
+        Bw, Bs = bases[i]
+        d = delta[GAUGE * i : GAUGE * (i + 1)]
+        kw = Bw.shape[1]
         c = X[span].mean(0)
-        R = Rotation.from_rotvec(delta[6 * i : 6 * i + 3]).as_matrix()
-        out[b] = (R, c - R @ c + delta[6 * i + 3 : 6 * i + 6])
+        R = Rotation.from_rotvec(Bw @ d[:kw]).as_matrix()
+        out[b] = (R, c - R @ c + Bs @ d[kw:])
     return out
 
 
@@ -151,7 +177,7 @@ def refine(
     q = np.where(free, np.nan_to_num(values), 0.0)
     q[reference] = 0.0
     P_joint = sum(4 if t == "revolute" else 2 for t in model.joint_types)
-    P = P_joint + 6 * len(spans)
+    P = P_joint + GAUGE * len(spans)
     w_use = use.astype(np.float64)
     F = len(use)
     gauge = {b: (np.eye(3), np.zeros(3)) for b in spans}  # the rigid corrections of each body's keypoints
@@ -182,13 +208,15 @@ def refine(
             moved_poses = _moved(model, delta).poses(q)
             for i, b in enumerate(spans):
                 Z[:, i, :, J + p] = _twist(poses[b], moved_poses[b], STEP)
+        bases = _gauge_bases(model, spans)
         for i, (b, span) in enumerate(spans.items()):  # a keypoint set turned by w and shifted by s: R_b (w x u + s)
             R, t = poses[b]
             m = R @ X[span].mean(0) + t
-            col = J + P_joint + 6 * i
-            Z[:, i, :3, col : col + 3] = R
-            Z[:, i, 3:, col : col + 3] = _skew(m) @ R
-            Z[:, i, 3:, col + 3 : col + 6] = R
+            Bw, Bs = bases[i]
+            col, kw = J + P_joint + GAUGE * i, Bw.shape[1]
+            Z[:, i, :3, col : col + kw] = R @ Bw
+            Z[:, i, 3:, col : col + kw] = _skew(m) @ R @ Bw
+            Z[:, i, 3:, col + kw : col + GAUGE] = R @ Bs
         M, g_body = _moments(pred, e, w, spans)
         Zt = np.swapaxes(Z, 2, 3)
         H = (Zt @ (M @ Z)).sum(1)
@@ -205,7 +233,7 @@ def refine(
             dm = np.linalg.solve(S, gm - np.einsum("fpj,fj->p", WVinv, gq))
             dq = (Vinv @ (gq - np.einsum("fpj,p->fj", W, dm))[..., None])[..., 0]
             trial = _moved(model, dm[:P_joint])
-            steps = _rigid_steps(X, spans, dm[P_joint:])
+            steps = _rigid_steps(X, spans, dm[P_joint:], bases)
             trial_X = _apply(X, spans, steps)
             trial_pred, trial_poses = predict(trial, trial_X, spans, q + dq)
             c = cost(trial_pred)
@@ -224,4 +252,25 @@ def refine(
     for b, (R, t) in gauge.items():
         on = model.body == b
         X_all[on] = X_all[on] @ R.T + t
-    return Refined(dataclasses.replace(model, X=X_all), frames, np.where(np.isfinite(values), q, np.nan))
+    model = dataclasses.replace(model, X=X_all)
+    zero = np.nan_to_num(estimate(model, points[reference], visible[reference]).positions)
+    q[reference] = zero  # where the refined model puts the reference frame: the new zero
+    return Refined(rezeroed(model, zero), frames, np.where(np.isfinite(values), q - zero, np.nan))
+
+
+def rezeroed(model: KinematicModel, zero: np.ndarray) -> KinematicModel:
+    """The same mechanism with its joint values counted from ``zero`` (J,): keypoints, axes and axis points
+    moved to where ``model`` puts them at ``zero``, so that it predicts at ``q - zero`` what ``model`` predicts
+    at ``q`` (rotations about one axis, and shifts along one, add up). The refinement counts from where the
+    robust estimate of the reference frame, over all its keypoints, puts the joints: the keypoint sets' fit
+    keeps the zero only as well as their coordinates were fitted."""
+    poses = model.poses(zero)
+    X = model.X.copy()
+    for b, (R, t) in poses.items():
+        on = model.body == b
+        X[on] = X[on] @ R.T + t
+    axes, points = model.axes.copy(), model.points.copy()
+    for j, p in enumerate(model.parents):
+        R, t = poses[p]
+        axes[j], points[j] = R @ model.axes[j], R @ model.points[j] + t
+    return dataclasses.replace(model, X=X, axes=axes, points=points)

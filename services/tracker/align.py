@@ -4,7 +4,9 @@ Each track's reference patch (P x P, centred on the query in the reference frame
 image sampled on the same grid warped by the track's local affine motion ``A`` (2 x 2, from its neighbours):
 Gauss-Newton on the translation of zero-mean, contrast-normalised patches, then the zero-mean NCC of the aligned
 patches. One numba loop per track (bilinear samples with the border replicated, as ``cv2.remap`` does): about
-2 ms for 250 tracks, half the vectorised numpy version, and the GIL is released for the cameras' threads.
+2 ms for 250 tracks, half the vectorised numpy version, and the GIL is released for the cameras' threads. The
+tracker's plain patches and patch NCCs come from the same sampler (exact bilinear samples, where ``cv2.remap``
+rounds to uint8 and needs a grid built per call).
 """
 
 from __future__ import annotations
@@ -99,3 +101,33 @@ def anchor(
         patch -= patch.sum() / n
         score[k] = (tmpl * patch).sum() / (np.sqrt(t2 * (patch * patch).sum()) + 1e-6)
     return pos, score
+
+
+@numba.njit(cache=True, nogil=True)
+def patches(img: np.ndarray, pts: np.ndarray, size: int) -> np.ndarray:
+    """Bilinear patches (N, size, size) float32 of ``img`` (H, W) centred on ``pts`` (N, 2) (``size`` odd)."""
+    out = np.empty((len(pts), size, size), np.float32)
+    patch = np.empty((size, size))
+    eye = np.eye(2)
+    for k in range(len(pts)):
+        _sample(img, pts[k, 0], pts[k, 1], eye, size // 2, patch)
+        out[k] = patch
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def ncc(a: np.ndarray, pa: np.ndarray, b: np.ndarray, pb: np.ndarray, size: int) -> np.ndarray:
+    """Zero-mean NCC (N,) of the (size x size) patches of image ``a`` at ``pa`` (N, 2) and of image ``b`` at
+    ``pb`` (N, 2)."""
+    out = np.empty(len(pa))
+    u = np.empty((size, size))
+    v = np.empty((size, size))
+    eye = np.eye(2)
+    n = size * size
+    for k in range(len(pa)):
+        _sample(a, pa[k, 0], pa[k, 1], eye, size // 2, u)
+        _sample(b, pb[k, 0], pb[k, 1], eye, size // 2, v)
+        u -= u.sum() / n
+        v -= v.sum() / n
+        out[k] = (u * v).sum() / (np.sqrt((u * u).sum() * (v * v).sum()) + 1e-6)
+    return out

@@ -6,8 +6,12 @@ and kept only when
 - its appearance still matches: the zero-mean NCC of its patch against the patch it had in the previous frame is
   at least ``ncc_min`` (an occluder sliding over a point, or the background showing through at a silhouette,
   changes the patch abruptly and cuts the track).
-Tracks whose patch still matches the reference frame closely (NCC >= ``anchor_ncc``) are refined by LK directly
-from the reference frame, which removes the drift that frame-to-frame tracking accumulates.
+Then every track is checked against the reference frame: its reference patch, warped by the local affine motion
+of its neighbours, is aligned to the frame (Gauss-Newton on the translation, :mod:`align`); a close match (NCC
+>= ``anchor_ncc``) re-anchors the track there, which removes the drift that frame-to-frame tracking accumulates,
+and a poor one (below ``reference_ncc_min``) cuts it, unless its patch still matches the one it had in the last
+frame the reference check passed (NCC >= ``recent_ncc``): a link turning away from the cameras changes its
+points' look gradually, beyond what the affine warp of the reference patch follows.
 
 Lost tracks are re-identified: each frame, a lost track's position is predicted from its last position moved
 like its nearest live neighbours, and LK searches from there, first against the reference frame (a clean view
@@ -23,7 +27,6 @@ hidden frames get a position guess (the nearest visible position moved like the 
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -50,7 +53,8 @@ class KltConfig:
     anchor_ncc: float = 0.7  # against the warped reference patch, to re-anchor a track on the reference frame
     anchor_shift: float = 2.0  # px, the most an anchor refinement may move a track
     anchor_iterations: int = 4
-    reference_ncc_min: float = 0.45  # below this against the warped reference patch a track is cut
+    reference_ncc_min: float = 0.45  # below this against the warped reference patch a track is cut, ...
+    recent_ncc: float = 0.85  # ... unless its patch matches this closely the one it had when that check last passed
     reid_shift: float = 25.0  # px, the farthest a re-identified track may land from its prediction
     neighbours: int = 8
     backward: bool = True
@@ -102,8 +106,6 @@ class KltTracker:
             "maxLevel": c.levels,
             "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
         }
-        half = (c.patch - 1) / 2
-        self._oy, self._ox = np.mgrid[-half : half + 1, -half : half + 1].astype(np.float32)
 
     def track(self, frames: np.ndarray, queries: np.ndarray, ref_frame: int = 0) -> Tracks2D:
         frames = check_frames(frames)
@@ -119,12 +121,12 @@ class KltTracker:
         vis = np.zeros((T, n), bool)
         uv[ref_frame] = queries
         vis[ref_frame] = self._inside(queries, (H, W))
-        reference = self._patches(grays[ref_frame], queries)  # float32 (N, P, P)
+        reference = align.patches(grays[ref_frame], queries, self.config.patch)  # float32 (N, P, P)
         neighbours = self._neighbour_graph(queries)
         for order in (range(ref_frame + 1, T), range(ref_frame - 1, -1, -1)):
-            self._sweep(grays, ref_frame, list(order), uv, vis, reference, neighbours)
+            self._sweep(grays, ref_frame, list(order), uv, vis, reference, neighbours, reference.copy())
         if self.config.backward:
-            self._fill_gaps(grays, ref_frame, uv, vis, reference, neighbours)
+            self._fill_gaps(grays, ref_frame, uv, vis, reference, neighbours, reference.copy())
         self._guess_hidden(uv, vis, neighbours, ref_frame)
         return Tracks2D(uv=uv, visible=vis, descriptors=describe(grays[ref_frame], queries))
 
@@ -133,7 +135,7 @@ class KltTracker:
         :meth:`relocate`: what depends on them alone is computed once, not per new image."""
         g = gray(image)
         queries = np.asarray(queries, np.float32).reshape(-1, 2)
-        return Reference(g, queries, self._patches(g, queries), self._neighbour_graph(queries))
+        return Reference(g, queries, align.patches(g, queries, self.config.patch), self._neighbour_graph(queries))
 
     def relocate(self, ref: Reference, image: np.ndarray, guess: np.ndarray, last: Sighting | None = None) -> Sighting:
         """Find the reference points in a new ``image`` (H, W, 3) uint8 RGB, or (H, W) grey. Points seen in the
@@ -163,14 +165,6 @@ class KltTracker:
         return Sighting(g, uv[1], vis[1], np.where(vis[1], 0, missed + 1), count)
 
     # -- building blocks --------------------------------------------------------------------------------
-    def _patches(self, img: np.ndarray, pts: np.ndarray) -> np.ndarray:
-        """Bilinear patches (N, P, P) float32 of ``img`` centred on ``pts`` (N, 2)."""
-        p = self._ox.shape[0]
-        mx = (pts[:, 0, None, None] + self._ox[None]).reshape(-1, p).astype(np.float32)
-        my = (pts[:, 1, None, None] + self._oy[None]).reshape(-1, p).astype(np.float32)
-        out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return out.reshape(len(pts), p, p).astype(np.float32)
-
     def _inside(self, pts: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
         m = self.config.patch / 2 + 1
         return (pts[:, 0] >= m) & (pts[:, 1] >= m) & (pts[:, 0] < shape[1] - m) & (pts[:, 1] < shape[0] - m)
@@ -224,14 +218,15 @@ class KltTracker:
         if not ok.any():
             return idx[:0], p1[:0]
         idx, p0, p1 = idx[ok], p0[ok], p1[ok]
-        good = _ncc(self._patches(frames[a], p0), self._patches(frames[b], p1)) >= self.config.ncc_min
+        good = align.ncc(frames[a], p0, frames[b], p1, self.config.patch) >= self.config.ncc_min
         return idx[good], p1[good]
 
     def _local_affine(
         self, k: int, idx: np.ndarray, uv: np.ndarray, vis: np.ndarray, ref: int, neighbours: np.ndarray
     ) -> np.ndarray:
         """(L, 2, 2) image-motion Jacobians from the reference frame to frame k around tracks ``idx``: least
-        squares over the neighbours visible in frame k (identity where fewer than 3 are)."""
+        squares over the neighbours visible in frame k (identity where fewer than 3 are, or where their motion
+        would collapse the patch: collinear neighbours leave a direction undetermined)."""
         js = neighbours[idx]
         ok = vis[k, js]
         X = np.where(ok[..., None], uv[ref, js] - uv[ref, idx][:, None], 0.0)
@@ -239,7 +234,7 @@ class KltTracker:
         XtX = np.einsum("lki,lkj->lij", X, X) + 1e-3 * np.eye(2)
         XtY = np.einsum("lki,lkj->lij", X, Y)
         A = np.swapaxes(np.linalg.solve(XtX, XtY), 1, 2)
-        A[ok.sum(1) < 3] = np.eye(2)
+        A[(ok.sum(1) < 3) | (np.abs(np.linalg.det(A)) < 0.1)] = np.eye(2)
         return A.astype(np.float32)
 
     def _anchor(
@@ -265,6 +260,7 @@ class KltTracker:
         vis: np.ndarray,
         reference: np.ndarray,
         neighbours: np.ndarray,
+        recent: np.ndarray,
     ) -> None:
         """Track from ``ref`` along ``order``, re-identifying lost tracks."""
         last_seen = np.where(vis[ref], ref, -1)
@@ -274,7 +270,7 @@ class KltTracker:
             idx, pts = self._step(grays, prev, k, live, uv[prev, live])
             if len(idx):
                 uv[k, idx], vis[k, idx] = pts, True
-                self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
+                self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours, recent)
             lost = np.flatnonzero(~vis[k] & (last_seen >= 0) & _due(np.abs(k - last_seen), k))
             if len(lost):
                 pred = self._predict(np.full(len(lost), k), lost, last_seen[lost], uv, vis, neighbours, ref)
@@ -282,7 +278,7 @@ class KltTracker:
                 # last seen in (closer in appearance when the body has turned since the reference frame)
                 idx, pts = self._step(grays, ref, k, lost, uv[ref, lost], init=pred)
                 uv[k, idx], vis[k, idx] = pts, True
-                self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
+                self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours, recent)
                 still = (
                     ~vis[k, lost] & (last_seen[lost] >= k - RECENT)
                     if k > ref
@@ -292,7 +288,7 @@ class KltTracker:
                     sel = still & (last_seen[lost] == src)
                     idx, pts = self._step(grays, int(src), k, lost[sel], uv[src, lost[sel]], init=pred[sel])
                     uv[k, idx], vis[k, idx] = pts, True
-                    self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours)
+                    self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours, recent)
             last_seen[vis[k]] = k
             prev = k
 
@@ -306,13 +302,22 @@ class KltTracker:
         ref: int,
         reference: np.ndarray,
         neighbours: np.ndarray,
+        recent: np.ndarray | None = None,
     ) -> None:
-        """Appearance check against the reference frame and drift removal for tracks ``idx`` in frame k."""
+        """Appearance check against the reference frame and drift removal for tracks ``idx`` in frame k. With
+        ``recent`` (N, P, P), each track's patch in the last frame its reference check passed (updated here), a
+        track that fails the reference check but still looks as it did then (NCC >= ``recent_ncc``) stays."""
         if len(idx) == 0:
             return
         A = self._local_affine(k, idx, uv, vis, ref, neighbours)
         uv[k, idx], score = self._anchor(img, uv[k, idx], A, reference[idx])
-        vis[k, idx[score < self.config.reference_ncc_min]] = False
+        passed = score >= self.config.reference_ncc_min
+        if recent is not None:
+            here = align.patches(img, uv[k, idx], self.config.patch)
+            failed = np.flatnonzero(~passed)
+            recent[idx[passed]] = here[passed]
+            passed[failed[_ncc(recent[idx[failed]], here[failed]) >= self.config.recent_ncc]] = True
+        vis[k, idx[~passed]] = False
 
     def _predict(
         self,
@@ -338,11 +343,12 @@ class KltTracker:
             own, axis=-1, keepdims=True
         )
         ok = vis[since[:, None], js] & vis[frames[:, None], js] & vis[ref, js] & alike
-        moved = np.where(ok[..., None], uv[frames[:, None], js] - uv[since[:, None], js], np.nan)
-        with warnings.catch_warnings(), np.errstate(all="ignore"):
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: no neighbour to move with
-            shift = np.nanmedian(moved, axis=1)
-        return uv[since, idx] + np.nan_to_num(shift)
+        moved = np.sort(np.where(ok[..., None], uv[frames[:, None], js] - uv[since[:, None], js], np.inf), axis=1)
+        count = ok.sum(1)  # the median of each track's usable neighbours (sorted first); no shift without any
+        lo, hi = np.maximum(count - 1, 0) // 2, np.maximum(count, 1) // 2
+        rows = np.arange(len(idx))
+        shift = 0.5 * (moved[rows, lo] + moved[rows, hi])
+        return uv[since, idx] + np.where(count[:, None] > 0, shift, 0.0)
 
     def _fill_gaps(
         self,
@@ -352,6 +358,7 @@ class KltTracker:
         vis: np.ndarray,
         reference: np.ndarray,
         neighbours: np.ndarray,
+        recent: np.ndarray,
     ) -> None:
         """Backward pass: extend visible segments into neighbouring hidden frames, both directions."""
         T = len(grays)
@@ -362,7 +369,7 @@ class KltTracker:
                 if len(idx):
                     idx, pts = self._step(grays, src, dst, idx, uv[src, idx])
                     uv[dst, idx], vis[dst, idx] = pts, True
-                    self._verify(grays[dst], dst, idx, uv, vis, ref, reference, neighbours)
+                    self._verify(grays[dst], dst, idx, uv, vis, ref, reference, neighbours, recent)
 
     def _guess_hidden(self, uv: np.ndarray, vis: np.ndarray, neighbours: np.ndarray, ref: int) -> None:
         """Position guesses for hidden frames of tracks seen at least once (visibility stays False): from the

@@ -135,3 +135,36 @@ def test_a_body_emptied_by_reassignment_is_dropped_and_the_chain_learned_again(m
     on_last = m.label == 2
     assert (L.labels[on_last] == -1).mean() > 0.9  # the emptied body's tracks fit neither remaining body
     assert np.degrees(angle_between(L.chain.joints[0].axis, (0, 0, 1), undirected=True)) < 0.5
+
+
+def test_a_body_left_with_a_minority_of_its_keypoints_is_dropped(monkeypatch):
+    """Near a joint that turns little, clustering can put points of two links into one cluster (the demo's
+    wrist 2 and 3); reassignment gives most of them to the links they move with, but a few can stay: the spurious
+    body's own joint values, free in every frame, fit a handful of points' noise (the demo kept 11 of 98). A body
+    left with less than half of its clustered keypoints is dropped and learning runs again without it."""
+    import services.structure.learn as learn_module
+
+    joints = [Joint("revolute", (0, 0, 1), (0, 0, 0.15)), Joint("revolute", (0, 1, 0), (0, 0, 0.45), cycles=1.5)]
+    m = chain(joints, points_per_body=60, frames=80)
+    clustered, reassigned = learn_module.cl.quasi_cliques, learn_module.reassign
+    mixed = np.r_[np.flatnonzero(m.label == 1)[:30], np.flatnonzero(m.label == 2)[:30]]
+
+    def mixing(*args, **kwargs):  # one cluster of half of link 1's points and half of link 2's
+        got = clustered(*args, **kwargs)
+        labels = np.where(got.labels >= 0, m.label, -1)
+        labels[mixed] = 3
+        return dataclasses.replace(got, labels=labels)
+
+    def keeping_a_few(model, *args, **kwargs):  # the first reassignment leaves 15 of them (> min_body) on it
+        got = reassigned(model, *args, **kwargs)
+        if len(model.children) == 3:
+            few = mixed[::4]
+            got = dataclasses.replace(got, body=np.where(np.isin(np.arange(len(got.body)), few), 3, got.body))
+        return got
+
+    monkeypatch.setattr(learn_module.cl, "quasi_cliques", mixing)
+    monkeypatch.setattr(learn_module, "reassign", keeping_a_few)
+    L = learn(m.tracks)
+    assert len(L.bodies) == 3 and len(L.chain.joints) == 2
+    _assert_bodies_match(L, m.label)
+    assert (L.labels[mixed] >= 0).mean() > 0.9  # the mixed cluster's points went back to their links

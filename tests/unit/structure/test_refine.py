@@ -48,5 +48,28 @@ def test_refinement_recovers_the_chain_model(rng):
     after = np.abs(refined - m.values)
     assert np.degrees(after[0, [0, 2]]).max() < 0.05 and after[0, 1] < 0.0003  # frame 0 stays the zero
     floor = np.abs(estimate_frames(truth, m.tracks.points, m.tracks.visible).positions - m.values)  # the true model's
-    for cols in ([0, 2], [1]):
-        assert np.median(after[:, cols]) < 1.2 * np.median(floor[:, cols]) < 0.5 * np.median(before[:, cols])
+    for cols in ([0, 2], [1]):  # the reference frame, with its noise, sets the zeros: a little above the floor
+        assert np.median(after[:, cols]) < 1.3 * np.median(floor[:, cols]) < 0.65 * np.median(before[:, cols])
+
+
+def test_a_keypoint_set_turned_about_its_own_axis_gets_its_zero_back():
+    """A body's keypoints turned about its own joint's axis, with that joint's values shifted to match in every
+    frame but the reference, fit all other frames exactly: only the reference frame says where the joint's zero
+    is (the refinement does not turn a keypoint set about its own axis: under the robust loss that turn drifted a
+    wrist's zero by 20 deg). The refined model counts every frame's value from there."""
+    m = chain(JOINTS, frames=60, noise=0.001, points_per_body=60)
+    truth = true_model(m)
+    turn = np.deg2rad(6.0)
+    on = truth.body == 3
+    c = truth.points[2]
+    X = truth.X.copy()
+    X[on] = Rotation.from_rotvec(turn * truth.axes[2]).apply(X[on] - c) + c
+    start = dataclasses.replace(truth, X=X)
+    values = m.values.copy()
+    values[1:, 2] -= turn  # the turned keypoints seen where they are: each frame's value off by the turn
+    refined = refine(start, m.tracks.points, m.tracks.visible, values, scale=0.003)
+    floor = np.abs(estimate_frames(truth, m.tracks.points, m.tracks.visible).positions[:, 2] - m.values[:, 2])
+    error = np.abs(refined.values[:, 2] - m.values[refined.frames, 2])
+    assert error[0] == 0 and np.median(error) < 1.5 * np.median(floor) and error.max() < 1.5 * floor.max()
+    again = estimate_frames(refined.model, m.tracks.points, m.tracks.visible, refined.values, sequence=True)
+    assert np.median(np.abs(again.positions[:, 2] - m.values[:, 2])) < 1.3 * np.median(floor)
