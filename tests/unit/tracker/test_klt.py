@@ -114,3 +114,29 @@ def test_a_lost_track_moves_like_the_neighbours_that_moved_like_it():
     neighbours = np.array([[1, 2, 3, 4]])
     pred = KltTracker()._predict(np.array([3]), np.array([0]), np.array([1]), uv, vis, neighbours, 0)
     np.testing.assert_allclose(pred, [[100, 100]], atol=1e-4)
+
+
+def test_a_track_that_no_longer_matches_the_reference_stays_while_it_looks_as_it_last_did(rng):
+    """The reference check cuts a track whose patch no longer matches its reference patch, unless it still
+    matches the patch it had when that check last passed (a link turning away changes its points' look
+    gradually); a track that matches neither is cut, and one that passes keeps its latest look."""
+    from services.tracker import align
+
+    img = texture(rng, 120, 160)
+    pts = np.array([[40.0, 40.0], [80.0, 60.0], [120.0, 80.0], [60.0, 90.0], [100.0, 30.0]], np.float32)
+    uv = np.stack([pts, pts])
+    vis = np.ones((2, len(pts)), bool)
+    tracker = KltTracker()
+    reference = align.patches(img, pts, tracker.config.patch)
+    seen = reference.copy()
+    reference[:2] = 255 - seen[:2]  # tracks 0 and 1 no longer match theirs (the negative image) ...
+    recent = 255 - seen
+    recent[0] = seen[0]  # ... but track 0 looks as it did when it last matched
+    neighbours = tracker._neighbour_graph(pts)
+    tracker._verify(img, 1, np.arange(len(pts)), uv, vis, 0, reference, neighbours, recent)
+    assert vis[1].tolist() == [True, False, True, True, True]
+    np.testing.assert_allclose(recent[2:], align.patches(img, uv[1, 2:], tracker.config.patch), atol=1e-4)
+    alone = vis.copy()
+    alone[1] = True
+    tracker._verify(img, 1, np.arange(len(pts)), uv, alone, 0, reference, neighbours)  # no second chance
+    assert alone[1].tolist() == [False, False, True, True, True]
