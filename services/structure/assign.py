@@ -31,13 +31,12 @@ def reassign(
 ) -> KinematicModel:
     """The model with its keypoints (N) given to the chain's bodies (base first) as the module docstring says,
     from the learning frames ``points`` (T, N, 3), ``visible`` (T, N) at joint values ``values`` (T, J) (frames
-    with a NaN value are not used), ``sigma`` (N,) the keypoints' per-axis noise. Keypoints of bodies outside
-    the chain keep theirs."""
+    with a NaN value are not used), ``sigma`` (N,) the keypoints' per-axis noise. A keypoint of a body outside
+    the chain (no joint reaches it) moves to a chain body it fits, and otherwise keeps its body."""
     chain_bodies = [model.base, *model.children]
-    movable = np.isin(model.body, chain_bodies) | (model.body < 0)
     usable = np.isfinite(values).all(1)
-    pts = np.asarray(points[usable][:, movable], np.float64)
-    vis = np.asarray(visible[usable][:, movable], bool) & np.isfinite(pts).all(-1)
+    pts = np.asarray(points[usable], np.float64)
+    vis = np.asarray(visible[usable], bool) & np.isfinite(pts).all(-1)
     enough = vis.sum(0) >= min_frames
     poses = model.poses(values[usable])
     scatter = np.full((len(chain_bodies), pts.shape[1]), np.inf)
@@ -51,10 +50,8 @@ def reassign(
         centres[i] = c
     best = np.argmin(scatter, 0)
     cols = np.arange(pts.shape[1])
-    fits = enough & (scatter[best, cols] <= TOLERANCE * SCATTER_OF_NOISE * np.asarray(sigma)[movable])
-    body = model.body.copy()
-    X = model.X.copy()
-    idx = np.flatnonzero(movable)
-    body[idx] = np.where(fits, np.asarray(chain_bodies)[best], -1)
-    X[idx] = np.where(fits[:, None], centres[best, cols], np.nan)
+    fits = enough & (scatter[best, cols] <= TOLERANCE * SCATTER_OF_NOISE * np.asarray(sigma))
+    outside = (model.body >= 0) & ~np.isin(model.body, chain_bodies)
+    body = np.where(fits, np.asarray(chain_bodies)[best], np.where(outside, model.body, -1))
+    X = np.where(fits[:, None], centres[best, cols], np.where(outside[:, None], model.X, np.nan))
     return dataclasses.replace(model, X=X, body=body)

@@ -3,7 +3,8 @@
 noise level -> pairwise statistics -> clustering into bodies -> body poses (Kabsch) -> stationary bodies and
 rigidly joined clusters merged -> joint models for every body pair -> chain -> the chain's model and joint values
 refined over all frames together -> keypoints reassigned to the bodies they move with, the model refined again
-(and learned again without a body that reassignment emptied) -> joint values per frame from all keypoints.
+(and learned again without a body that reassignment took most keypoints of: a cluster of several links' points)
+-> joint values per frame from all keypoints.
 """
 
 from __future__ import annotations
@@ -159,11 +160,7 @@ def learn(
     level = float(np.median(noise.sigma))
     built = _built(tracks, clusters.labels, config, noise, level)
     counts = np.bincount(built.kinematics.body[built.kinematics.body >= 0], minlength=len(built.bodies))
-    thin = [
-        b
-        for b in [built.base, *built.kinematics.children]
-        if counts[b] < max(config.min_body, KEPT_SHARE * len(built.bodies[b].X))
-    ]
+    thin = [b for b, body in enumerate(built.bodies) if counts[b] < max(config.min_body, KEPT_SHARE * len(body.X))]
     if thin:  # reassignment took most of a body's tracks (they move with others): learn again without it
         log.info("bodies %s lost most of their keypoints to others: learning again without them", thin)
         labels = np.where(np.isin(built.kinematics.body, thin), -1, built.kinematics.body)

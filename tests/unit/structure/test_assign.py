@@ -33,3 +33,22 @@ def test_mislabelled_unassigned_and_foreign_keypoints(rng):
     np.testing.assert_array_equal(got.body[rest], m.label[rest])
     # the coordinates given are where the keypoints sit in the reference configuration
     np.testing.assert_allclose(got.X[loose], m.tracks.points[0, loose], atol=0.003)
+
+
+def test_keypoints_of_a_body_outside_the_chain_go_to_the_chain_bodies_they_move_with(rng):
+    """A body no joint reaches (a loose cluster of several links' points, or an object moving on its own): its
+    keypoints that move with a chain body go to it, the others stay on their body."""
+    m = chain(JOINTS, frames=60, noise=0.001)
+    model = true_model(m)
+    body, X = model.body.copy(), model.X.copy()
+    mixed = np.r_[np.flatnonzero(m.label == 0)[:6], np.flatnonzero(m.label == 2)[:4]]
+    loner = np.flatnonzero(m.label == 1)[:5]  # these follow no chain body: an object of its own
+    body[mixed], body[loner] = 3, 3
+    points = m.tracks.points.copy()
+    points[:, loner] += np.linspace(0.0, 0.3, len(points))[:, None, None] * np.array([1.0, 0.0, 0.0])
+    got = reassign(
+        dataclasses.replace(model, body=body, X=X), points, m.tracks.visible, m.values, np.full(len(X), 0.001)
+    )
+    np.testing.assert_array_equal(got.body[mixed], m.label[mixed])
+    assert (got.body[loner] == 3).all()
+    np.testing.assert_array_equal(got.X[loner], X[loner])
