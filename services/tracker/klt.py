@@ -46,7 +46,7 @@ COHERENT_SHARE = 0.3  # ... plus this share of the track's own motion (rotation 
 @dataclass(frozen=True)
 class KltConfig:
     win: int = 15
-    levels: int = 3
+    levels: int = 2  # pyramid levels: motions up to about 30 px a frame (a third took still points a tile over)
     fb_max: float = 0.8  # px, forward-backward disagreement
     patch: int = 11  # px, side of the NCC patch
     ncc_min: float = 0.6  # against the patch in the previous frame
@@ -55,7 +55,7 @@ class KltConfig:
     anchor_iterations: int = 4
     reference_ncc_min: float = 0.45  # below this against the warped reference patch a track is cut, ...
     recent_ncc: float = 0.85  # ... unless its patch matches this closely the one it had when that check last passed
-    reid_shift: float = 25.0  # px, the farthest a re-identified track may land from its prediction
+    reid_shift: float = 10.0  # px, the farthest a re-identified track may land from its prediction (not a tile on)
     neighbours: int = 8
     backward: bool = True
 

@@ -140,3 +140,31 @@ def test_a_track_that_no_longer_matches_the_reference_stays_while_it_looks_as_it
     alone[1] = True
     tracker._verify(img, 1, np.arange(len(pts)), uv, alone, 0, reference, neighbours)  # no second chance
     assert alone[1].tolist() == [False, False, True, True, True]
+
+
+def test_an_occluded_point_on_a_repetitive_texture_is_not_found_on_a_copy_of_itself(rng):
+    """Floor points under a link passing over them, on a texture that nearly repeats every 20 px (a tiled
+    floor): they must not settle on the next copy of their patch, neither while the link comes near (with a
+    pyramid level more, LK took a still point one tile over as the occluder entered the image) nor after it
+    has passed (the structure stage took such tracks, all one tile off, for a body of their own)."""
+    h, w, T, period = 160, 200, 24, 20
+    tiles = np.tile(texture(rng, period, period, 1.5), (h // period, w // period))
+    scene = (0.8 * tiles + 0.2 * texture(rng, h, w, 1.5)).astype(np.uint8)
+    occluder = texture(rng, 80, 30, 2.0)
+    frames = []
+    for k in range(T):
+        img = scene.copy()
+        x = int(-30 + 8 * k)
+        lo, hi = max(x, 0), min(x + 30, w)
+        if hi > lo:
+            img[40:120, lo:hi] = occluder[:, lo - x : hi - x]
+        frames.append(np.repeat(img[..., None], 3, axis=2))
+    queries = np.array([[100.0, 80.0], [105.0, 63.0]], np.float32)
+    tracks = KltTracker().track(np.stack(frames), queries)
+    for i, (u, _) in enumerate(queries):
+        covered = np.array([-30 + 8 * k - 6 <= u <= -30 + 8 * k + 30 + 6 for k in range(T)])
+        strictly = np.array([-30 + 8 * k + 6 <= u <= -30 + 8 * k + 24 for k in range(T)])  # its whole patch
+        assert not tracks.visible[strictly, i].any(), f"query {i} visible while hidden"
+        seen = tracks.visible[:, i] & ~covered
+        assert seen.sum() > 10
+        assert np.abs(tracks.uv[seen, i] - queries[i]).max() < 0.5, f"query {i} found on a copy"
