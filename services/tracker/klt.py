@@ -48,7 +48,7 @@ class KltConfig:
     win: int = 15
     levels: int = 2  # pyramid levels: motions up to about 30 px a frame (a third took still points a tile over)
     fb_max: float = 0.8  # px, forward-backward disagreement
-    patch: int = 11  # px, side of the NCC patch
+    patch: int = 7  # px, side of the NCC patch
     ncc_min: float = 0.6  # against the patch in the previous frame
     anchor_ncc: float = 0.7  # against the warped reference patch, to re-anchor a track on the reference frame
     anchor_shift: float = 2.0  # px, the most an anchor refinement may move a track
@@ -94,6 +94,7 @@ class Sighting:
     visible: np.ndarray  # (N,) bool
     missed: np.ndarray  # (N,) int, the images in a row (this one included) each point was not found in
     count: int  # images relocated in since the first (0)
+    recent: np.ndarray  # (N, P, P) float32, each point's patch when its reference check last passed
 
 
 class KltTracker:
@@ -144,7 +145,8 @@ class KltTracker:
         others are searched for from the reference frame, starting at ``guess`` (N, 2) (where a model predicts
         them), with the forward-backward and patch checks (a point missed in more than ``LONG_LOST`` images in a
         row, in every ``SEARCH_EVERY``-th image only, as in :meth:`track`). Then all found points are checked
-        against (and refined on) the reference patch warped by their neighbours' motion, as in :meth:`track`."""
+        against (and refined on) the reference patch warped by their neighbours' motion, with the second chance
+        against their recent look, as in :meth:`track`."""
         g = image if image.ndim == 2 else gray(image)
         n = len(ref.queries)
         frames = [ref.gray, g] if last is None else [ref.gray, g, last.gray]
@@ -153,6 +155,7 @@ class KltTracker:
         uv[0], vis[0] = ref.queries, True
         count = 0 if last is None else last.count + 1
         missed = np.zeros(n, int) if last is None else last.missed
+        recent = ref.patches.copy() if last is None else last.recent.copy()
         if last is not None:
             live = np.flatnonzero(last.visible)
             idx, pts = self._step(frames, 2, 1, live, last.uv[live], back=False)
@@ -161,8 +164,8 @@ class KltTracker:
         init = np.asarray(guess, np.float32).reshape(-1, 2)[lost]
         idx, pts = self._step(frames, 0, 1, lost, ref.queries[lost], init=init)
         uv[1, idx], vis[1, idx] = pts, True
-        self._verify(g, 1, np.flatnonzero(vis[1]), uv, vis, 0, ref.patches, ref.neighbours)
-        return Sighting(g, uv[1], vis[1], np.where(vis[1], 0, missed + 1), count)
+        self._verify(g, 1, np.flatnonzero(vis[1]), uv, vis, 0, ref.patches, ref.neighbours, recent)
+        return Sighting(g, uv[1], vis[1], np.where(vis[1], 0, missed + 1), count, recent)
 
     # -- building blocks --------------------------------------------------------------------------------
     def _inside(self, pts: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:

@@ -122,7 +122,7 @@ def test_a_track_that_no_longer_matches_the_reference_stays_while_it_looks_as_it
     gradually); a track that matches neither is cut, and one that passes keeps its latest look."""
     from services.tracker import align
 
-    img = texture(rng, 120, 160)
+    img = texture(rng, 120, 160, 1.5)
     pts = np.array([[40.0, 40.0], [80.0, 60.0], [120.0, 80.0], [60.0, 90.0], [100.0, 30.0]], np.float32)
     uv = np.stack([pts, pts])
     vis = np.ones((2, len(pts)), bool)
