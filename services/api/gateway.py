@@ -16,7 +16,7 @@ import numpy as np
 
 from services.structure.estimator import Estimate, estimate, spread
 from services.structure.model import Model
-from services.tracker.klt import KltTracker, Reference, Sighting
+from services.tracker.klt import SPARSE, KltTracker, Reference, Sighting
 from services.tracker.lift import LiftConfig, sample_depth
 from shared.dataset import depth_from_mm, read_rgb
 from shared.geometry import pixel_to_world, world_to_pixel
@@ -51,7 +51,7 @@ class Served:
         pose and cost search time), and up to ``BASE_KEYPOINTS`` on the base (its pose is fixed; they tell that
         it is seen) but none on bodies no joint reaches: they cannot inform a joint value."""
         k = model.kinematics
-        tracker = KltTracker()
+        tracker = KltTracker(SPARSE)
         keypoints, refs = {}, {}
         for i, cid in enumerate(model.camera_ids):
             mine = model.camera == i

@@ -60,6 +60,13 @@ class KltConfig:
     backward: bool = True
 
 
+# For images that come with gaps (the gateway's, as clients send them): a point may move far between two, so one
+# pyramid level more and a wider search, and a larger patch to tell it from others when it is searched for from
+# the reference frame alone. With the video settings, 12 held-out image sets over a whole shoulder sweep (the
+# compose test) lost the upper arm in 2 and were 10 deg off in another.
+SPARSE = KltConfig(levels=3, patch=11, reid_shift=25.0)
+
+
 def _ncc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Zero-mean normalised cross-correlation of patch stacks (N, P, P) -> (N,)."""
     a = a - a.mean(axis=(1, 2), keepdims=True)
