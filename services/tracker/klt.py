@@ -48,7 +48,7 @@ class KltConfig:
     win: int = 15
     levels: int = 2  # pyramid levels: motions up to about 30 px a frame (a third took still points a tile over)
     fb_max: float = 0.8  # px, forward-backward disagreement
-    patch: int = 11  # px, side of the NCC patch (7 tracked the arm better, the gantry's streaked beam worse)
+    patch: int = 7  # px, side of the NCC patch (11 tracks the gantry's streaked beam better, the arm worse)
     ncc_min: float = 0.6  # against the patch in the previous frame
     anchor_ncc: float = 0.7  # against the warped reference patch, to re-anchor a track on the reference frame
     anchor_shift: float = 2.0  # px, the most an anchor refinement may move a track
