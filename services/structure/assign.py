@@ -15,7 +15,7 @@ import dataclasses
 import numpy as np
 
 from services.structure.estimator import KinematicModel, norm
-from services.structure.rigid import row_median
+from services.structure.rigid import frame_median, row_median
 
 SCATTER_OF_NOISE = 1.54  # median distance of a 3D Gaussian sample from its centre, in per-axis sigmas
 TOLERANCE = 2.0  # a keypoint may scatter this many times what its noise alone gives
@@ -44,8 +44,7 @@ def reassign(
     for i, b in enumerate(chain_bodies):
         R, t = poses[b]
         x = np.einsum("tji,tnj->tni", R, np.where(vis[..., None], pts, 0.0) - t[:, None])  # R^T (y - t)
-        n = x.shape[1]
-        c = row_median(np.moveaxis(x, 0, -1).reshape(3 * n, -1), np.repeat(vis.T, 3, axis=0)).reshape(n, 3)
+        c = frame_median(x, vis)
         scatter[i] = row_median(norm(x - c).T, vis.T)
         centres[i] = c
     best = np.argmin(scatter, 0)

@@ -130,7 +130,7 @@ def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray) -> np.n
         RpT = np.swapaxes(Rp[both], 1, 2)
         if model.joint_types[j] == "revolute":  # the angle of the relative rotation about the axis
             Rr = RpT @ Rc[both]
-            sin = 0.5 * (Rr[:, [2, 0, 1], [1, 2, 0]] - Rr[:, [1, 2, 0], [2, 0, 1]]) @ model.axes[j]
+            sin = _vee(Rr) @ model.axes[j]
             q[both, j] = np.arctan2(sin, 0.5 * (np.trace(Rr, axis1=1, axis2=2) - 1.0))
         else:
             q[both, j] = (RpT @ (tc[both] - tp[both])[..., None])[..., 0] @ model.axes[j]
@@ -167,6 +167,11 @@ def _skew(v: np.ndarray) -> np.ndarray:
     out = np.zeros((*v.shape[:-1], 3, 3))
     out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
     return out - np.swapaxes(out, -1, -2)
+
+
+def _vee(M: np.ndarray) -> np.ndarray:
+    """The vector (..., 3) whose skew matrix is the antisymmetric part of ``M`` (..., 3, 3): ``(M - M^T) / 2``."""
+    return 0.5 * np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], -1)
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:

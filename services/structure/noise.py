@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from services.structure.rigid import frame_median
 from shared.geometry import invert_transform, transform_points
 from shared.rig import Camera
 from shared.tracks import Tracks3D
@@ -128,8 +129,7 @@ def track_depths(tracks: Tracks3D, cameras: list[Camera]) -> np.ndarray:
     """Median depth (N,) of each track in its camera; NaN where the camera is unknown."""
     depth = np.full(tracks.count, np.nan)
     by_id = {c.id: c for c in cameras}
-    with np.errstate(all="ignore"):
-        med = np.nanmedian(np.where(tracks.visible[..., None], tracks.points, np.nan), axis=0)
+    med = frame_median(tracks.points, tracks.visible & np.isfinite(tracks.points).all(-1))
     for ci, cid in enumerate(tracks.camera_ids):
         cam = by_id.get(cid)
         sel = tracks.camera == ci

@@ -6,9 +6,9 @@ the points on the revolute axes (two offsets across each axis), a rigid correcti
 (five: not along its own joint's motion, see ``_gauge_bases``) and every frame's joint values are adjusted
 together to minimise the robust (Cauchy) distance between where the chain puts each keypoint and where it was
 observed, over all frames: a frame's joint values depend on the model, and all frames together pin the model
-down; the joints' zeros are then set where the refined model puts the reference frame. Levenberg-Marquardt with the frames' joint values
-eliminated by the Schur complement (the normal equations are block-arrow shaped: a small dense model block, one
-small block per frame). Every parameter moves bodies rigidly, so the normal equations come from each body's
+down; the joints' zeros are then set where the refined model puts the reference frame. Levenberg-Marquardt
+with the frames' joint values eliminated by the Schur complement (the normal equations are block-arrow shaped: a
+small dense model block, one small block per frame). Every parameter moves bodies rigidly, so the normal equations come from each body's
 twist per parameter and the body's weighted point moments (order 0 to 2), at a cost that does not grow with the
 keypoints: the axes' twists by forward differences of the bodies' poses, the others' analytically. A few
 keypoints per body, spread over it, carry the model."""
@@ -26,6 +26,7 @@ from services.structure.estimator import (
     _cross,
     _moves,
     _skew,
+    _vee,
     body_spans,
     estimate,
     norm,
@@ -107,11 +108,12 @@ def _rigid_steps(
     return out
 
 
-def _apply(X: np.ndarray, spans: dict[int, slice], steps: dict[int, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+def _posed(X: np.ndarray, body: np.ndarray, poses: dict[int, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Keypoints ``X`` (N, 3) of bodies ``body`` (N,), each body's moved by its ``(R, t)`` in ``poses``."""
     out = X.copy()
-    for b, span in spans.items():
-        R, t = steps[b]
-        out[span] = X[span] @ R.T + t
+    for b, (R, t) in poses.items():
+        on = body == b
+        out[on] = X[on] @ R.T + t
     return out
 
 
@@ -120,7 +122,7 @@ def _twist(before: tuple[np.ndarray, np.ndarray], after: tuple[np.ndarray, np.nd
     parameter changed by ``step``: a point p of the body moves by ``w x p + v``."""
     (R0, t0), (R1, t1) = before, after
     S = (R1 - R0) @ np.swapaxes(R0, -1, -2) / step
-    w = 0.5 * np.stack([S[:, 2, 1] - S[:, 1, 2], S[:, 0, 2] - S[:, 2, 0], S[:, 1, 0] - S[:, 0, 1]], -1)
+    w = _vee(S)
     return np.concatenate([w, (t1 - t0) / step - _cross(w, t0)], -1)
 
 
@@ -234,7 +236,7 @@ def refine(
             dq = (Vinv @ (gq - np.einsum("fpj,p->fj", W, dm))[..., None])[..., 0]
             trial = _moved(model, dm[:P_joint])
             steps = _rigid_steps(X, spans, dm[P_joint:], bases)
-            trial_X = _apply(X, spans, steps)
+            trial_X = _posed(X, body, steps)
             trial_pred, trial_poses = predict(trial, trial_X, spans, q + dq)
             c = cost(trial_pred)
             if c < current:
@@ -248,11 +250,7 @@ def refine(
                 break
         if damping > 1e6 or gain < CONVERGED:
             break
-    X_all = model.X.copy()
-    for b, (R, t) in gauge.items():
-        on = model.body == b
-        X_all[on] = X_all[on] @ R.T + t
-    model = dataclasses.replace(model, X=X_all)
+    model = dataclasses.replace(model, X=_posed(model.X, model.body, gauge))
     zero = np.nan_to_num(estimate(model, points[reference], visible[reference]).positions)
     q[reference] = zero  # where the refined model puts the reference frame: the new zero
     return Refined(rezeroed(model, zero), frames, np.where(np.isfinite(values), q - zero, np.nan))
@@ -265,10 +263,7 @@ def rezeroed(model: KinematicModel, zero: np.ndarray) -> KinematicModel:
     robust estimate of the reference frame, over all its keypoints, puts the joints: the keypoint sets' fit
     keeps the zero only as well as their coordinates were fitted."""
     poses = model.poses(zero)
-    X = model.X.copy()
-    for b, (R, t) in poses.items():
-        on = model.body == b
-        X[on] = X[on] @ R.T + t
+    X = _posed(model.X, model.body, poses)
     axes, points = model.axes.copy(), model.points.copy()
     for j, p in enumerate(model.parents):
         R, t = poses[p]

@@ -103,6 +103,13 @@ def row_median(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.where(count > 0, med, np.nan)
 
 
+def frame_median(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Median over frames (n, 3) of points ``x`` (T, n, 3) where ``valid`` (T, n); NaN for a point never valid."""
+    T, n = valid.shape
+    rows = np.ascontiguousarray(np.moveaxis(x, 0, -1)).reshape(n * 3, T)
+    return row_median(rows, np.repeat(valid.T, 3, axis=0)).reshape(n, 3)
+
+
 def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float, iterations: int = 3) -> BodyPoses:
     """Poses of one body in every frame. ``X``: (n, 3) reference coordinates; ``Y``: (T, n, 3) observations;
     ``visible``: (T, n). Outliers (mismatched or drifting keypoints) are dropped by refitting on the points within
@@ -140,6 +147,4 @@ def body_coordinates(Y: np.ndarray, visible: np.ndarray, poses: BodyPoses) -> np
     ok = visible & poses.valid[:, None]
     Rt = np.swapaxes(np.nan_to_num(poses.R), 1, 2)
     x = (np.nan_to_num(Y) - np.nan_to_num(poses.t)[:, None]) @ np.swapaxes(Rt, 1, 2)
-    T, n = ok.shape
-    rows = np.ascontiguousarray(np.moveaxis(x, 0, -1)).reshape(n * 3, T)
-    return row_median(rows, np.repeat(ok.T, 3, axis=0)).reshape(n, 3)
+    return frame_median(x, ok)
