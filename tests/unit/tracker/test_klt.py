@@ -35,6 +35,21 @@ def moving_patch(rng, frames=20, shift=(1.3, 0.7), size=(160, 200)):
     return np.stack(out)
 
 
+def swept(scene, occluder, frames, speed):
+    """``frames`` images of ``scene`` (H, W) with ``occluder`` (80, w) sweeping left to right over rows 40-120,
+    ``speed`` px a frame from just off the left edge, and the occluder's left edge in each (T,)."""
+    width = occluder.shape[1]
+    edges = -width + speed * np.arange(frames)
+    out = []
+    for x in edges:
+        img = scene.copy()
+        lo, hi = max(x, 0), min(x + width, scene.shape[1])
+        if hi > lo:
+            img[40:120, lo:hi] = occluder[:, lo - x : hi - x]
+        out.append(np.repeat(img[..., None], 3, axis=2))
+    return np.stack(out), edges
+
+
 def test_moving_patch_is_tracked_within_half_a_pixel(rng):
     frames = moving_patch(rng)
     queries = np.array([[60.0, 60.0], [75.5, 62.25], [88.0, 85.0], [55.0, 90.0]], np.float32)  # inside the patch
@@ -49,21 +64,12 @@ def test_moving_patch_is_tracked_within_half_a_pixel(rng):
 def test_occluded_points_are_flagged_and_reidentified(rng):
     h, w, T = 160, 200, 30
     scene = texture(rng, h, w, 2.0)
-    occluder = texture(rng, 80, 40, 2.0)
-    frames = []
-    for k in range(T):
-        img = scene.copy()
-        x = int(-40 + 10 * k)  # an occluder sweeping left to right across the image
-        lo, hi = max(x, 0), min(x + 40, w)
-        if hi > lo:
-            img[40:120, lo:hi] = occluder[:, lo - x : hi - x]
-        frames.append(np.repeat(img[..., None], 3, axis=2))
-    frames = np.stack(frames)
+    frames, x = swept(scene, texture(rng, 80, 40, 2.0), T, 10)  # an occluder sweeping across the image
     queries = np.array([[100.0, 80.0], [101.5, 70.0], [150.0, 60.0]], np.float32)
     tracks = KltTracker().track(frames, queries)
     for i, (u, _) in enumerate(queries):
-        covered = np.array([max(-40 + 10 * k, 0) - 6 <= u <= -40 + 10 * k + 40 + 6 for k in range(T)])
-        strictly = np.array([-40 + 10 * k + 3 <= u <= -40 + 10 * k + 37 for k in range(T)])
+        covered = (np.maximum(x, 0) - 6 <= u) & (u <= x + 40 + 6)
+        strictly = (x + 3 <= u) & (u <= x + 37)
         assert not tracks.visible[strictly, i].any(), f"query {i} visible while hidden"
         after = np.flatnonzero(~covered & (np.arange(T) > np.flatnonzero(covered).max()))
         assert tracks.visible[after, i].mean() > 0.9, f"query {i} not re-identified"
@@ -150,20 +156,12 @@ def test_an_occluded_point_on_a_repetitive_texture_is_not_found_on_a_copy_of_its
     h, w, T, period = 160, 200, 24, 20
     tiles = np.tile(texture(rng, period, period, 1.5), (h // period, w // period))
     scene = (0.8 * tiles + 0.2 * texture(rng, h, w, 1.5)).astype(np.uint8)
-    occluder = texture(rng, 80, 30, 2.0)
-    frames = []
-    for k in range(T):
-        img = scene.copy()
-        x = int(-30 + 8 * k)
-        lo, hi = max(x, 0), min(x + 30, w)
-        if hi > lo:
-            img[40:120, lo:hi] = occluder[:, lo - x : hi - x]
-        frames.append(np.repeat(img[..., None], 3, axis=2))
+    frames, x = swept(scene, texture(rng, 80, 30, 2.0), T, 8)
     queries = np.array([[100.0, 80.0], [105.0, 63.0]], np.float32)
-    tracks = KltTracker().track(np.stack(frames), queries)
+    tracks = KltTracker().track(frames, queries)
     for i, (u, _) in enumerate(queries):
-        covered = np.array([-30 + 8 * k - 6 <= u <= -30 + 8 * k + 30 + 6 for k in range(T)])
-        strictly = np.array([-30 + 8 * k + 6 <= u <= -30 + 8 * k + 24 for k in range(T)])  # its whole patch
+        covered = (x - 6 <= u) & (u <= x + 30 + 6)
+        strictly = (x + 6 <= u) & (u <= x + 24)  # its whole patch
         assert not tracks.visible[strictly, i].any(), f"query {i} visible while hidden"
         seen = tracks.visible[:, i] & ~covered
         assert seen.sum() > 10
