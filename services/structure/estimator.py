@@ -8,9 +8,10 @@ minimise the robust (soft-L1, per keypoint) distance between ``T_body(q) x_i`` a
 of every body seen; bodies with fewer than 3 observed keypoints are reported missing, and joints with no observed
 body beyond them are not observable (NaN).
 
-Frames are solved together, each on its own: a closed-form start from per-body Kabsch poses, then damped
-Gauss-Newton steps on the robustly reweighted least squares (Levenberg-Marquardt, a step kept only where it
-lowers the frame's cost), all as batched array operations over frames.
+Frames are solved together, each on its own: a closed-form start joint by joint down the chain (robust, one
+parameter at a time), then damped Gauss-Newton steps on the robustly reweighted least squares
+(Levenberg-Marquardt, a step kept only where it lowers the frame's cost), all as batched array operations over
+frames. Revolute values are reported in (-pi, pi]: a full turn more is the same configuration.
 """
 
 from __future__ import annotations
@@ -20,8 +21,6 @@ from functools import cached_property
 
 import numba
 import numpy as np
-
-from services.structure.rigid import kabsch
 
 ITERATIONS = 30
 TOLERANCE = 1e-6  # radians or metres: when every frame's step is this small, the refinement ends
@@ -106,35 +105,64 @@ def spread(idx: np.ndarray, n: int) -> np.ndarray:
     return idx if len(idx) <= n else idx[np.linspace(0, len(idx) - 1, n).astype(int)]
 
 
-def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray) -> np.ndarray:
-    """Joint values (F, J) from per-body Kabsch poses and their relative motion along the chain, where both
-    bodies of a joint are seen in a frame (NaN elsewhere)."""
-    F = len(Y)
+def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray, scale: float) -> np.ndarray:
+    """Joint values (F, J) joint by joint down the chain, each from the keypoints of its child body alone, with
+    the parent's pose known from the joints above (NaN where the child is not seen, or the parent's pose is not
+    known). Every keypoint of the child, brought into the parent's reference frame, tells the joint value by
+    itself: the angle that turns it about the revolute axis onto its observation, or the shift along the
+    prismatic axis. Keypoints whose observation is more than ``3 * scale`` off the circle (the line) their
+    reference position moves on are mismatched; the others vote, and the value is their weighted median
+    (revolute: around their circular mean, weighted by the distance from the axis). A joint value needs 3 votes.
+    One parameter per joint: a plain Kabsch pose of a body with a handful of keypoints, or of keypoints near
+    one line (a slender link), can be half a turn out about that line, which takes the joint's angle with it."""
+    F, J = len(Y), len(model.children)
+    q = np.full((F, J), np.nan)
     poses = {model.base: (np.broadcast_to(np.eye(3), (F, 3, 3)), np.zeros((F, 3)))}
-    for b in set(model.children):
-        on = np.flatnonzero(model.body == b)
-        w = seen[:, on]
-        R, t = np.full((F, 3, 3), np.nan), np.full((F, 3), np.nan)
-        ok = w.sum(1) >= 3
-        if ok.any():
-            R[ok], t[ok] = kabsch(
-                np.broadcast_to(model.X[on], (int(ok.sum()), len(on), 3)), np.nan_to_num(Y[ok][:, on]), w[ok]
-            )
-        poses[b] = (R, t)
-    q = np.full((F, len(model.children)), np.nan)
     for j, (p, c) in enumerate(zip(model.parents, model.children, strict=True)):
-        (Rp, tp), (Rc, tc) = poses[p], poses[c]
-        both = np.isfinite(Rp).all((1, 2)) & np.isfinite(Rc).all((1, 2))
-        if not both.any():
+        Rp, tp = poses[p]
+        on = np.flatnonzero(model.body == c)
+        if len(on) == 0:
+            poses[c] = (np.full((F, 3, 3), np.nan), np.full((F, 3), np.nan))
             continue
-        RpT = np.swapaxes(Rp[both], 1, 2)
-        if model.joint_types[j] == "revolute":  # the angle of the relative rotation about the axis
-            Rr = RpT @ Rc[both]
-            sin = _vee(Rr) @ model.axes[j]
-            q[both, j] = np.arctan2(sin, 0.5 * (np.trace(Rr, axis1=1, axis2=2) - 1.0))
+        a = model.axes[j]
+        y = np.einsum("fji,fnj->fni", Rp, np.nan_to_num(Y[:, on]) - tp[:, None])  # in the parent's reference frame
+        if model.joint_types[j] == "revolute":
+            u, v = model.X[on] - model.points[j], y - model.points[j]
+            u_ax, v_ax = u @ a, v @ a
+            u_r, v_r = u - u_ax[:, None] * a, v - v_ax[..., None] * a
+            radius = norm(u_r)
+            off = np.hypot(v_ax - u_ax, norm(v_r) - radius)
+            votes = np.arctan2(_cross(u_r, v_r) @ a, _dot(u_r, v_r))
+            weight = radius
         else:
-            q[both, j] = (RpT @ (tc[both] - tp[both])[..., None])[..., 0] @ model.axes[j]
+            shift = y - model.X[on]
+            votes = shift @ a
+            off = norm(shift - votes[..., None] * a)
+            weight = np.ones(len(on))
+        known = np.isfinite(Rp[:, 0, 0])  # a pose is NaN as a whole where not known
+        fits = seen[:, on] & (off <= 3 * scale) & known[:, None]
+        w = np.where(fits, weight, 0.0)
+        value = _weighted_median(votes, w, circular=model.joint_types[j] == "revolute")
+        ok = (fits.sum(1) >= 3) & (w.sum(1) > 0)
+        q[ok, j] = value[ok]
+        Rm, tm = model.motions(j, np.where(ok, value, 0.0))
+        R = np.where(ok[:, None, None], Rp @ Rm, np.nan)
+        poses[c] = (R, np.where(ok[:, None], (Rp @ tm[..., None])[..., 0] + tp, np.nan))
     return q
+
+
+def _weighted_median(values: np.ndarray, weights: np.ndarray, circular: bool = False) -> np.ndarray:
+    """Per row of ``values`` (F, n) the weighted median (F,) with ``weights`` (F, n) (zero: left out); with
+    ``circular`` (angles), the median of the deviations from the weighted circular mean, added to it."""
+    centre = np.zeros(len(values))
+    if circular:
+        centre = np.arctan2((weights * np.sin(values)).sum(1), (weights * np.cos(values)).sum(1))
+        values = np.angle(np.exp(1j * (values - centre[:, None])))
+    order = np.argsort(np.where(weights > 0, values, np.inf), axis=1)
+    v, w = np.take_along_axis(values, order, 1), np.take_along_axis(weights, order, 1)
+    cum = np.cumsum(w, axis=1)
+    at = np.minimum((cum < 0.5 * cum[:, -1:]).sum(1), values.shape[1] - 1)
+    return centre + v[np.arange(len(v)), at]
 
 
 def _carried(values: np.ndarray) -> np.ndarray:
@@ -373,7 +401,7 @@ def estimate_frames(
     beyond = model.beyond
     observable = np.stack([visible[:, np.isin(bodies, bb)].any(1) for bb in beyond], 1).reshape(F, J)
     start = np.zeros((F, J)) if q0 is None else np.nan_to_num(np.broadcast_to(np.asarray(q0, np.float64), (F, J)))
-    closed = _closed_form(model, Y, seen)
+    closed = _closed_form(model, Y, seen, scale)
     if sequence:
         closed = _carried(closed)
     q = np.where(np.isfinite(closed), closed, start)
@@ -383,6 +411,8 @@ def estimate_frames(
     r = np.full((F, len(idx)), np.nan)
     if J and len(idx):
         q, r = _refine(model, model.X[idx], model.body[idx], Y[:, idx], use, q, observable, scale)
+    revolute = np.array([t == "revolute" for t in model.joint_types], bool)
+    q[:, revolute] = np.angle(np.exp(1j * q[:, revolute]))
     q[~observable] = np.nan
     with np.errstate(all="ignore"):
         r = np.where(use, r, np.nan)

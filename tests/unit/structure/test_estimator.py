@@ -5,7 +5,7 @@ import dataclasses
 
 import numpy as np
 
-from services.structure.estimator import _moves, _normal_equations, estimate, estimate_frames
+from services.structure.estimator import KinematicModel, _moves, _normal_equations, estimate, estimate_frames
 from tests.unit.structure.synthetic import Joint, chain, true_model
 
 JOINTS = [
@@ -91,4 +91,50 @@ def test_a_joint_without_a_closed_form_starts_from_q0_and_converges():
     seen = m.tracks.visible & (model.body != 1)  # body 1 hidden: joint 0 has no closed form, body 2 still tells it
     q0 = m.values + np.array([0.15, 0.0])
     est = estimate_frames(model, m.tracks.points, seen, q0=q0)
+    np.testing.assert_allclose(est.positions[:, 0], m.values[:, 0], atol=np.deg2rad(0.2))
+
+
+def _slender_arm(rng, angle):
+    """A base and a link 40 cm long and a few mm thick on a revolute joint about z, its keypoints turned by
+    ``angle``; 2 mm noise."""
+    base = rng.uniform(-0.2, 0.2, (30, 3)) * [1, 1, 0.1]
+    link = np.c_[rng.uniform(0.2, 0.6, 30), rng.normal(0, 0.002, 30), 0.3 + rng.normal(0, 0.002, 30)]
+    model = KinematicModel(
+        X=np.r_[base, link],
+        body=np.repeat([0, 1], 30),
+        base=0,
+        joint_types=["revolute"],
+        parents=[0],
+        children=[1],
+        axes=np.array([[0.0, 0.0, 1.0]]),
+        points=np.zeros((1, 3)),
+    )
+    c, s = np.cos(angle), np.sin(angle)
+    Y = np.r_[base, link @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T] + rng.normal(0, 0.002, (60, 3))
+    return model, Y
+
+
+def test_a_link_seen_by_a_few_keypoints_one_mismatched_gets_its_angle(rng):
+    # the gateway's failure: a slender link found by 6 of its keypoints, one matched to where another turn of the
+    # joint would put it; a Kabsch pose of the 6 can be half a turn out about the link's length, and the
+    # refinement started there ended 100-360 deg off (in about 1 of 12 of these)
+    for _ in range(100):
+        angle = rng.uniform(-np.pi, np.pi)
+        model, Y = _slender_arm(rng, angle)
+        seen = np.r_[np.ones(30, bool), np.zeros(30, bool)]
+        found = 30 + rng.choice(30, 6, replace=False)
+        seen[found] = True
+        wrong = angle + rng.uniform(2.0, 3.1) * rng.choice([-1, 1])
+        c, s = np.cos(wrong), np.sin(wrong)
+        Y[found[0]] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ model.X[found[0]]
+        est = estimate(model, Y, seen)
+        assert -np.pi < est.positions[0] <= np.pi
+        assert np.degrees(abs(np.angle(np.exp(1j * (est.positions[0] - angle))))) < 1.0, np.degrees(angle)
+
+
+def test_revolute_values_come_back_within_half_a_turn():
+    m = chain(JOINTS[:2], frames=5, noise=0.0005)
+    model = true_model(m)
+    seen = m.tracks.visible & (model.body != 1)  # no closed form for joint 0: the start is q0, a full turn out
+    est = estimate_frames(model, m.tracks.points, seen, q0=m.values + np.array([2 * np.pi + 0.1, 0.0]))
     np.testing.assert_allclose(est.positions[:, 0], m.values[:, 0], atol=np.deg2rad(0.2))
