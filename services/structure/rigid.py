@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from shared.masked import row_median
+
 MAD_TO_SIGMA = 1.4826
 MIN_SPREAD = 0.005  # metres: the second principal spread of a frame's inliers that makes them a plane
 
@@ -91,16 +93,6 @@ class BodyPoses:
     valid: np.ndarray
     residual: np.ndarray
     inliers: np.ndarray
-
-
-def row_median(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Median (T,) of each row's ``valid`` entries of ``values`` (T, n); NaN for a row with none."""
-    count = valid.sum(1)
-    v = np.sort(np.where(valid, values, np.inf), axis=1)
-    rows = np.arange(len(v))
-    lo, hi = np.maximum(count - 1, 0) // 2, np.maximum(count, 1) // 2
-    med = 0.5 * (v[rows, lo] + v[rows, np.minimum(hi, v.shape[1] - 1)])
-    return np.where(count > 0, med, np.nan)
 
 
 def frame_median(x: np.ndarray, valid: np.ndarray) -> np.ndarray:

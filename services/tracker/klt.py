@@ -35,6 +35,7 @@ import numpy as np
 from services.tracker import align
 from services.tracker.interface import TrackerError, Tracks2D, check_frames
 from services.tracker.queries import describe, gray
+from shared.masked import row_median
 
 LONG_LOST = 8  # frames: a track lost longer is searched for only every SEARCH_EVERY-th frame (staggered) ...
 SEARCH_EVERY = 3  # ... and the frames it was missed in are recovered by the gap filling
@@ -353,12 +354,9 @@ class KltTracker:
             own, axis=-1, keepdims=True
         )
         ok = vis[since[:, None], js] & vis[frames[:, None], js] & vis[ref, js] & alike
-        moved = np.sort(np.where(ok[..., None], uv[frames[:, None], js] - uv[since[:, None], js], np.inf), axis=1)
-        count = ok.sum(1)  # the median of each track's usable neighbours (sorted first); no shift without any
-        lo, hi = np.maximum(count - 1, 0) // 2, np.maximum(count, 1) // 2
-        rows = np.arange(len(idx))
-        shift = 0.5 * (moved[rows, lo] + moved[rows, hi])
-        return uv[since, idx] + np.where(count[:, None] > 0, shift, 0.0)
+        moved = np.moveaxis(uv[frames[:, None], js] - uv[since[:, None], js], 2, 1).reshape(-1, js.shape[1])
+        shift = row_median(moved, np.repeat(ok, 2, axis=0)).reshape(-1, 2)  # per track and coordinate
+        return uv[since, idx] + np.nan_to_num(shift)  # no shift without a usable neighbour
 
     def _fill_gaps(
         self,

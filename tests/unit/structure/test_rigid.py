@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from services.structure.rigid import kabsch, robust_poses, row_median
+from services.structure.rigid import kabsch, robust_poses
 
 
 def test_kabsch_matches_scipy_align_vectors(rng):
@@ -48,14 +48,3 @@ def test_collinear_points_give_no_pose():
     X = np.c_[np.linspace(0, 1, 5), np.zeros(5), np.zeros(5)]
     poses = robust_poses(X, X[None].repeat(3, 0), np.ones((3, 5), bool), noise=1e-3)
     assert not poses.valid.any()
-
-
-@pytest.mark.parametrize("n", [7, 8])
-def testrow_median_of_valid_entries_equals_numpy(rng, n):
-    values = rng.normal(size=(20, n))
-    valid = rng.random((20, n)) > 0.3
-    valid[3] = False
-    got = row_median(values, valid)
-    with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
-        want = np.nanmedian(np.where(valid, values, np.nan), axis=1)
-    np.testing.assert_allclose(got, want, equal_nan=True)
