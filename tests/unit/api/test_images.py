@@ -69,6 +69,10 @@ def test_bad_image_requests(served):
     c = TestClient(create_app(ApiSettings(max_file_bytes=2_000_000), ModelHolder(model, refs)))
     cam = ds.cameras[0].id
     good = image_set_files(ds, 3, ds.cameras[:1])
+
+    def with_rgb(image):  # the camera's depth with this image as its RGB
+        return {"rgb_" + cam: ("a.png", _png(image), "image/png"), "depth_" + cam: good["depth_" + cam]}
+
     cases = [
         (
             {"rgb_" + cam: ("a.png", b"not a png", "image/png"), "depth_" + cam: good["depth_" + cam]},
@@ -83,30 +87,9 @@ def test_bad_image_requests(served):
             422,
             "16-bit",
         ),
-        (
-            {
-                "rgb_" + cam: ("a.png", _png(np.zeros((100, 100, 3), np.uint8)), "image/png"),
-                "depth_" + cam: good["depth_" + cam],
-            },
-            422,
-            "320x240",
-        ),
-        (
-            {
-                "rgb_" + cam: ("a.png", _png(np.zeros((240, 320), np.uint8)), "image/png"),
-                "depth_" + cam: good["depth_" + cam],
-            },
-            422,
-            "8-bit colour image; this PNG is grey, 8 bits per sample",
-        ),
-        (
-            {
-                "rgb_" + cam: ("a.png", _png(np.zeros((240, 320, 3), np.uint16)), "image/png"),
-                "depth_" + cam: good["depth_" + cam],
-            },
-            422,
-            "8-bit colour image; this PNG is RGB, 16 bits per sample",
-        ),
+        (with_rgb(np.zeros((100, 100, 3), np.uint8)), 422, "320x240"),
+        (with_rgb(np.zeros((240, 320), np.uint8)), 422, "8-bit colour image; this PNG is grey, 8 bits per sample"),
+        (with_rgb(np.zeros((240, 320, 3), np.uint16)), 422, "8-bit colour image; this PNG is RGB, 16 bits per sample"),
         ({"rgb_" + cam: good["rgb_" + cam]}, 422, f"without depth_{cam}"),
         ({"rgb_nope": good["rgb_" + cam], "depth_nope": good["depth_" + cam]}, 422, "unknown camera 'nope'"),
         (
