@@ -3,7 +3,8 @@ directory), and when the run ends track it offline (forward and backward passes 
 and fuse, and publish the track set for the structure service.
 
 Frames arrive on ``obik/sim/frames`` through a FIFO channel drained by a worker thread (callbacks must not
-block); dropped frames simply leave the recording shorter.
+block); dropped frames simply leave the recording shorter. The run's reference frame is its last static frame
+(the first frame, without a static segment), so that no lost frame can move the learned joints' zeros.
 """
 
 from __future__ import annotations
@@ -131,7 +132,10 @@ class TrackerService:
                 raise ValueError(f"the run has {rec.frames} frames, {rec.static_frames} of them static: no motion")
             self.status(rec.run_id, "running", "tracker", f"tracking {rec.frames} frames {note}".strip())
             dataset = Dataset.open(rec.root)
-            k = rec.static_frames  # the first motion frame is the reference: queries go where things move
+            # The reference frame, where the joints' zero is, is the last static frame: the pose the motion starts
+            # from. The first motion frame shows that pose too, but frames arrive with drop-on-congestion, and had
+            # it been lost, the next one would have moved every zero (a compose run's model was 5.5 deg out so).
+            k = max(rec.static_frames - 1, 0)
             config = TrackConfig(
                 backend=self.settings.backend, points_per_camera=self.settings.points_per_camera, ref_frame=k
             )
