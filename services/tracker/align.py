@@ -91,6 +91,8 @@ def anchor(
             h00 += 1e-3
             h11 += 1e-3
             hdet = h00 * h11 - h01 * h01
+            if not hdet > 0.0:  # a flat patch, its gradients lost to rounding: no step
+                break
             du = min(max((h11 * b0 - h01 * b1) / hdet, -1.0), 1.0)
             dv = min(max((h00 * b1 - h01 * b0) / hdet, -1.0), 1.0)
             pos[k, 0] += du

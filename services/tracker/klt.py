@@ -16,7 +16,10 @@ points' look gradually, beyond what the affine warp of the reference patch follo
 Lost tracks are re-identified: each frame, a lost track's position is predicted from its last position moved
 like its nearest live neighbours, and LK searches from there, first against the reference frame (a clean view
 of the point), then, for tracks lost in the last ``RECENT`` frames, against the frame they were last seen in;
-the result must pass the same forward-backward and appearance checks. (ORB descriptors were measured to separate the same
+the result must pass the same forward-backward and appearance checks. Where both fail (LK moves the patch
+unwarped, and a face that turned since the reference frame no longer looks like it), the affine motion of a
+wider neighbourhood that moved like the track places it and warps its larger reference patch, which is aligned
+there (``search_*``). (ORB descriptors were measured to separate the same
 point from other points poorly on these textures under rotation, so re-identification matches patches, which
 the sub-pixel LK refinement needs anyway; the reference descriptors are still returned for the model.)
 
@@ -42,6 +45,7 @@ SEARCH_EVERY = 3  # ... and the frames it was missed in are recovered by the gap
 RECENT = 5  # frames: lost tracks are also re-identified against the frame they were last seen in, this recently
 COHERENT_PX = 3.0  # a neighbour predicts a lost track's motion if it had moved like the track, within this ...
 COHERENT_SHARE = 0.3  # ... plus this share of the track's own motion (rotation spreads a body's motions)
+SEARCH_ITERATIONS = 8  # Gauss-Newton steps (of at most a pixel) for a lost track's warped reference patch
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,10 @@ class KltConfig:
     recent_ncc: float = 0.85  # ... unless its patch matches this closely the one it had when that check last passed
     reid_shift: float = 10.0  # px, the farthest a re-identified track may land from its prediction (not a tile on)
     neighbours: int = 8
+    search_neighbours: int = 32  # the wider neighbourhood whose affine motion places and warps a lost track, ...
+    search_patch: int = 11  # px, ... the side of its reference patch aligned there (a 7 px one matched elsewhere), ...
+    search_ncc: float = 0.75  # ... the NCC that patch must reach, ...
+    search_shift: float = 3.0  # px, ... and the most the alignment may move it
     backward: bool = True
 
 
@@ -81,6 +89,38 @@ def _due(missed: np.ndarray, stamp: int) -> np.ndarray:
     """Which lost tracks to search for now, from the frames (this one included) each has been missed in: all
     missed in at most ``LONG_LOST``, the others in every ``SEARCH_EVERY``-th frame (``stamp``), staggered."""
     return (missed <= LONG_LOST) | ((np.arange(len(missed)) + stamp) % SEARCH_EVERY == 0)
+
+
+def _coherent(
+    idx: np.ndarray, since: np.ndarray, js: np.ndarray, uv: np.ndarray, vis: np.ndarray, ref: int
+) -> np.ndarray:
+    """(L, K): which neighbours ``js`` (L, K) of tracks ``idx`` (L,) were seen in the reference frame ``ref`` and
+    in frames ``since`` (L,) and had moved like the track between the two, within ``COHERENT_PX`` plus
+    ``COHERENT_SHARE`` of the track's own motion."""
+    own = uv[since, idx] - uv[ref, idx]  # (L, 2)
+    theirs = uv[since[:, None], js] - uv[ref, js]  # (L, K, 2)
+    limit = COHERENT_PX + COHERENT_SHARE * np.linalg.norm(own, axis=-1, keepdims=True)
+    alike = np.linalg.norm(theirs - own[:, None], axis=-1) <= limit
+    return vis[since[:, None], js] & vis[ref, js] & alike
+
+
+def _affine_fits(X: np.ndarray, Y: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares affine maps from points ``X`` (L, K, 2) to ``Y`` (L, K, 2) over the pairs ``ok`` (L, K):
+    (L, 3, 2) matrices M with ``Y = [X, 1] M``, and (L,) whether at least 3 pairs fixed one."""
+    w = ok[..., None].astype(np.float64)
+    Xh = np.concatenate([X, np.ones(X.shape[:2] + (1,))], axis=-1) * w
+    Yw = np.nan_to_num(Y.astype(np.float64)) * w
+    Xh = np.nan_to_num(Xh)
+    M = np.linalg.solve(np.einsum("lki,lkj->lij", Xh, Xh) + 1e-6 * np.eye(3), np.einsum("lki,lkj->lij", Xh, Yw))
+    return M, ok.sum(1) >= 3
+
+
+@dataclass(frozen=True)
+class _Search:
+    """What :meth:`KltTracker._search` needs of the reference frame: the larger patches and wider neighbours."""
+
+    patches: np.ndarray  # (N, S, S) float32, ``search_patch`` wide, around the queries
+    neighbours: np.ndarray  # (N, K) the ``search_neighbours`` nearest other queries
 
 
 @dataclass(frozen=True)
@@ -132,8 +172,12 @@ class KltTracker:
         vis[ref_frame] = self._inside(queries, (H, W))
         reference = align.patches(grays[ref_frame], queries, self.config.patch)  # float32 (N, P, P)
         neighbours = self._neighbour_graph(queries)
+        search = _Search(
+            align.patches(grays[ref_frame], queries, self.config.search_patch),
+            self._neighbour_graph(queries, self.config.search_neighbours),
+        )
         for order in (range(ref_frame + 1, T), range(ref_frame - 1, -1, -1)):
-            self._sweep(grays, ref_frame, list(order), uv, vis, reference, neighbours, reference.copy())
+            self._sweep(grays, ref_frame, list(order), uv, vis, reference, neighbours, reference.copy(), search)
         if self.config.backward:
             self._fill_gaps(grays, ref_frame, uv, vis, reference, neighbours, reference.copy())
         self._guess_hidden(uv, vis, neighbours, ref_frame)
@@ -180,9 +224,10 @@ class KltTracker:
         m = self.config.patch / 2 + 1
         return (pts[:, 0] >= m) & (pts[:, 1] >= m) & (pts[:, 0] < shape[1] - m) & (pts[:, 1] < shape[0] - m)
 
-    def _neighbour_graph(self, queries: np.ndarray) -> np.ndarray:
-        """(N, K) indices of each query's nearest other queries in the reference frame."""
-        k = min(self.config.neighbours, len(queries) - 1)
+    def _neighbour_graph(self, queries: np.ndarray, count: int | None = None) -> np.ndarray:
+        """(N, K) indices of each query's ``count`` (default ``neighbours``) nearest other queries in the
+        reference frame."""
+        k = min(count or self.config.neighbours, len(queries) - 1)
         if k <= 0:
             return np.zeros((len(queries), 0), int)
         d = np.linalg.norm(queries[:, None] - queries[None], axis=2)
@@ -272,6 +317,7 @@ class KltTracker:
         reference: np.ndarray,
         neighbours: np.ndarray,
         recent: np.ndarray,
+        search: _Search,
     ) -> None:
         """Track from ``ref`` along ``order``, re-identifying lost tracks."""
         last_seen = np.where(vis[ref], ref, -1)
@@ -300,6 +346,9 @@ class KltTracker:
                     idx, pts = self._step(grays, int(src), k, lost[sel], uv[src, lost[sel]], init=pred[sel])
                     uv[k, idx], vis[k, idx] = pts, True
                     self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours, recent)
+                rest = lost[~vis[k, lost]]
+                idx = self._search(grays[k], k, rest, last_seen[rest], uv, vis, ref, search)
+                self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours, recent)
             last_seen[vis[k]] = k
             prev = k
 
@@ -330,6 +379,40 @@ class KltTracker:
             passed[failed[_ncc(recent[idx[failed]], here[failed]) >= self.config.recent_ncc]] = True
         vis[k, idx[~passed]] = False
 
+    def _search(
+        self,
+        img: np.ndarray,
+        k: int,
+        idx: np.ndarray,
+        since: np.ndarray,
+        uv: np.ndarray,
+        vis: np.ndarray,
+        ref: int,
+        search: _Search,
+    ) -> np.ndarray:
+        """Last resort for lost tracks ``idx``, last seen in frames ``since``: where LK from the reference frame
+        and from the last frame fails (a face turned since: the patch is foreshortened, and LK moves it
+        unwarped), take the affine motion of the wider neighbourhood that had moved like each track, from
+        ``since`` to k to place it and from the reference frame to k to warp its (larger) reference patch, and
+        align that patch there (:func:`align.anchor`). Marks the tracks found, and returns their indices."""
+        c = self.config
+        js = search.neighbours[idx]  # (L, K)
+        if len(idx) == 0 or js.shape[1] < 3:
+            return idx[:0]
+        ok = _coherent(idx, since, js, uv, vis, ref) & vis[k, js]
+        M_move, fit_move = _affine_fits(uv[since[:, None], js], uv[k, js], ok)
+        M_warp, fit_warp = _affine_fits(uv[ref, js], uv[k, js], ok)
+        A = np.swapaxes(M_warp[:, :2], 1, 2)  # (L, 2, 2): p' = A p + t
+        start = np.einsum("li,lij->lj", uv[since, idx], M_move[:, :2]) + M_move[:, 2]
+        usable = fit_move & fit_warp & (np.linalg.det(A) > 0.1) & self._inside(start, img.shape)
+        idx, A, start = idx[usable], A[usable], start[usable]
+        pos, score = align.anchor(img, start, A, search.patches[idx], SEARCH_ITERATIONS)
+        found = (score >= c.search_ncc) & (np.linalg.norm(pos - start, axis=1) < c.search_shift)
+        found &= self._inside(pos, img.shape)
+        idx = idx[found]
+        uv[k, idx], vis[k, idx] = pos[found], True
+        return idx
+
     def _predict(
         self,
         frames: np.ndarray,
@@ -348,12 +431,7 @@ class KltTracker:
         js = neighbours[idx]  # (L, K)
         if js.shape[1] == 0:
             return uv[since, idx].copy()
-        own = uv[since, idx] - uv[ref, idx]  # (L, 2)
-        theirs = uv[since[:, None], js] - uv[ref, js]  # (L, K, 2)
-        alike = np.linalg.norm(theirs - own[:, None], axis=-1) <= COHERENT_PX + COHERENT_SHARE * np.linalg.norm(
-            own, axis=-1, keepdims=True
-        )
-        ok = vis[since[:, None], js] & vis[frames[:, None], js] & vis[ref, js] & alike
+        ok = _coherent(idx, since, js, uv, vis, ref) & vis[frames[:, None], js]
         moved = np.moveaxis(uv[frames[:, None], js] - uv[since[:, None], js], 2, 1).reshape(-1, js.shape[1])
         shift = row_median(moved, np.repeat(ok, 2, axis=0)).reshape(-1, 2)  # per track and coordinate
         return uv[since, idx] + np.nan_to_num(shift)  # no shift without a usable neighbour

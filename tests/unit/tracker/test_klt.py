@@ -4,8 +4,9 @@ import cv2
 import numpy as np
 import pytest
 
+from services.tracker import align
 from services.tracker.interface import TrackerError
-from services.tracker.klt import KltTracker
+from services.tracker.klt import KltTracker, _Search
 from services.tracker.queries import select_queries
 
 
@@ -166,3 +167,48 @@ def test_an_occluded_point_on_a_repetitive_texture_is_not_found_on_a_copy_of_its
         seen = tracks.visible[:, i] & ~covered
         assert seen.sum() > 10
         assert np.abs(tracks.uv[seen, i] - queries[i]).max() < 0.5, f"query {i} found on a copy"
+
+
+def turned_face(rng):
+    """Three views of a textured plane: the reference, a frame with the plane shifted a little (where a point at
+    its centre was last seen), and the current frame with the plane turned 35 deg in the image and
+    foreshortened to 0.6 across. Returns the views, the true tracks of a 9 x 9 grid on it (3, 81, 2), their
+    visibility with the centre point (40) lost in the current frame, and the search's reference data."""
+    plane = texture(rng, 200, 200, 1.5).astype(np.float32)
+    angle = np.radians(35)
+    turned = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]) @ np.diag([0.6, 1.0])
+    motions = [(np.eye(2), [0.0, 0.0]), (np.eye(2), [3.0, 2.0]), (turned, [60.0, 15.0])]
+    grid = np.stack(np.meshgrid(np.arange(60, 141, 10.0), np.arange(60, 141, 10.0)), -1).reshape(-1, 2)
+    views, uv = [], []
+    for A, t in motions:
+        M = np.hstack([A, np.reshape(t, (2, 1))]).astype(np.float32)
+        img = cv2.warpAffine(plane, M, (200, 200), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        views.append(np.clip(img, 0, 255).astype(np.uint8))
+        uv.append(grid @ A.T + t)
+    uv = np.stack(uv).astype(np.float32)
+    vis = np.ones(uv.shape[:2], bool)
+    vis[2, 40] = False
+    c = KltTracker().config
+    search = _Search(align.patches(views[0], uv[0], c.search_patch), KltTracker()._neighbour_graph(uv[0], 32))
+    return views, uv, vis, search
+
+
+def test_a_lost_track_on_a_turned_face_is_found_by_its_warped_reference_patch(rng):
+    """A point lost while its face turned is found where the neighbours that moved like it put it, by its
+    reference patch warped as they moved."""
+    views, truth, vis, search = turned_face(rng)
+    uv = truth.copy()
+    uv[2, 40] = np.nan
+    found = KltTracker()._search(views[2], 2, np.array([40]), np.array([1]), uv, vis, 0, search)
+    assert found.tolist() == [40] and vis[2, 40]
+    np.testing.assert_allclose(uv[2, 40], truth[2, 40], atol=0.3)
+
+
+def test_a_lost_track_whose_point_is_still_covered_is_not_found_elsewhere(rng):
+    """The same search where something else covers the point in the current image: it finds nothing (no
+    look-alike a few pixels off)."""
+    views, uv, vis, search = turned_face(rng)
+    x, y = np.round(uv[2, 40]).astype(int)
+    views[2][y - 10 : y + 11, x - 10 : x + 11] = texture(rng, 21, 21, 1.5)
+    found = KltTracker()._search(views[2], 2, np.array([40]), np.array([1]), uv, vis, 0, search)
+    assert len(found) == 0 and not vis[2, 40]
