@@ -107,10 +107,9 @@ def _coherent(
 def _affine_fits(X: np.ndarray, Y: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares affine maps from points ``X`` (L, K, 2) to ``Y`` (L, K, 2) over the pairs ``ok`` (L, K):
     (L, 3, 2) matrices M with ``Y = [X, 1] M``, and (L,) whether at least 3 pairs fixed one."""
-    w = ok[..., None].astype(np.float64)
-    Xh = np.concatenate([X, np.ones(X.shape[:2] + (1,))], axis=-1) * w
-    Yw = np.nan_to_num(Y.astype(np.float64)) * w
-    Xh = np.nan_to_num(Xh)
+    w = ok[..., None]
+    Xh = np.where(w, np.concatenate([X, np.ones(X.shape[:2] + (1,))], axis=-1), 0.0)  # tracks are NaN where unseen
+    Yw = np.where(w, Y, 0.0).astype(np.float64)
     M = np.linalg.solve(np.einsum("lki,lkj->lij", Xh, Xh) + 1e-6 * np.eye(3), np.einsum("lki,lkj->lij", Xh, Yw))
     return M, ok.sum(1) >= 3
 
