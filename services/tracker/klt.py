@@ -389,23 +389,46 @@ class KltTracker:
         ref: int,
         search: _Search,
     ) -> np.ndarray:
-        """Last resort for lost tracks ``idx``, last seen in frames ``since``: where LK from the reference frame
-        and from the last frame fails (a face turned since: the patch is foreshortened, and LK moves it
-        unwarped), take the affine motion of the wider neighbourhood that had moved like each track, from
-        ``since`` to k to place it and from the reference frame to k to warp its (larger) reference patch, and
-        align that patch there (:func:`align.anchor`). Marks the tracks found, and returns their indices."""
-        c = self.config
+        """Last resort for lost tracks ``idx``, last seen in frames ``since``, where LK from the reference frame
+        and from the last frame fails. Each track's larger reference patch is aligned (:func:`align.anchor`)
+        - where the affine motion of the wider neighbourhood that had moved like it puts it (from ``since`` to
+          k), warped as that neighbourhood moved from the reference frame to k: a face turned since the
+          reference frame is foreshortened, and LK moves the patch unwarped;
+        - failing that, at its reference position, unwarped: the cameras are stationary, and a point of the
+          world (or of a link back in its reference pose) hidden for a while is there again, even where its
+          track had been dragged off by the occluder before it was cut.
+        Marks the tracks found, and returns their indices."""
+        moved = idx[:0]
         js = search.neighbours[idx]  # (L, K)
-        if len(idx) == 0 or js.shape[1] < 3:
-            return idx[:0]
-        ok = _coherent(idx, since, js, uv, vis, ref) & vis[k, js]
-        M_move, fit_move = _affine_fits(uv[since[:, None], js], uv[k, js], ok)
-        M_warp, fit_warp = _affine_fits(uv[ref, js], uv[k, js], ok)
-        A = np.swapaxes(M_warp[:, :2], 1, 2)  # (L, 2, 2): p' = A p + t
-        start = np.einsum("li,lij->lj", uv[since, idx], M_move[:, :2]) + M_move[:, 2]
-        usable = fit_move & fit_warp & (np.linalg.det(A) > 0.1) & self._inside(start, img.shape)
-        idx, A, start = idx[usable], A[usable], start[usable]
-        pos, score = align.anchor(img, start, A, search.patches[idx], SEARCH_ITERATIONS)
+        if len(idx) and js.shape[1] >= 3:
+            ok = _coherent(idx, since, js, uv, vis, ref) & vis[k, js]
+            M_move, fit_move = _affine_fits(uv[since[:, None], js], uv[k, js], ok)
+            M_warp, fit_warp = _affine_fits(uv[ref, js], uv[k, js], ok)
+            A = np.swapaxes(M_warp[:, :2], 1, 2)  # (L, 2, 2): p' = A p + t
+            start = np.einsum("li,lij->lj", uv[since, idx], M_move[:, :2]) + M_move[:, 2]
+            usable = fit_move & fit_warp & (np.linalg.det(A) > 0.1) & self._inside(start, img.shape)
+            moved = self._align_lost(img, k, idx[usable], start[usable], A[usable], uv, vis, search)
+        rest = idx[~vis[k, idx]]
+        still = np.broadcast_to(np.eye(2), (len(rest), 2, 2))
+        return np.concatenate([moved, self._align_lost(img, k, rest, uv[ref, rest], still, uv, vis, search)])
+
+    def _align_lost(
+        self,
+        img: np.ndarray,
+        k: int,
+        idx: np.ndarray,
+        start: np.ndarray,
+        A: np.ndarray,
+        uv: np.ndarray,
+        vis: np.ndarray,
+        search: _Search,
+    ) -> np.ndarray:
+        """Align the search patches of lost tracks ``idx``, warped by ``A`` (L, 2, 2), from ``start`` (L, 2) in
+        frame k; mark those found (NCC >= ``search_ncc``, moved < ``search_shift``) and return their indices."""
+        c = self.config
+        pos, score = align.anchor(
+            img, start.astype(np.float64), np.ascontiguousarray(A, np.float64), search.patches[idx], SEARCH_ITERATIONS
+        )
         found = (score >= c.search_ncc) & (np.linalg.norm(pos - start, axis=1) < c.search_shift)
         found &= self._inside(pos, img.shape)
         idx = idx[found]
