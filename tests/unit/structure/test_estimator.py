@@ -132,6 +132,25 @@ def test_a_link_seen_by_a_few_keypoints_one_mismatched_gets_its_angle(rng):
         assert np.degrees(abs(np.angle(np.exp(1j * (est.positions[0] - angle))))) < 1.0, np.degrees(angle)
 
 
+def test_a_keypoint_found_far_off_among_a_few_does_not_move_the_angle(rng):
+    # the gateway's failure: a link found by 6 of its keypoints in an image set, one of them about 1 m from
+    # where it is; the soft-L1 loss still pulls such a keypoint as hard as an inlier at its scale, and the
+    # answer was 2-4 deg off. With it, the answer must be the one without it.
+    moved = []
+    for _ in range(50):
+        model, Y = _slender_arm(rng, rng.uniform(-np.pi, np.pi))
+        seen = np.r_[np.ones(30, bool), np.zeros(30, bool)]
+        found = 30 + rng.choice(30, 6, replace=False)
+        seen[found] = True
+        without = seen.copy()
+        without[found[0]] = False
+        off = rng.normal(size=3)
+        Y[found[0]] += off / np.linalg.norm(off)
+        a, b = estimate(model, Y, seen).positions[0], estimate(model, Y, without).positions[0]
+        moved.append(np.degrees(abs(np.angle(np.exp(1j * (a - b))))))
+    assert np.max(moved) < 1e-3, np.round(moved, 3)
+
+
 def test_revolute_values_come_back_within_half_a_turn():
     m = chain(JOINTS[:2], frames=5, noise=0.0005)
     model = true_model(m)
