@@ -46,6 +46,7 @@ RECENT = 5  # frames: lost tracks are also re-identified against the frame they 
 COHERENT_PX = 3.0  # a neighbour predicts a lost track's motion if it had moved like the track, within this ...
 COHERENT_SHARE = 0.3  # ... plus this share of the track's own motion (rotation spreads a body's motions)
 SEARCH_ITERATIONS = 8  # Gauss-Newton steps (of at most a pixel) for a lost track's warped reference patch
+STILL_PX = 1.0  # a track seen within this of its reference position in most of its frames is of the still world
 
 
 @dataclass(frozen=True)
@@ -320,6 +321,8 @@ class KltTracker:
     ) -> None:
         """Track from ``ref`` along ``order``, re-identifying lost tracks."""
         last_seen = np.where(vis[ref], ref, -1)
+        at_ref = np.zeros(vis.shape[1], int)  # frames each track was seen in within STILL_PX of its reference position
+        seen = np.zeros(vis.shape[1], int)  # frames each track was seen in
         prev = ref
         for k in order:
             live = np.flatnonzero(vis[prev])
@@ -346,9 +349,13 @@ class KltTracker:
                     uv[k, idx], vis[k, idx] = pts, True
                     self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours, recent)
                 rest = lost[~vis[k, lost]]
-                idx = self._search(grays[k], k, rest, last_seen[rest], uv, vis, ref, search)
+                idx = self._search(
+                    grays[k], k, rest, last_seen[rest], 2 * at_ref[rest] > seen[rest], uv, vis, ref, search
+                )
                 self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours, recent)
             last_seen[vis[k]] = k
+            seen += vis[k]
+            at_ref += vis[k] & (np.linalg.norm(uv[k] - uv[ref], axis=1) < STILL_PX)
             prev = k
 
     def _verify(
@@ -384,6 +391,7 @@ class KltTracker:
         k: int,
         idx: np.ndarray,
         since: np.ndarray,
+        still: np.ndarray,
         uv: np.ndarray,
         vis: np.ndarray,
         ref: int,
@@ -394,9 +402,11 @@ class KltTracker:
         - where the affine motion of the wider neighbourhood that had moved like it puts it (from ``since`` to
           k), warped as that neighbourhood moved from the reference frame to k: a face turned since the
           reference frame is foreshortened, and LK moves the patch unwarped;
-        - failing that, at its reference position, unwarped: the cameras are stationary, and a point of the
-          world (or of a link back in its reference pose) hidden for a while is there again, even where its
-          track had been dragged off by the occluder before it was cut.
+        - failing that, for the tracks ``still`` (seen mostly at their reference position), there, unwarped:
+          the cameras are stationary, and a point of the world hidden for a while is there again, even where
+          its track had been dragged off by the occluder before it was cut. (Tried for every track, this found
+          points of moving links at their reference positions on look-alike texture; a model learned from
+          such tracks had keypoints the gateway found a metre off.)
         Marks the tracks found, and returns their indices."""
         moved = idx[:0]
         js = search.neighbours[idx]  # (L, K)
@@ -408,9 +418,9 @@ class KltTracker:
             start = np.einsum("li,lij->lj", uv[since, idx], M_move[:, :2]) + M_move[:, 2]
             usable = fit_move & fit_warp & (np.linalg.det(A) > 0.1) & self._inside(start, img.shape)
             moved = self._align_lost(img, k, idx[usable], start[usable], A[usable], uv, vis, search)
-        rest = idx[~vis[k, idx]]
-        still = np.broadcast_to(np.eye(2), (len(rest), 2, 2))
-        return np.concatenate([moved, self._align_lost(img, k, rest, uv[ref, rest], still, uv, vis, search)])
+        rest = idx[still & ~vis[k, idx]]
+        eye = np.broadcast_to(np.eye(2), (len(rest), 2, 2))
+        return np.concatenate([moved, self._align_lost(img, k, rest, uv[ref, rest], eye, uv, vis, search)])
 
     def _align_lost(
         self,

@@ -199,7 +199,7 @@ def test_a_lost_track_on_a_turned_face_is_found_by_its_warped_reference_patch(rn
     views, truth, vis, search = turned_face(rng)
     uv = truth.copy()
     uv[2, 40] = np.nan
-    found = KltTracker()._search(views[2], 2, np.array([40]), np.array([1]), uv, vis, 0, search)
+    found = KltTracker()._search(views[2], 2, np.array([40]), np.array([1]), np.array([True]), uv, vis, 0, search)
     assert found.tolist() == [40] and vis[2, 40]
     np.testing.assert_allclose(uv[2, 40], truth[2, 40], atol=0.3)
 
@@ -210,23 +210,26 @@ def test_a_lost_track_whose_point_is_still_covered_is_not_found_elsewhere(rng):
     views, uv, vis, search = turned_face(rng)
     x, y = np.round(uv[2, 40]).astype(int)
     views[2][y - 10 : y + 11, x - 10 : x + 11] = texture(rng, 21, 21, 1.5)
-    found = KltTracker()._search(views[2], 2, np.array([40]), np.array([1]), uv, vis, 0, search)
+    found = KltTracker()._search(views[2], 2, np.array([40]), np.array([1]), np.array([True]), uv, vis, 0, search)
     assert len(found) == 0 and not vis[2, 40]
 
 
 def test_a_still_point_whose_track_was_dragged_off_is_found_where_it_was(rng):
     """A point of the still world, hidden for a while, whose track an occluder had dragged 25 px away before it
     was cut: its neighbours did not move like that, so nothing predicts where it is; the cameras are
-    stationary, and its reference patch is found at its reference position."""
+    stationary, and its reference patch is found at its reference position. Not so for a track that was not
+    seen mostly there (a link's point, whose reference position may show a look-alike later)."""
     scene = texture(rng, 200, 200, 1.5)
     grid = np.stack(np.meshgrid(np.arange(60, 141, 10.0), np.arange(60, 141, 10.0)), -1).reshape(-1, 2)
     uv = np.repeat(grid[None].astype(np.float32), 3, axis=0)  # ref 0, last seen 1, now 2: all still ...
     uv[1, 40] += [25.0, 5.0]  # ... but the centre point's track, dragged off when it was last seen
     vis = np.ones(uv.shape[:2], bool)
     vis[2, 40] = False
+    uv[2, 40] = uv[1, 40]
     tracker = KltTracker()
     search = _Search(align.patches(scene, uv[0], tracker.config.search_patch), tracker._neighbour_graph(uv[0], 32))
-    uv[2, 40] = uv[1, 40]
-    found = tracker._search(scene, 2, np.array([40]), np.array([1]), uv, vis, 0, search)
+    moving = tracker._search(scene, 2, np.array([40]), np.array([1]), np.array([False]), uv, vis, 0, search)
+    assert len(moving) == 0 and not vis[2, 40]
+    found = tracker._search(scene, 2, np.array([40]), np.array([1]), np.array([True]), uv, vis, 0, search)
     assert found.tolist() == [40] and vis[2, 40]
     np.testing.assert_allclose(uv[2, 40], grid[40], atol=0.05)
