@@ -22,6 +22,8 @@ from functools import cached_property
 import numba
 import numpy as np
 
+from shared.masked import row_median
+
 ITERATIONS = 30
 TOLERANCE = 1e-6  # radians or metres: when every frame's step is this small, the refinement ends
 OUTLIER = 3.0  # x scale: keypoints this far off after the refinement are dropped and the frame refined again (the
@@ -108,18 +110,22 @@ def spread(idx: np.ndarray, n: int) -> np.ndarray:
     return idx if len(idx) <= n else idx[np.linspace(0, len(idx) - 1, n).astype(int)]
 
 
-def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray, scale: float) -> np.ndarray:
+def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
     """Joint values (F, J) joint by joint down the chain, each from the keypoints of its child body alone, with
     the parent's pose known from the joints above (NaN where the child is not seen, or the parent's pose is not
     known). Every keypoint of the child, brought into the parent's reference frame, tells the joint value by
     itself: the angle that turns it about the revolute axis onto its observation, or the shift along the
     prismatic axis. Keypoints whose observation is more than ``3 * scale`` off the circle (the line) their
     reference position moves on are mismatched; the others vote, and the value is their weighted median
-    (revolute: around their circular mean, weighted by the distance from the axis). A joint value needs 3 votes.
+    (revolute: around their circular mean, weighted by the distance from the axis, at most twice the voters'
+    median distance: a far keypoint seen a few degrees out outvoted 3 near ones). A joint value needs 3 votes.
     One parameter per joint: a plain Kabsch pose of a body with a handful of keypoints, or of keypoints near
-    one line (a slender link), can be half a turn out about that line, which takes the joint's angle with it."""
+    one line (a slender link), can be half a turn out about that line, which takes the joint's angle with it.
+    Also returns which keypoints (F, N) are mismatched (where the parent's pose is known): more than ``3 *
+    scale`` from where the joint's value puts them, or off their circle (line) where it has none."""
     F, J = len(Y), len(model.children)
     q = np.full((F, J), np.nan)
+    mismatched = np.zeros(seen.shape, bool)
     poses = {model.base: (np.broadcast_to(np.eye(3), (F, 3, 3)), np.zeros((F, 3)))}
     for j, (p, c) in enumerate(zip(model.parents, model.children, strict=True)):
         Rp, tp = poses[p]
@@ -145,13 +151,17 @@ def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray, scale: 
         known = np.isfinite(Rp[:, 0, 0])  # a pose is NaN as a whole where not known
         fits = seen[:, on] & (off <= 3 * scale) & known[:, None]
         w = np.where(fits, weight, 0.0)
+        if model.joint_types[j] == "revolute":  # no single far keypoint outvotes the others
+            w = np.fmin(w, 2 * row_median(w, fits)[:, None])
         value = _weighted_median(votes, w, circular=model.joint_types[j] == "revolute")
         ok = (fits.sum(1) >= 3) & (w.sum(1) > 0)
         q[ok, j] = value[ok]
         Rm, tm = model.motions(j, np.where(ok, value, 0.0))
+        far = norm(y - (np.einsum("fij,nj->fni", Rm, model.X[on]) + tm[:, None])) > 3 * scale
+        mismatched[:, on] = seen[:, on] & known[:, None] & np.where(ok[:, None], far, off > 3 * scale)
         R = np.where(ok[:, None, None], Rp @ Rm, np.nan)
         poses[c] = (R, np.where(ok[:, None], (Rp @ tm[..., None])[..., 0] + tp, np.nan))
-    return q
+    return q, mismatched
 
 
 def _weighted_median(values: np.ndarray, weights: np.ndarray, circular: bool = False) -> np.ndarray:
@@ -416,13 +426,13 @@ def estimate_frames(
     beyond = model.beyond
     observable = np.stack([visible[:, np.isin(bodies, bb)].any(1) for bb in beyond], 1).reshape(F, J)
     start = np.zeros((F, J)) if q0 is None else np.nan_to_num(np.broadcast_to(np.asarray(q0, np.float64), (F, J)))
-    closed = _closed_form(model, Y, seen, scale)
+    closed, mismatched = _closed_form(model, Y, seen, scale)
     if sequence:
         closed = _carried(closed)
     q = np.where(np.isfinite(closed), closed, start)
     idx = np.flatnonzero(np.isin(model.body, bodies) & seen.any(0))
     idx = idx[np.argsort(model.body[idx], kind="stable")]
-    use = seen[:, idx] & visible[:, [bodies.index(b) for b in model.body[idx]]]
+    use = seen[:, idx] & ~mismatched[:, idx] & visible[:, [bodies.index(b) for b in model.body[idx]]]
     r = np.full((F, len(idx)), np.nan)
     if J and len(idx):
         q, r = _refine(model, model.X[idx], model.body[idx], Y[:, idx], use, q, observable, scale)

@@ -4,6 +4,7 @@ robustness to wrong keypoints, and joints that cannot be observed."""
 import dataclasses
 
 import numpy as np
+import pytest
 
 from services.structure.estimator import KinematicModel, _moves, _normal_equations, estimate, estimate_frames
 from tests.unit.structure.synthetic import Joint, chain, true_model
@@ -149,6 +150,45 @@ def test_a_keypoint_found_far_off_among_a_few_does_not_move_the_angle(rng):
         a, b = estimate(model, Y, seen).positions[0], estimate(model, Y, without).positions[0]
         moved.append(np.degrees(abs(np.angle(np.exp(1j * (a - b))))))
     assert np.max(moved) < 1e-3, np.round(moved, 3)
+
+
+def _turn(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+@pytest.mark.parametrize(
+    ("radii", "turn_deg", "up", "bound_deg"),
+    [
+        ((0.023, 0.060, 0.122, 0.388), 116, 0.26, 3.0),  # off its circle, where 116 deg more would put it
+        ((0.059, 0.094, 0.095, 0.383), -9, 0.015, 2.0),  # on its circle, 9 deg out
+    ],
+)
+def test_a_far_keypoint_seen_wrong_does_not_outweigh_near_ones(rng, radii, turn_deg, up, bound_deg):
+    # the gateway's failures with a link found by a few keypoints near the joint's axis and one far from it, seen
+    # in the wrong place: off its circle (the soft-L1 refinement went from the right start to where the far one
+    # fits, its long lever outweighing the near ones: 111-139 deg off), or on its circle a few degrees out (it
+    # outvoted them in the closed form: 7 deg off). The bounds allow for the noise of 3 keypoints near the axis.
+    n = len(radii)
+    for _ in range(50):
+        base = rng.uniform(-0.2, 0.2, (30, 3)) * [1, 1, 0.1]
+        phase = rng.uniform(0, 2 * np.pi, n)
+        link = np.c_[np.multiply(radii, np.cos(phase)), np.multiply(radii, np.sin(phase)), 0.3 + rng.normal(0, 0.01, n)]
+        model = KinematicModel(
+            X=np.r_[base, link],
+            body=np.repeat([0, 1], [30, n]),
+            base=0,
+            joint_types=["revolute"],
+            parents=[0],
+            children=[1],
+            axes=np.array([[0.0, 0.0, 1.0]]),
+            points=np.zeros((1, 3)),
+        )
+        angle = rng.uniform(-np.pi, np.pi)
+        Y = np.r_[base, link @ _turn(angle).T] + rng.normal(0, 0.001, (30 + n, 3))
+        Y[-1] = _turn(angle + np.radians(turn_deg)) @ link[-1] + [0, 0, up]
+        est = estimate(model, Y, np.ones(30 + n, bool))
+        assert np.degrees(abs(np.angle(np.exp(1j * (est.positions[0] - angle))))) < bound_deg
 
 
 def test_revolute_values_come_back_within_half_a_turn():
