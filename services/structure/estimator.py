@@ -10,8 +10,9 @@ body beyond them are not observable (NaN).
 
 Frames are solved together, each on its own: a closed-form start joint by joint down the chain (robust, one
 parameter at a time), then damped Gauss-Newton steps on the robustly reweighted least squares
-(Levenberg-Marquardt, a step kept only where it lowers the frame's cost), then once more without the keypoints
-left far off, all as batched array operations over frames. Revolute values are reported in (-pi, pi]: a full turn more is the same configuration.
+(Levenberg-Marquardt, a step kept only where it lowers the frame's cost) without the keypoints the closed form
+found mismatched, all as batched array operations over frames. Revolute values are reported in (-pi, pi]: a full
+turn more is the same configuration.
 """
 
 from __future__ import annotations
@@ -26,9 +27,6 @@ from shared.masked import row_median
 
 ITERATIONS = 30
 TOLERANCE = 1e-6  # radians or metres: when every frame's step is this small, the refinement ends
-OUTLIER = 3.0  # x scale: keypoints this far off after the refinement are dropped and the frame refined again (the
-# soft-L1 loss still pulls a far outlier as hard as an inlier at ``scale``: one keypoint found 1 m off among 6 on a
-# link moved the answer by 4 deg)
 
 
 @dataclass(frozen=True)
@@ -392,18 +390,6 @@ def _refine(
     return q, r
 
 
-def _without_outliers(use: np.ndarray, r: np.ndarray, body: np.ndarray, scale: float) -> np.ndarray:
-    """``use`` (F, n) without the keypoints more than ``OUTLIER`` x ``scale`` off (residuals ``r`` (F, n)),
-    on the bodies (``body`` (n,)) that keep at least 3 others."""
-    inlier = use & (r <= OUTLIER * scale)
-    kept = use.copy()
-    for b in np.unique(body):
-        on = body == b
-        enough = inlier[:, on].sum(1) >= 3
-        kept[np.ix_(enough, on)] = inlier[np.ix_(enough, on)]
-    return kept
-
-
 def estimate_frames(
     model: KinematicModel,
     Y: np.ndarray,
@@ -436,12 +422,6 @@ def estimate_frames(
     r = np.full((F, len(idx)), np.nan)
     if J and len(idx):
         q, r = _refine(model, model.X[idx], model.body[idx], Y[:, idx], use, q, observable, scale)
-        kept = _without_outliers(use, r, model.body[idx], scale)
-        again = (kept != use).any(1)
-        if again.any():
-            q[again], r[again] = _refine(
-                model, model.X[idx], model.body[idx], Y[again][:, idx], kept[again], q[again], observable[again], scale
-            )
     revolute = np.array([t == "revolute" for t in model.joint_types], bool)
     q[:, revolute] = np.angle(np.exp(1j * q[:, revolute]))
     q[~observable] = np.nan
