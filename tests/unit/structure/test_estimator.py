@@ -95,14 +95,16 @@ def test_a_joint_without_a_closed_form_starts_from_q0_and_converges():
     np.testing.assert_allclose(est.positions[:, 0], m.values[:, 0], atol=np.deg2rad(0.2))
 
 
-def _slender_arm(rng, angle):
-    """A base and a link 40 cm long and a few mm thick on a revolute joint about z, its keypoints turned by
-    ``angle``; 2 mm noise."""
-    base = rng.uniform(-0.2, 0.2, (30, 3)) * [1, 1, 0.1]
-    link = np.c_[rng.uniform(0.2, 0.6, 30), rng.normal(0, 0.002, 30), 0.3 + rng.normal(0, 0.002, 30)]
-    model = KinematicModel(
+def _turn(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def _base_and_link(base, link):
+    """A base body and a link on a revolute joint about z through the origin, their keypoints ``base``, ``link``."""
+    return KinematicModel(
         X=np.r_[base, link],
-        body=np.repeat([0, 1], 30),
+        body=np.repeat([0, 1], [len(base), len(link)]),
         base=0,
         joint_types=["revolute"],
         parents=[0],
@@ -110,9 +112,15 @@ def _slender_arm(rng, angle):
         axes=np.array([[0.0, 0.0, 1.0]]),
         points=np.zeros((1, 3)),
     )
-    c, s = np.cos(angle), np.sin(angle)
-    Y = np.r_[base, link @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T] + rng.normal(0, 0.002, (60, 3))
-    return model, Y
+
+
+def _slender_arm(rng, angle):
+    """A base and a link 40 cm long and a few mm thick on a revolute joint about z, its keypoints turned by
+    ``angle``; 2 mm noise."""
+    base = rng.uniform(-0.2, 0.2, (30, 3)) * [1, 1, 0.1]
+    link = np.c_[rng.uniform(0.2, 0.6, 30), rng.normal(0, 0.002, 30), 0.3 + rng.normal(0, 0.002, 30)]
+    Y = np.r_[base, link @ _turn(angle).T] + rng.normal(0, 0.002, (60, 3))
+    return _base_and_link(base, link), Y
 
 
 def test_a_link_seen_by_a_few_keypoints_one_mismatched_gets_its_angle(rng):
@@ -152,11 +160,6 @@ def test_a_keypoint_found_far_off_among_a_few_does_not_move_the_angle(rng):
     assert np.max(moved) < 1e-3, np.round(moved, 3)
 
 
-def _turn(angle):
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
 @pytest.mark.parametrize(
     ("radii", "turn_deg", "up", "bound_deg"),
     [
@@ -174,16 +177,7 @@ def test_a_far_keypoint_seen_wrong_does_not_outweigh_near_ones(rng, radii, turn_
         base = rng.uniform(-0.2, 0.2, (30, 3)) * [1, 1, 0.1]
         phase = rng.uniform(0, 2 * np.pi, n)
         link = np.c_[np.multiply(radii, np.cos(phase)), np.multiply(radii, np.sin(phase)), 0.3 + rng.normal(0, 0.01, n)]
-        model = KinematicModel(
-            X=np.r_[base, link],
-            body=np.repeat([0, 1], [30, n]),
-            base=0,
-            joint_types=["revolute"],
-            parents=[0],
-            children=[1],
-            axes=np.array([[0.0, 0.0, 1.0]]),
-            points=np.zeros((1, 3)),
-        )
+        model = _base_and_link(base, link)
         angle = rng.uniform(-np.pi, np.pi)
         Y = np.r_[base, link @ _turn(angle).T] + rng.normal(0, 0.001, (30 + n, 3))
         Y[-1] = _turn(angle + np.radians(turn_deg)) @ link[-1] + [0, 0, up]
