@@ -14,3 +14,10 @@ def row_median(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
     lo, hi = np.maximum(count - 1, 0) // 2, np.maximum(count, 1) // 2
     med = 0.5 * (v[rows, lo] + v[rows, np.minimum(hi, v.shape[1] - 1)])
     return np.where(count > 0, med, np.nan)
+
+
+def frame_median(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Median over frames (n, 3) of points ``x`` (T, n, 3) where ``valid`` (T, n); NaN for a point never valid."""
+    T, n = valid.shape
+    rows = np.ascontiguousarray(np.moveaxis(x, 0, -1)).reshape(n * 3, T)
+    return row_median(rows, np.repeat(valid.T, 3, axis=0)).reshape(n, 3)

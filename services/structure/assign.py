@@ -15,8 +15,7 @@ import dataclasses
 import numpy as np
 
 from services.structure.estimator import KinematicModel, norm
-from services.structure.rigid import frame_median
-from shared.masked import row_median
+from shared.masked import frame_median, row_median
 
 SCATTER_OF_NOISE = 1.54  # median distance of a 3D Gaussian sample from its centre, in per-axis sigmas
 TOLERANCE = 2.0  # a keypoint may scatter this many times what its noise alone gives

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from services.structure.rigid import frame_median
 from shared.geometry import invert_transform, transform_points
+from shared.masked import frame_median
 from shared.rig import Camera
 from shared.tracks import Tracks3D
 

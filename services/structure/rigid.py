@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from shared.masked import row_median
+from shared.masked import frame_median, row_median
 
 MAD_TO_SIGMA = 1.4826
 MIN_SPREAD = 0.005  # metres: the second principal spread of a frame's inliers that makes them a plane
@@ -93,13 +93,6 @@ class BodyPoses:
     valid: np.ndarray
     residual: np.ndarray
     inliers: np.ndarray
-
-
-def frame_median(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Median over frames (n, 3) of points ``x`` (T, n, 3) where ``valid`` (T, n); NaN for a point never valid."""
-    T, n = valid.shape
-    rows = np.ascontiguousarray(np.moveaxis(x, 0, -1)).reshape(n * 3, T)
-    return row_median(rows, np.repeat(valid.T, 3, axis=0)).reshape(n, 3)
 
 
 def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float, iterations: int = 3) -> BodyPoses:
