@@ -131,9 +131,9 @@ def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray, scale: 
         if len(on) == 0:
             poses[c] = (np.full((F, 3, 3), np.nan), np.full((F, 3), np.nan))
             continue
-        a = model.axes[j]
+        a, revolute = model.axes[j], model.joint_types[j] == "revolute"
         y = np.einsum("fji,fnj->fni", Rp, np.nan_to_num(Y[:, on]) - tp[:, None])  # in the parent's reference frame
-        if model.joint_types[j] == "revolute":
+        if revolute:
             u, v = model.X[on] - model.points[j], y - model.points[j]
             u_ax, v_ax = u @ a, v @ a
             u_r, v_r = u - u_ax[:, None] * a, v - v_ax[..., None] * a
@@ -149,9 +149,9 @@ def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray, scale: 
         known = np.isfinite(Rp[:, 0, 0])  # a pose is NaN as a whole where not known
         fits = seen[:, on] & (off <= 3 * scale) & known[:, None]
         w = np.where(fits, weight, 0.0)
-        if model.joint_types[j] == "revolute":  # no single far keypoint outvotes the others
+        if revolute:  # no single far keypoint outvotes the others
             w = np.fmin(w, 2 * row_median(w, fits)[:, None])
-        value = _weighted_median(votes, w, circular=model.joint_types[j] == "revolute")
+        value = _weighted_median(votes, w, circular=revolute)
         ok = (fits.sum(1) >= 3) & (w.sum(1) > 0)
         q[ok, j] = value[ok]
         Rm, tm = model.motions(j, np.where(ok, value, 0.0))

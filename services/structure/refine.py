@@ -8,10 +8,10 @@ together to minimise the robust (Cauchy) distance between where the chain puts e
 observed, over all frames: a frame's joint values depend on the model, and all frames together pin the model
 down; the joints' zeros are then set where the refined model puts the reference frame. Levenberg-Marquardt
 with the frames' joint values eliminated by the Schur complement (the normal equations are block-arrow shaped: a
-small dense model block, one small block per frame). Every parameter moves bodies rigidly, so the normal equations come from each body's
-twist per parameter and the body's weighted point moments (order 0 to 2), at a cost that does not grow with the
-keypoints: the axes' twists by forward differences of the bodies' poses, the others' analytically. A few
-keypoints per body, spread over it, carry the model."""
+small dense model block, one small block per frame). Every parameter moves bodies rigidly, so the normal
+equations come from each body's twist per parameter and the body's weighted point moments (order 0 to 2), at a
+cost that does not grow with the keypoints: the axes' twists by forward differences of the bodies' poses, the
+others' analytically. A few keypoints per body, spread over it, carry the model."""
 
 from __future__ import annotations
 

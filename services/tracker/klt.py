@@ -19,9 +19,10 @@ of the point), then, for tracks lost in the last ``RECENT`` frames, against the 
 the result must pass the same forward-backward and appearance checks. Where both fail (LK moves the patch
 unwarped, and a face that turned since the reference frame no longer looks like it), the affine motion of a
 wider neighbourhood that moved like the track places it and warps its larger reference patch, which is aligned
-there (``search_*``). (ORB descriptors were measured to separate the same
-point from other points poorly on these textures under rotation, so re-identification matches patches, which
-the sub-pixel LK refinement needs anyway; the reference descriptors are still returned for the model.)
+there (``search_*``); a track of the still world is also looked for at its reference position. (ORB descriptors
+were measured to separate the same point from other points poorly on these textures under rotation, so
+re-identification matches patches, which the sub-pixel LK refinement needs anyway; the reference descriptors are
+still returned for the model.)
 
 Backward pass, once the whole sequence is there: every visible segment is extended into the neighbouring
 frames where the track is not visible, right to left and then left to right, with the same checks. Finally
