@@ -239,9 +239,17 @@ class KltTracker:
         self, src: np.ndarray, dst: np.ndarray, p0: np.ndarray, init: np.ndarray | None = None, back: bool = True
     ) -> tuple[np.ndarray, np.ndarray]:
         """LK from image ``src`` to ``dst`` with the forward-backward check (unless not ``back``): positions
-        (N, 2), ok (N,)."""
+        (N, 2), ok (N,). Runs on the crop of both images around the points (:meth:`_crop`) where it is small."""
         if len(p0) == 0:
             return p0.copy(), np.zeros(0, bool)
+        box = self._crop(src.shape, p0 if init is None else np.concatenate([p0, init]))
+        if box is not None:
+            x0, y0, x1, y1 = box
+            at = np.array([x0, y0], np.float32)
+            p1, ok = self._follow(
+                src[y0:y1, x0:x1], dst[y0:y1, x0:x1], p0 - at, None if init is None else init - at, back
+            )
+            return p1 + at, ok & self._inside(p1 + at, src.shape)
         p0r = p0.astype(np.float32).reshape(-1, 1, 2)
         if init is None:
             p1, st1, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0r, None, **self._lk)  # type: ignore[call-overload]
@@ -256,6 +264,20 @@ class KltTracker:
             fb = np.linalg.norm(p0b.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
             ok &= (st2.ravel() == 1) & (fb < self.config.fb_max)
         return p1.reshape(-1, 2), ok
+
+    def _crop(self, shape: tuple[int, ...], pts: np.ndarray) -> tuple[int, int, int, int] | None:
+        """The box (x0, y0, x1, y1) around ``pts`` (N, 2) that LK needs of the images (its window and the
+        pyramid's filters at the coarsest level, around the points and as far as LK can take them: about that
+        window), when it is less than half the image, else None. Each LK call builds both images' pyramids, which costs more than following a few points; its
+        corner is on the coarsest level's grid, so that the crop's pyramid samples the image's."""
+        H, W = shape[:2]
+        step = 2**self.config.levels
+        margin = 2 * (self.config.win // 2 + 4) * step  # the window there, at the start and as far as LK goes
+        lo = np.floor((pts.min(0) - margin) / step) * step
+        hi = np.ceil(pts.max(0) + margin)
+        x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+        x1, y1 = min(int(hi[0]), W), min(int(hi[1]), H)
+        return (x0, y0, x1, y1) if (x1 - x0) * (y1 - y0) < 0.5 * W * H else None
 
     def _step(
         self,

@@ -233,3 +233,20 @@ def test_a_still_point_whose_track_was_dragged_off_is_found_where_it_was(rng):
     found = tracker._search(scene, 2, np.array([40]), np.array([1]), np.array([True]), uv, vis, 0, search)
     assert found.tolist() == [40] and vis[2, 40]
     np.testing.assert_allclose(uv[2, 40], grid[40], atol=0.05)
+
+
+def test_lk_on_a_crop_around_a_few_points_finds_what_it_finds_on_the_whole_image(rng):
+    img = texture(rng, 480, 640, 2.0)
+    M = np.float32([[1.0, 0.02, 3.4], [-0.02, 1.0, -2.1]])  # a small turn and shift
+    nxt = cv2.warpAffine(img, M, (640, 480), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    few = np.array([[300.0, 200.0], [320.5, 215.0], [290.0, 240.0]], np.float32)
+    tracker = KltTracker()
+    assert tracker._crop(img.shape, few) is not None
+    assert tracker._crop(img.shape, np.array([[20.0, 20.0], [620.0, 460.0]])) is None  # spread: the whole image
+    p1, ok = tracker._follow(img, nxt, few)
+    whole = few.reshape(-1, 1, 2)
+    q1, st, _ = cv2.calcOpticalFlowPyrLK(img, nxt, whole, None, **tracker._lk)
+    truth = few @ M[:, :2].T + M[:, 2]
+    assert ok.all() and (st.ravel() == 1).all()
+    assert np.abs(p1 - q1.reshape(-1, 2)).max() < 0.01
+    assert np.abs(p1 - truth).max() < 0.1
