@@ -14,7 +14,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-CONVERGED_PX = 0.01  # a Gauss-Newton step this small ends a track's alignment
+CONVERGED_PX = 0.01  # a Gauss-Newton step this small ends a track's alignment (for a warp entry too)
+WARP_STEP = 0.1  # the most a warp entry may change in one Gauss-Newton step of :func:`affine`
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -37,6 +38,31 @@ def _sample(img: np.ndarray, cx: float, cy: float, A: np.ndarray, half: int, out
         for c in range(out.shape[1]):
             u = c - half
             out[r, c] = _bilinear(img, cx + A[0, 0] * u + A[0, 1] * v, cy + A[1, 0] * u + A[1, 1] * v)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _gain(wide: np.ndarray, P: int, t2: float) -> tuple[float, float]:
+    """The mean of the inner P x P samples of ``wide`` ((P + 2) x (P + 2), a border for the gradients) and the
+    scale that gives them the zero-mean template's energy ``t2``: the contrast normalisation of the alignment."""
+    mean = 0.0
+    for r in range(1, P + 1):
+        for s in range(1, P + 1):
+            mean += wide[r, s]
+    mean /= P * P
+    p2 = 0.0
+    for r in range(1, P + 1):
+        for s in range(1, P + 1):
+            p2 += (wide[r, s] - mean) ** 2
+    return mean, np.sqrt(t2 / max(p2, 1e-6))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _score(img: np.ndarray, x: float, y: float, A: np.ndarray, tmpl: np.ndarray, t2: float, patch: np.ndarray) -> float:
+    """Zero-mean NCC of the zero-mean template ``tmpl`` (energy ``t2``) and ``img`` sampled around (x, y) on the
+    grid warped by ``A``."""
+    _sample(img, x, y, A, tmpl.shape[0] // 2, patch)
+    patch -= patch.sum() / patch.size
+    return (tmpl * patch).sum() / (np.sqrt(t2 * (patch * patch).sum()) + 1e-6)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -65,16 +91,7 @@ def anchor(
         i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det  # A^-1; image gradient = A^-T grid gradient
         for _ in range(iterations):
             _sample(img, pos[k, 0], pos[k, 1], A[k], half + 1, wide)
-            mean = 0.0
-            for r in range(1, P + 1):
-                for s in range(1, P + 1):
-                    mean += wide[r, s]
-            mean /= n
-            p2 = 0.0
-            for r in range(1, P + 1):
-                for s in range(1, P + 1):
-                    p2 += (wide[r, s] - mean) ** 2
-            scale = np.sqrt(t2 / max(p2, 1e-6))
+            mean, scale = _gain(wide, P, t2)
             h00 = h01 = h11 = b0 = b1 = 0.0
             for r in range(P):
                 for s in range(P):
@@ -99,10 +116,74 @@ def anchor(
             pos[k, 1] += dv
             if du * du + dv * dv < CONVERGED_PX**2:
                 break
-        _sample(img, pos[k, 0], pos[k, 1], A[k], half, patch)
-        patch -= patch.sum() / n
-        score[k] = (tmpl * patch).sum() / (np.sqrt(t2 * (patch * patch).sum()) + 1e-6)
+        score[k] = _score(img, pos[k, 0], pos[k, 1], A[k], tmpl, t2, patch)
     return pos, score
+
+
+@numba.njit(cache=True, nogil=True)
+def affine(
+    img: np.ndarray, uv: np.ndarray, A: np.ndarray, reference: np.ndarray, iterations: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """As :func:`anchor`, but the warps are refined too: Gauss-Newton (Levenberg-damped) on the translation and
+    the four entries of each ``A``, each step at most a pixel and ``WARP_STEP`` per entry. Where the warp from
+    the neighbours' motion is only roughly right (a turned face's foreshortening), the patch matches again only
+    once its warp does. Returns the positions (L, 2), the warps (L, 2, 2) and the NCC (L,)."""
+    L, P = reference.shape[0], reference.shape[1]
+    half = P // 2
+    n = P * P
+    pos = uv.astype(np.float64).copy()
+    W = A.astype(np.float64).copy()
+    score = np.empty(L)
+    wide = np.empty((P + 2, P + 2))
+    patch = np.empty((P, P))
+    tmpl = np.empty((P, P))
+    H = np.empty((6, 6))
+    g = np.empty(6)
+    J = np.empty(6)
+    for k in range(L):
+        tmpl[:] = reference[k]
+        tmpl -= tmpl.sum() / n
+        t2 = (tmpl * tmpl).sum()
+        for _ in range(iterations):
+            a, b, c, d = W[k, 0, 0], W[k, 0, 1], W[k, 1, 0], W[k, 1, 1]
+            det = a * d - b * c
+            if abs(det) < 1e-3:  # collapsed: no further step
+                break
+            i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det
+            _sample(img, pos[k, 0], pos[k, 1], W[k], half + 1, wide)
+            mean, scale = _gain(wide, P, t2)
+            H[:] = 0.0
+            g[:] = 0.0
+            for r in range(P):
+                for s in range(P):
+                    gu = 0.5 * (wide[r + 1, s + 2] - wide[r + 1, s])
+                    gv = 0.5 * (wide[r + 2, s + 1] - wide[r, s + 1])
+                    gx = scale * (i00 * gu + i10 * gv)
+                    gy = scale * (i01 * gu + i11 * gv)
+                    e = scale * (wide[r + 1, s + 1] - mean) - tmpl[r, s]
+                    u, v = s - half, r - half
+                    J[0], J[1], J[2], J[3], J[4], J[5] = gx, gy, gx * u, gx * v, gy * u, gy * v
+                    for i in range(6):
+                        g[i] -= J[i] * e
+                        for j in range(i, 6):
+                            H[i, j] += J[i] * J[j]
+            for i in range(6):
+                H[i, i] += 1e-3 + 1e-2 * H[i, i]
+                for j in range(i):
+                    H[i, j] = H[j, i]
+            step = np.linalg.solve(H, g)
+            f = min(1.0, 1.0 / max(abs(step[0]), abs(step[1]), 1e-12))
+            f = min(f, WARP_STEP / max(np.abs(step[2:]).max(), 1e-12))
+            pos[k, 0] += f * step[0]
+            pos[k, 1] += f * step[1]
+            W[k, 0, 0] += f * step[2]
+            W[k, 0, 1] += f * step[3]
+            W[k, 1, 0] += f * step[4]
+            W[k, 1, 1] += f * step[5]
+            if f * max(abs(step[0]), abs(step[1])) < CONVERGED_PX and f * np.abs(step[2:]).max() < CONVERGED_PX:
+                break
+        score[k] = _score(img, pos[k, 0], pos[k, 1], W[k], tmpl, t2, patch)
+    return pos, W, score
 
 
 @numba.njit(cache=True, nogil=True)

@@ -19,10 +19,11 @@ of the point), then, for tracks lost in the last ``RECENT`` frames, against the 
 the result must pass the same forward-backward and appearance checks. Where both fail (LK moves the patch
 unwarped, and a face that turned since the reference frame no longer looks like it), the affine motion of a
 wider neighbourhood that moved like the track places it and warps its larger reference patch, which is aligned
-there (``search_*``); a track of the still world is also looked for at its reference position. (ORB descriptors
-were measured to separate the same point from other points poorly on these textures under rotation, so
-re-identification matches patches, which the sub-pixel LK refinement needs anyway; the reference descriptors are
-still returned for the model.)
+there (``search_*``), and failing that, aligned with its warp refined too (a face turns unevenly, and the
+neighbours' warp is a rough one); a track of the still world is also looked for at its reference position.
+(ORB descriptors were measured to separate the same point from other points poorly on these textures under
+rotation, so re-identification matches patches, which the sub-pixel LK refinement needs anyway; the reference
+descriptors are still returned for the model.)
 
 Backward pass, once the whole sequence is there: every visible segment is extended into the neighbouring
 frames where the track is not visible, right to left and then left to right, with the same checks. Finally
@@ -68,6 +69,8 @@ class KltConfig:
     search_patch: int = 11  # px, ... the side of its reference patch aligned there (a 7 px one matched elsewhere), ...
     search_ncc: float = 0.75  # ... the NCC that patch must reach, ...
     search_shift: float = 3.0  # px, ... and the most the alignment may move it
+    search_warped_ncc: float = 0.8  # ... or, failing that, once its warp is refined too, this NCC, ...
+    search_warped_area: float = 2.0  # ... with an area within this factor of the neighbourhood's warp
     backward: bool = True
 
 
@@ -424,7 +427,9 @@ class KltTracker:
         and from the last frame fails. Each track's larger reference patch is aligned (:func:`align.anchor`)
         - where the affine motion of the wider neighbourhood that had moved like it puts it (from ``since`` to
           k), warped as that neighbourhood moved from the reference frame to k: a face turned since the
-          reference frame is foreshortened, and LK moves the patch unwarped;
+          reference frame is foreshortened, and LK moves the patch unwarped; failing that, there again with
+          the warp refined as well (:func:`align.affine`, a stricter NCC): the neighbourhood's affine motion
+          only roughly follows a face that turned unevenly;
         - failing that, for the tracks ``still`` (seen mostly at their reference position), there, unwarped:
           the cameras are stationary, and a point of the world hidden for a while is there again, even where
           its track had been dragged off by the occluder before it was cut. (Tried for every track, this found
@@ -441,6 +446,9 @@ class KltTracker:
             start = np.einsum("li,lij->lj", uv[since, idx], M_move[:, :2]) + M_move[:, 2]
             usable = fit_move & fit_warp & (np.linalg.det(A) > 0.1) & self._inside(start, img.shape)
             moved = self._align_lost(img, k, idx[usable], start[usable], A[usable], uv, vis, search)
+            again = usable & ~vis[k, idx]
+            warped = self._align_lost(img, k, idx[again], start[again], A[again], uv, vis, search, warp=True)
+            moved = np.concatenate([moved, warped])
         rest = idx[still & ~vis[k, idx]]
         eye = np.broadcast_to(np.eye(2), (len(rest), 2, 2))
         return np.concatenate([moved, self._align_lost(img, k, rest, uv[ref, rest], eye, uv, vis, search)])
@@ -455,15 +463,23 @@ class KltTracker:
         uv: np.ndarray,
         vis: np.ndarray,
         search: _Search,
+        warp: bool = False,
     ) -> np.ndarray:
         """Align the search patches of lost tracks ``idx``, warped by ``A`` (L, 2, 2), from ``start`` (L, 2) in
-        frame k; mark those found (NCC >= ``search_ncc``, moved < ``search_shift``) and return their indices."""
+        frame k; mark those found (NCC >= ``search_ncc``, moved < ``search_shift``) and return their indices.
+        With ``warp``, the warps are refined too (:func:`align.affine`), and a track is found at NCC >=
+        ``search_warped_ncc`` where its refined warp's area is within ``search_warped_area`` of ``A``'s."""
         c = self.config
-        pos, score = align.anchor(
-            img, start.astype(np.float64), np.ascontiguousarray(A, np.float64), search.patches[idx], SEARCH_ITERATIONS
-        )
-        found = (score >= c.search_ncc) & (np.linalg.norm(pos - start, axis=1) < c.search_shift)
-        found &= self._inside(pos, img.shape)
+        start, A = start.astype(np.float64), np.ascontiguousarray(A, np.float64)
+        patches = search.patches[idx]
+        if warp:
+            pos, W, score = align.affine(img, start, A, patches, SEARCH_ITERATIONS)
+            area = np.abs(np.log(np.abs(np.linalg.det(W)) / np.linalg.det(A)))
+            found = (score >= c.search_warped_ncc) & (area < np.log(c.search_warped_area))
+        else:
+            pos, score = align.anchor(img, start, A, patches, SEARCH_ITERATIONS)
+            found = score >= c.search_ncc
+        found &= (np.linalg.norm(pos - start, axis=1) < c.search_shift) & self._inside(pos, img.shape)
         idx = idx[found]
         uv[k, idx], vis[k, idx] = pos[found], True
         return idx

@@ -6,7 +6,7 @@ import pytest
 
 from services.tracker import align
 from services.tracker.interface import TrackerError
-from services.tracker.klt import KltTracker, _Search
+from services.tracker.klt import KltConfig, KltTracker, _Search
 from services.tracker.queries import select_queries
 
 
@@ -169,23 +169,32 @@ def test_an_occluded_point_on_a_repetitive_texture_is_not_found_on_a_copy_of_its
         assert np.abs(tracks.uv[seen, i] - queries[i]).max() < 0.5, f"query {i} found on a copy"
 
 
-def turned_face(rng):
+def turned_face(rng, bend=None):
     """Three views of a textured plane: the reference, a frame with the plane shifted a little (where a point at
     its centre was last seen), and the current frame with the plane turned 35 deg in the image and
-    foreshortened to 0.6 across. Returns the views, the true tracks of a 9 x 9 grid on it (3, 81, 2), their
-    visibility with the centre point (40) lost in the current frame, and the search's reference data."""
+    foreshortened to 0.6 across (turned ``bend`` deg more within 12 px of the centre point, where given).
+    Returns the views, the true tracks of a 9 x 9 grid on it (3, 81, 2), their visibility with the centre point
+    (40) lost in the current frame, and the search's reference data."""
     plane = texture(rng, 200, 200, 1.5).astype(np.float32)
-    angle = np.radians(35)
-    turned = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]) @ np.diag([0.6, 1.0])
-    motions = [(np.eye(2), [0.0, 0.0]), (np.eye(2), [3.0, 2.0]), (turned, [60.0, 15.0])]
+
+    def turn(deg):
+        a = np.radians(deg)
+        return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+    motions = [(np.eye(2), [0.0, 0.0]), (np.eye(2), [3.0, 2.0]), (turn(35) @ np.diag([0.6, 1.0]), [60.0, 15.0])]
     grid = np.stack(np.meshgrid(np.arange(60, 141, 10.0), np.arange(60, 141, 10.0)), -1).reshape(-1, 2)
-    views, uv = [], []
-    for A, t in motions:
+
+    def view(A, t):
         M = np.hstack([A, np.reshape(t, (2, 1))]).astype(np.float32)
-        img = cv2.warpAffine(plane, M, (200, 200), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        views.append(np.clip(img, 0, 255).astype(np.uint8))
-        uv.append(grid @ A.T + t)
-    uv = np.stack(uv).astype(np.float32)
+        return cv2.warpAffine(plane, M, (200, 200), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+    views = [view(A, t) for A, t in motions]
+    uv = np.stack([grid @ A.T + t for A, t in motions]).astype(np.float32)
+    if bend is not None:
+        A = turn(bend) @ motions[2][0]
+        near = np.linalg.norm(np.stack(np.mgrid[:200, :200][::-1], -1) - uv[2, 40], axis=-1) < 12
+        views[2][near] = view(A, uv[2, 40] - A @ grid[40])[near]
+    views = [np.clip(img, 0, 255).astype(np.uint8) for img in views]
     vis = np.ones(uv.shape[:2], bool)
     vis[2, 40] = False
     c = KltTracker().config
@@ -202,6 +211,22 @@ def test_a_lost_track_on_a_turned_face_is_found_by_its_warped_reference_patch(rn
     found = KltTracker()._search(views[2], 2, np.array([40]), np.array([1]), np.array([True]), uv, vis, 0, search)
     assert found.tolist() == [40] and vis[2, 40]
     np.testing.assert_allclose(uv[2, 40], truth[2, 40], atol=0.3)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_a_lost_track_on_a_face_bent_beyond_its_neighbours_warp_is_found_once_the_warp_is_refined(seed):
+    """The turned face with a bend: around the lost point it is turned 30 deg more than the neighbours' motion
+    says. Their warp of the reference patch no longer matches there (the search fails without refining it);
+    with the warp refined, the point is found."""
+    views, truth, vis, search = turned_face(np.random.default_rng(seed), bend=30)
+    uv = truth.copy()
+    uv[2, 40] = np.nan
+    lost = np.array([40]), np.array([1]), np.array([False])
+    rigid = KltTracker(KltConfig(search_warped_ncc=1.01))
+    assert len(rigid._search(views[2], 2, *lost, uv.copy(), vis.copy(), 0, search)) == 0
+    found = KltTracker()._search(views[2], 2, *lost, uv, vis, 0, search)
+    assert found.tolist() == [40] and vis[2, 40]
+    np.testing.assert_allclose(uv[2, 40], truth[2, 40], atol=0.1)
 
 
 def test_a_lost_track_whose_point_is_still_covered_is_not_found_elsewhere(rng):
