@@ -1,6 +1,8 @@
 """Tracker benchmark: the default UR5 multisine scene (120 frames, 3 cameras, 640x480, default depth noise).
 Prints TAP-Vid <delta^x_avg>, AJ and OA, median 2D error, the share of visible observations off by > 4 px,
-3D error, tracks per link visible in >= 80% of the frames, and 2D tracking frames per second per camera.
+3D error, tracks per link visible in >= 80% of the frames, and 2D tracking frames per second per camera. Beside
+the tracks per link, the same count for the ground-truth tracks of the same queries, lifted the same way
+(``tracks_3d_truth_*``): what the rig and the queries let a perfect tracker reach.
 Run: ``python -m bench.tracker [--frames 120] [--points 600]``."""
 
 from __future__ import annotations
@@ -35,7 +37,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = args.dataset or record(Simulation.prepare(SimConfig(frames=args.frames, seed=1)), Path(tmp) / "ds")
         ds, gt = Dataset.open(root), GroundTruth.load(root)
-        per_cam, links, fps = [], {n: 0 for n in gt.link_names}, []
+        per_cam, fps = [], []
+        links, reachable = {n: 0 for n in gt.link_names}, {n: 0 for n in gt.link_names}
         for cam in ds.cameras:
             rgb, depth = ds.load_camera(cam.id, range(ds.frames))
             queries, _ = select_queries(rgb, args.points, mask=query_mask(depth[0], LiftConfig()))
@@ -48,12 +51,15 @@ def main() -> None:
             t3d = lift_camera(cam, t2d.uv, t2d.visible, depth, t2d.descriptors, LiftConfig())
             m.update(metrics.errors_3d(t3d.points, t3d.visible, truth.points, truth.visible))
             per_cam.append(m)
-            for name, count in metrics.tracks_per_link(truth.link, t3d.visible, gt.link_names).items():
-                links[name] += count
+            perfect = lift_camera(cam, truth.uv, truth.visible, depth, t2d.descriptors, LiftConfig())
+            for counts, lifted in ((links, t3d), (reachable, perfect)):
+                for name, count in metrics.tracks_per_link(truth.link, lifted.visible, gt.link_names).items():
+                    counts[name] += count
     results: dict[str, object] = {k: float(np.mean([m[k] for m in per_cam])) for k in per_cam[0]}
     results["fps_per_camera_median"] = float(np.median(fps))
     results["queries_per_camera"] = args.points
     results.update({f"tracks_3d_{k}": v for k, v in links.items()})
+    results.update({f"tracks_3d_truth_{k}": v for k, v in reachable.items()})
     emit("tracker_klt", results)
 
 
