@@ -57,6 +57,20 @@ def _gain(wide: np.ndarray, P: int, t2: float) -> tuple[float, float]:
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _term(
+    wide: np.ndarray, r: int, s: int, inv: tuple[float, float, float, float], mean: float, scale: float, t: float
+) -> tuple[float, float, float]:
+    """At grid sample (r, s): the normalised image gradient in image axes (the grid's central differences
+    through ``inv``, A^-1 row by row: image gradient = A^-T grid gradient) and the residual against the
+    template value ``t``."""
+    gu = 0.5 * (wide[r + 1, s + 2] - wide[r + 1, s])
+    gv = 0.5 * (wide[r + 2, s + 1] - wide[r, s + 1])
+    gx = scale * (inv[0] * gu + inv[2] * gv)
+    gy = scale * (inv[1] * gu + inv[3] * gv)
+    return gx, gy, scale * (wide[r + 1, s + 1] - mean) - t
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _score(img: np.ndarray, x: float, y: float, A: np.ndarray, tmpl: np.ndarray, t2: float, patch: np.ndarray) -> float:
     """Zero-mean NCC of the zero-mean template ``tmpl`` (energy ``t2``) and ``img`` sampled around (x, y) on the
     grid warped by ``A``."""
@@ -88,18 +102,14 @@ def anchor(
         det = a * d - b * c
         if abs(det) < 1e-6:  # a degenerate warp (collinear neighbours): the grid's own axes
             det, a, b, c, d = 1.0, 1.0, 0.0, 0.0, 1.0
-        i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det  # A^-1; image gradient = A^-T grid gradient
+        inv = (d / det, -b / det, -c / det, a / det)  # A^-1
         for _ in range(iterations):
             _sample(img, pos[k, 0], pos[k, 1], A[k], half + 1, wide)
             mean, scale = _gain(wide, P, t2)
             h00 = h01 = h11 = b0 = b1 = 0.0
             for r in range(P):
                 for s in range(P):
-                    gu = 0.5 * (wide[r + 1, s + 2] - wide[r + 1, s])
-                    gv = 0.5 * (wide[r + 2, s + 1] - wide[r, s + 1])
-                    gx = scale * (i00 * gu + i10 * gv)
-                    gy = scale * (i01 * gu + i11 * gv)
-                    e = scale * (wide[r + 1, s + 1] - mean) - tmpl[r, s]
+                    gx, gy, e = _term(wide, r, s, inv, mean, scale, tmpl[r, s])
                     h00 += gx * gx
                     h01 += gx * gy
                     h11 += gy * gy
@@ -149,18 +159,14 @@ def affine(
             det = a * d - b * c
             if abs(det) < 1e-3:  # collapsed: no further step
                 break
-            i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det
+            inv = (d / det, -b / det, -c / det, a / det)
             _sample(img, pos[k, 0], pos[k, 1], W[k], half + 1, wide)
             mean, scale = _gain(wide, P, t2)
             H[:] = 0.0
             g[:] = 0.0
             for r in range(P):
                 for s in range(P):
-                    gu = 0.5 * (wide[r + 1, s + 2] - wide[r + 1, s])
-                    gv = 0.5 * (wide[r + 2, s + 1] - wide[r, s + 1])
-                    gx = scale * (i00 * gu + i10 * gv)
-                    gy = scale * (i01 * gu + i11 * gv)
-                    e = scale * (wide[r + 1, s + 1] - mean) - tmpl[r, s]
+                    gx, gy, e = _term(wide, r, s, inv, mean, scale, tmpl[r, s])
                     u, v = s - half, r - half
                     J[0], J[1], J[2], J[3], J[4], J[5] = gx, gy, gx * u, gx * v, gy * u, gy * v
                     for i in range(6):
