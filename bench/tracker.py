@@ -1,8 +1,9 @@
 """Tracker benchmark: the default UR5 multisine scene (120 frames, 3 cameras, 640x480, default depth noise).
 Prints TAP-Vid <delta^x_avg>, AJ and OA, median 2D error, the share of visible observations off by > 4 px,
-3D error, tracks per link visible in >= 80% of the frames, and 2D tracking frames per second per camera. Beside
-the tracks per link, the same count for the ground-truth tracks of the same queries, lifted the same way
-(``tracks_3d_truth_*``): what the rig and the queries let a perfect tracker reach.
+3D error, tracks per link visible in >= 80% of the frames, and 2D tracking frames per second per camera (once the
+kernels are loaded: a process pays that once). Beside the tracks per link, the same count for the ground-truth
+tracks of the same queries, lifted the same way (``tracks_3d_truth_*``): what the rig and the queries let a
+perfect tracker reach.
 Run: ``python -m bench.tracker [--frames 120] [--points 600]``."""
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ def main() -> None:
         for cam in ds.cameras:
             rgb, depth = ds.load_camera(cam.id, range(ds.frames))
             queries, _ = select_queries(rgb, args.points, mask=query_mask(depth[0], LiftConfig()))
+            KltTracker().track(rgb[:2], queries)  # warm: the first call loads the compiled kernels (about 0.25 s)
             t = time.perf_counter()
             t2d = KltTracker().track(rgb, queries)
             fps.append(ds.frames / (time.perf_counter() - t))
