@@ -79,7 +79,7 @@ def _check(tracks: Tracks3D, config: LearnConfig) -> None:
 def _body(tracks: Tracks3D, members: np.ndarray, ref: int, noise: float) -> tuple[Body, np.ndarray] | None:
     """Poses of the body made of tracks ``members``, and the members kept: those that move with the body in
     most of the frames they are seen in (the others were clustered in by chance: near a joint axis a point of the
-    next link moves little). None when fewer than 3 are seen in the reference frame."""
+    next link moves little). None when fewer than 3 are seen in the reference frame, or posed in any frame."""
     Y = tracks.points[:, members].astype(np.float64)
     vis = tracks.visible[:, members]
     at_ref = vis[ref]
@@ -88,6 +88,8 @@ def _body(tracks: Tracks3D, members: np.ndarray, ref: int, noise: float) -> tupl
     poses = robust_poses(Y[ref, at_ref], Y[:, at_ref], vis[:, at_ref], noise)
     X = body_coordinates(Y, vis, poses)
     ok = np.isfinite(X).all(1)
+    if ok.sum() < 3:  # no frame posed it (its points lie on a line)
+        return None
     for _ in range(2):
         poses = robust_poses(X[ok], Y[:, ok], vis[:, ok], noise)
         seen = (vis[:, ok] & poses.valid[:, None]).sum(0)

@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from services.structure.estimator import estimate
 from services.structure.learn import LearnConfig, LearnError, learn
@@ -168,3 +169,37 @@ def test_a_body_left_with_a_minority_of_its_keypoints_is_dropped(monkeypatch):
     assert len(L.bodies) == 3 and len(L.chain.joints) == 2
     _assert_bodies_match(L, m.label)
     assert (L.labels[mixed] >= 0).mean() > 0.9  # the mixed cluster's points went back to their links
+
+
+def test_a_cluster_whose_points_lie_on_a_line_is_no_body(monkeypatch):
+    """A small cluster of points along a joint's axis, 3 mm across it (the points of a link that hardly move
+    about the joint): on a line, they pose no frame, and learning ended in an IndexError. It is no body; the
+    links are learned as they are."""
+    import services.structure.learn as learn_module
+
+    joints = [Joint("revolute", (0, 0, 1), (0, 0, 0.15)), Joint("revolute", (0, 1, 0), (0, 0, 0.45), cycles=1.5)]
+    m = chain(joints, frames=80)
+    rng = np.random.default_rng(3)
+    near = np.c_[rng.uniform(-0.003, 0.003, 12), rng.uniform(-0.1, 0.1, 12), 0.45 + rng.uniform(-0.003, 0.003, 12)]
+    pose = np.broadcast_to(np.eye(4), (m.tracks.frames, 4, 4)).copy()
+    for j, jt in zip(range(2), joints, strict=True):  # link 2's pose: both joints' motions, as chain() builds it
+        R = Rotation.from_rotvec(m.values[:, j, None] * np.asarray(jt.axis, float)).as_matrix()
+        M = np.broadcast_to(np.eye(4), (m.tracks.frames, 4, 4)).copy()
+        M[:, :3, :3], M[:, :3, 3] = R, np.asarray(jt.point) - R @ np.asarray(jt.point)
+        pose = pose @ M
+    P = near @ np.swapaxes(pose[:, :3, :3], 1, 2) + pose[:, None, :3, 3] + rng.normal(0, 0.001, (len(pose), 12, 3))
+    tracks = Tracks3D.create(
+        np.concatenate([m.tracks.points, P.astype(np.float32)], 1),
+        np.concatenate([m.tracks.visible, np.ones((len(pose), 12), bool)], 1),
+    )
+    label = np.r_[m.label, np.full(12, 2)]
+    clustered = learn_module.cl.quasi_cliques
+
+    def apart(*args, **kwargs):  # the points on the axis as a cluster of their own
+        got = clustered(*args, **kwargs)
+        return dataclasses.replace(got, labels=np.r_[np.where(got.labels[: len(m.label)] >= 0, m.label, -1), [3] * 12])
+
+    monkeypatch.setattr(learn_module.cl, "quasi_cliques", apart)
+    L = learn(tracks)
+    assert len(L.bodies) == 3 and len(L.chain.joints) == 2
+    _assert_bodies_match(L, label)
