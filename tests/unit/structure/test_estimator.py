@@ -191,3 +191,15 @@ def test_revolute_values_come_back_within_half_a_turn():
     seen = m.tracks.visible & (model.body != 1)  # no closed form for joint 0: the start is q0, a full turn out
     est = estimate_frames(model, m.tracks.points, seen, q0=m.values + np.array([2 * np.pi + 0.1, 0.0]))
     np.testing.assert_allclose(est.positions[:, 0], m.values[:, 0], atol=np.deg2rad(0.2))
+
+
+def test_a_model_without_joints_estimates_no_values():
+    """Learning can end with bodies but no joint (two links that clustering could not tell apart move with two
+    degrees of freedom against the base): the estimate is then no joint values, not an error."""
+    m = chain([Joint("revolute", (0, 0, 1), (0, 0, 0.15))], frames=10)
+    base_only = dataclasses.replace(
+        true_model(m), joint_types=[], parents=[], children=[], axes=np.zeros((0, 3)), points=np.zeros((0, 3))
+    )
+    est = estimate_frames(base_only, m.tracks.points, m.tracks.visible)
+    assert est.positions.shape == (10, 0)
+    assert len(estimate(base_only, m.tracks.points[3], m.tracks.visible[3]).positions) == 0
