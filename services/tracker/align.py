@@ -41,6 +41,14 @@ def _sample(img: np.ndarray, cx: float, cy: float, A: np.ndarray, half: int, out
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _template(reference: np.ndarray, tmpl: np.ndarray) -> float:
+    """``tmpl`` = ``reference`` (P, P) less its mean; returns its energy."""
+    tmpl[:] = reference
+    tmpl -= tmpl.sum() / tmpl.size
+    return (tmpl * tmpl).sum()
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _gain(wide: np.ndarray, P: int, t2: float) -> tuple[float, float]:
     """The mean of the inner P x P samples of ``wide`` ((P + 2) x (P + 2), a border for the gradients) and the
     scale that gives them the zero-mean template's energy ``t2``: the contrast normalisation of the alignment."""
@@ -88,16 +96,13 @@ def anchor(
     ``CONVERGED_PX``), and the NCC (L,) of the aligned patches."""
     L, P = reference.shape[0], reference.shape[1]
     half = P // 2
-    n = P * P
     pos = uv.astype(np.float64).copy()
     score = np.empty(L)
     wide = np.empty((P + 2, P + 2))
     patch = np.empty((P, P))
     tmpl = np.empty((P, P))
     for k in range(L):
-        tmpl[:] = reference[k]
-        tmpl -= tmpl.sum() / n
-        t2 = (tmpl * tmpl).sum()
+        t2 = _template(reference[k], tmpl)
         a, b, c, d = A[k, 0, 0], A[k, 0, 1], A[k, 1, 0], A[k, 1, 1]
         det = a * d - b * c
         if abs(det) < 1e-6:  # a degenerate warp (collinear neighbours): the grid's own axes
@@ -140,7 +145,6 @@ def affine(
     once its warp does. Returns the positions (L, 2), the warps (L, 2, 2) and the NCC (L,)."""
     L, P = reference.shape[0], reference.shape[1]
     half = P // 2
-    n = P * P
     pos = uv.astype(np.float64).copy()
     W = A.astype(np.float64).copy()
     score = np.empty(L)
@@ -151,9 +155,7 @@ def affine(
     g = np.empty(6)
     J = np.empty(6)
     for k in range(L):
-        tmpl[:] = reference[k]
-        tmpl -= tmpl.sum() / n
-        t2 = (tmpl * tmpl).sum()
+        t2 = _template(reference[k], tmpl)
         for _ in range(iterations):
             a, b, c, d = W[k, 0, 0], W[k, 0, 1], W[k, 1, 0], W[k, 1, 1]
             det = a * d - b * c

@@ -245,34 +245,34 @@ class KltTracker:
         (N, 2), ok (N,). Runs on the crop of both images around the points (:meth:`_crop`) where it is small."""
         if len(p0) == 0:
             return p0.copy(), np.zeros(0, bool)
-        box = self._crop(src.shape, p0 if init is None else np.concatenate([p0, init]))
+        shape = src.shape
+        at = np.zeros(2, np.float32)  # the crop's corner
+        box = self._crop(shape, p0 if init is None else np.concatenate([p0, init]))
         if box is not None:
             x0, y0, x1, y1 = box
-            at = np.array([x0, y0], np.float32)
-            p1, ok = self._follow(
-                src[y0:y1, x0:x1], dst[y0:y1, x0:x1], p0 - at, None if init is None else init - at, back
-            )
-            return p1 + at, ok & self._inside(p1 + at, src.shape)
-        p0r = p0.astype(np.float32).reshape(-1, 1, 2)
+            src, dst, at = src[y0:y1, x0:x1], dst[y0:y1, x0:x1], np.array([x0, y0], np.float32)
+        p0r = (p0 - at).astype(np.float32).reshape(-1, 1, 2)
         if init is None:
             p1, st1, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0r, None, **self._lk)  # type: ignore[call-overload]
         else:
-            guess = init.astype(np.float32).reshape(-1, 1, 2).copy()
+            guess = (init - at).astype(np.float32).reshape(-1, 1, 2)
             p1, st1, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0r, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)  # type: ignore[call-overload]
         ok = (st1.ravel() == 1) & self._inside(p1.reshape(-1, 2), src.shape)
         if back:
             p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
                 dst, src, p1, p0r.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk
             )  # type: ignore[call-overload]
-            fb = np.linalg.norm(p0b.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
+            fb = np.linalg.norm(p0b.reshape(-1, 2) - p0r.reshape(-1, 2), axis=1)
             ok &= (st2.ravel() == 1) & (fb < self.config.fb_max)
-        return p1.reshape(-1, 2), ok
+        p1 = p1.reshape(-1, 2) + at
+        return p1, ok & self._inside(p1, shape)
 
     def _crop(self, shape: tuple[int, ...], pts: np.ndarray) -> tuple[int, int, int, int] | None:
         """The box (x0, y0, x1, y1) around ``pts`` (N, 2) that LK needs of the images (its window and the
         pyramid's filters at the coarsest level, around the points and as far as LK can take them: about that
-        window), when it is less than half the image, else None. Each LK call builds both images' pyramids, which costs more than following a few points; its
-        corner is on the coarsest level's grid, so that the crop's pyramid samples the image's."""
+        window), when it is less than half the image, else None. Each LK call builds both images' pyramids,
+        which costs more than following a few points. Its corner is on the coarsest level's grid, so that the
+        crop's pyramid samples the image's."""
         H, W = shape[:2]
         step = 2**self.config.levels
         margin = 2 * (self.config.win // 2 + 4) * step  # the window there, at the start and as far as LK goes
