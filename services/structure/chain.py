@@ -5,7 +5,7 @@ bodies were added."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,9 +47,16 @@ def build_chain(base: int, bodies: list[int], fit_pair: Callable[[int, int], Joi
     return Chain(order, joints, sorted(remaining), fits)
 
 
-def union_rigid(n: int, rigid_pairs: list[tuple[int, int]]) -> np.ndarray:
-    """Group labels (n,) that join bodies connected by rigid pairs (union-find)."""
+def union_rigid(n: int, rigid_pairs: Sequence[tuple[int, int]], apart: Sequence[tuple[int, int]] = ()) -> np.ndarray:
+    """Group labels (n,) that join bodies connected by rigid pairs (union-find), in the order given (the surest
+    first), except where a union would put a pair of ``apart`` (bodies measured moving against each other) in
+    one group: a small cluster near a joint's axis fits rigid against the bodies on both sides of the joint,
+    and would otherwise join them."""
     parent = list(range(n))
+    against: list[set[int]] = [set() for _ in range(n)]  # per root: the roots its group must stay apart from
+    for a, b in apart:
+        against[a].add(b)
+        against[b].add(a)
 
     def find(i: int) -> int:
         while parent[i] != i:
@@ -59,8 +66,15 @@ def union_rigid(n: int, rigid_pairs: list[tuple[int, int]]) -> np.ndarray:
 
     for a, b in rigid_pairs:
         ra, rb = find(a), find(b)
-        if ra != rb:
-            parent[max(ra, rb)] = min(ra, rb)
+        if ra == rb or rb in against[ra]:
+            continue
+        keep, gone = min(ra, rb), max(ra, rb)
+        parent[gone] = keep
+        against[keep] |= against[gone]
+        for r in against[gone]:
+            against[r].discard(gone)
+            against[r].add(keep)
+        against[gone] = set()
     roots = [find(i) for i in range(n)]
     uniq = {r: k for k, r in enumerate(dict.fromkeys(roots))}
     return np.array([uniq[r] for r in roots])

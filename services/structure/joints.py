@@ -147,6 +147,15 @@ def _noise_levels(l: Body, m: Body, k: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return dth, dt, point
 
 
+def turn(l: Body, m: Body) -> float:
+    """How far (radians) ``m`` turns relative to ``l`` from the reference frame over the frames both are seen
+    in: the 95th percentile, which a few poorly posed frames do not set."""
+    k, R, _ = relative_motion(l, m)
+    if not len(k):
+        return 0.0
+    return float(np.percentile(np.linalg.norm(Rotation.from_matrix(R).as_rotvec(), axis=1), 95))
+
+
 def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tolerance: float = 3.0) -> JointFit:
     """Fit rigid, revolute and prismatic models to the motion of ``m`` relative to ``l``."""
     k, R, t = relative_motion(l, m)

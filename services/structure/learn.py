@@ -18,7 +18,7 @@ from services.structure import clustering as cl
 from services.structure.assign import reassign
 from services.structure.chain import Chain, build_chain, union_rigid
 from services.structure.estimator import KinematicModel, estimate_frames
-from services.structure.joints import Body, JointFit, analyse_pair
+from services.structure.joints import Body, JointFit, analyse_pair, turn
 from services.structure.noise import NoiseModel, from_jitter, from_static, from_static_frames
 from services.structure.refine import refine
 from services.structure.rigid import BodyPoses, body_coordinates, robust_poses
@@ -47,6 +47,11 @@ class LearnConfig:
     min_pair_frames: int = MIN_FRAMES
     reference_frame: int = 0
     fit_tolerance: float = 3.0
+    apart_min_tracks: int = 30  # two clusters this large, not rigid and turning against each other by at least
+    apart_min_turn: float = 0.175  # radians (10 deg) this, are never merged: a small cluster near a joint's axis fits
+    # rigid against both sides of the joint. (Same-body clusters can fit spurious joints against each other: in
+    # bench.structure's paper scene, complete linkage, two clusters of 52 and 44 tracks of one link turned 2.5
+    # deg; forearm and wrist 1 in the demo, 35 deg.)
 
 
 @dataclass(frozen=True)
@@ -218,18 +223,26 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
         raise LearnError("no stationary body: part of the scene must stay still in front of fixed cameras")
     if all(stationary):
         raise LearnError("no relative motion observed: every body stays still")
-    # merge the stationary bodies into one base, and clusters that turn out rigidly joined
+    # merge the stationary bodies into one base, and clusters that turn out rigidly joined (the best fits first),
+    # but never two large clusters that turn against each other
     pairs = [
         (a, b) for a in range(len(bodies)) for b in range(len(bodies)) if a < b and stationary[a] and stationary[b]
     ]
+    rigid, apart = [], []
     for a in range(len(bodies)):
         for b in range(a + 1, len(bodies)):
-            if (
-                not (stationary[a] or stationary[b])
-                and analyse_pair(a, b, bodies[a], bodies[b], tracks.frames, config.fit_tolerance).type == "rigid"
+            if stationary[a] or stationary[b]:
+                continue
+            fit = analyse_pair(a, b, bodies[a], bodies[b], tracks.frames, config.fit_tolerance)
+            if fit.type == "rigid":
+                rigid.append((fit.residual / max(fit.noise, 1e-9), a, b))
+            elif (
+                min(len(members[a]), len(members[b])) >= config.apart_min_tracks
+                and turn(bodies[a], bodies[b]) >= config.apart_min_turn
             ):
-                pairs.append((a, b))
-    group = union_rigid(len(bodies), pairs)
+                apart.append((a, b))
+    pairs += [(a, b) for _, a, b in sorted(rigid)]
+    group = union_rigid(len(bodies), pairs, apart)
     if group.max() + 1 < len(bodies):  # pose again only the groups that merged
         merged_bodies, merged_members, merged_stationary = [], [], []
         for g in range(group.max() + 1):

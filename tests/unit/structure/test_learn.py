@@ -171,16 +171,16 @@ def test_a_body_left_with_a_minority_of_its_keypoints_is_dropped(monkeypatch):
     assert (L.labels[mixed] >= 0).mean() > 0.9  # the mixed cluster's points went back to their links
 
 
-def test_a_cluster_whose_points_lie_on_a_line_is_no_body(monkeypatch):
-    """A small cluster of points along a joint's axis, 3 mm across it (the points of a link that hardly move
-    about the joint): on a line, they pose no frame, and learning ended in an IndexError. It is no body; the
-    links are learned as they are."""
+def _with_a_cluster_at_the_elbow(monkeypatch, across: float):
+    """A two-joint chain and 12 points of link 2 within ``across`` m of the second joint's axis (points that
+    hardly move about the joint), which clustering is made to give as a cluster of their own: the tracks and
+    their true bodies."""
     import services.structure.learn as learn_module
 
     joints = [Joint("revolute", (0, 0, 1), (0, 0, 0.15)), Joint("revolute", (0, 1, 0), (0, 0, 0.45), cycles=1.5)]
     m = chain(joints, frames=80)
     rng = np.random.default_rng(3)
-    near = np.c_[rng.uniform(-0.003, 0.003, 12), rng.uniform(-0.1, 0.1, 12), 0.45 + rng.uniform(-0.003, 0.003, 12)]
+    near = np.c_[rng.uniform(-across, across, 12), rng.uniform(-0.1, 0.1, 12), 0.45 + rng.uniform(-across, across, 12)]
     pose = np.broadcast_to(np.eye(4), (m.tracks.frames, 4, 4)).copy()
     for j, jt in zip(range(2), joints, strict=True):  # link 2's pose: both joints' motions, as chain() builds it
         R = Rotation.from_rotvec(m.values[:, j, None] * np.asarray(jt.axis, float)).as_matrix()
@@ -192,14 +192,33 @@ def test_a_cluster_whose_points_lie_on_a_line_is_no_body(monkeypatch):
         np.concatenate([m.tracks.points, P.astype(np.float32)], 1),
         np.concatenate([m.tracks.visible, np.ones((len(pose), 12), bool)], 1),
     )
-    label = np.r_[m.label, np.full(12, 2)]
     clustered = learn_module.cl.quasi_cliques
 
-    def apart(*args, **kwargs):  # the points on the axis as a cluster of their own
+    def own(*args, **kwargs):  # the points near the axis as a cluster of their own
         got = clustered(*args, **kwargs)
         return dataclasses.replace(got, labels=np.r_[np.where(got.labels[: len(m.label)] >= 0, m.label, -1), [3] * 12])
 
-    monkeypatch.setattr(learn_module.cl, "quasi_cliques", apart)
+    monkeypatch.setattr(learn_module.cl, "quasi_cliques", own)
+    return tracks, np.r_[m.label, np.full(12, 2)]
+
+
+def test_a_cluster_whose_points_lie_on_a_line_is_no_body(monkeypatch):
+    """Points along a joint's axis, 3 mm across it: on a line, they pose no frame, and learning ended in an
+    IndexError. They are no body; the links are learned as they are."""
+    tracks, label = _with_a_cluster_at_the_elbow(monkeypatch, 0.003)
     L = learn(tracks)
     assert len(L.bodies) == 3 and len(L.chain.joints) == 2
     _assert_bodies_match(L, label)
+
+
+def test_a_cluster_rigid_with_both_sides_of_a_joint_does_not_join_them(monkeypatch):
+    """Points 1 cm across the elbow's axis fit rigid against link 1 and against the rest of link 2. Merged
+    transitively, the two links became one body moving with 2 degrees of freedom, and the chain lost both
+    joints; two large clusters that move against each other are kept apart, and the small one joins the link
+    it fits best."""
+    tracks, label = _with_a_cluster_at_the_elbow(monkeypatch, 0.01)
+    L = learn(tracks)
+    assert len(L.bodies) == 3 and len(L.chain.joints) == 2
+    _assert_bodies_match(L, label)
+    merged = learn(tracks, LearnConfig(apart_min_tracks=10**6))  # every rigid pair merged, as before
+    assert len(merged.bodies) == 2 and not merged.chain.joints
