@@ -47,11 +47,12 @@ class LearnConfig:
     min_pair_frames: int = MIN_FRAMES
     reference_frame: int = 0
     fit_tolerance: float = 3.0
-    apart_min_tracks: int = 30  # two clusters this large, not rigid and turning against each other by at least
-    apart_min_turn: float = 0.175  # radians (10 deg) this, are never merged: a small cluster near a joint's axis fits
-    # rigid against both sides of the joint. (Same-body clusters can fit spurious joints against each other: in
-    # bench.structure's paper scene, complete linkage, two clusters of 52 and 44 tracks of one link turned 2.5
-    # deg; forearm and wrist 1 in the demo, 35 deg.)
+    # Two clusters of at least apart_min_tracks tracks each that are not rigid and turn against each other by at
+    # least apart_min_turn are never merged: a small cluster near a joint's axis fits rigid against both sides of
+    # the joint. (Same-body clusters can fit spurious joints: in bench.structure's paper scene, complete linkage,
+    # two clusters of 52 and 44 tracks of one link turned 2.5 deg; forearm and wrist 1 in the demo, 35 deg.)
+    apart_min_tracks: int = 30
+    apart_min_turn: float = 0.175  # radians, 10 deg
 
 
 @dataclass(frozen=True)
