@@ -1,7 +1,9 @@
 """Tracker benchmark: the default UR5 multisine scene (120 frames, 3 cameras, 640x480, default depth noise).
-Prints TAP-Vid <delta^x_avg>, AJ and OA, median 2D error, the share of visible observations off by > 4 px,
-3D error, tracks per link visible in >= 80% of the frames, and 2D tracking frames per second per camera (once the
-kernels are loaded: a process pays that once). Beside the tracks per link, the same count for the ground-truth
+Prints, for the tracks the pipeline makes (the ``klt`` backend, then the depth-aided completion), TAP-Vid
+<delta^x_avg>, AJ and OA, median 2D error, the share of visible observations off by > 4 px, 3D error and tracks
+per link visible in >= 80% of the frames; the same 2D figures for ``klt`` alone (``klt_only_*``); and frames per
+second per camera, of the 2D tracking alone and with the completion (once the kernels are loaded: a process pays
+that once). Beside the tracks per link, the same count for the ground-truth
 tracks of the same queries, lifted the same way (``tracks_3d_truth_*``): what the rig and the queries let a
 perfect tracker reach.
 Run: ``python -m bench.tracker [--frames 120] [--points 600]``."""
@@ -19,10 +21,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 
 from bench.report import emit
-from services.sim.ground_truth import GroundTruth
+from services.sim.ground_truth import GroundTruth, PointTracks
 from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
 from services.tracker import metrics
+from services.tracker.complete import complete
+from services.tracker.interface import Tracks2D
 from services.tracker.klt import KltTracker
 from services.tracker.lift import LiftConfig, lift_camera, query_mask
 from services.tracker.queries import select_queries
@@ -38,18 +42,21 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = args.dataset or record(Simulation.prepare(SimConfig(frames=args.frames, seed=1)), Path(tmp) / "ds")
         ds, gt = Dataset.open(root), GroundTruth.load(root)
-        per_cam, fps = [], []
+        per_cam, fps, fps_completed = [], [], []
         links, reachable = {n: 0 for n in gt.link_names}, {n: 0 for n in gt.link_names}
         for cam in ds.cameras:
             rgb, depth = ds.load_camera(cam.id, range(ds.frames))
             queries, _ = select_queries(rgb, args.points, mask=query_mask(depth[0], LiftConfig()))
-            KltTracker().track(rgb[:2], queries)  # warm: the first call loads the compiled kernels (about 0.25 s)
+            # warm: the first call loads the compiled kernels (about 0.25 s)
+            complete(KltTracker().track(rgb[:2], queries), rgb[:2], depth[:2], cam.K)
             t = time.perf_counter()
-            t2d = KltTracker().track(rgb, queries)
+            klt = KltTracker().track(rgb, queries)
             fps.append(ds.frames / (time.perf_counter() - t))
+            t2d = complete(klt, rgb, depth, cam.K)
+            fps_completed.append(ds.frames / (time.perf_counter() - t))
             truth = gt.point_tracks({cam.id: queries})[cam.id]
-            m = metrics.tapvid(t2d.uv, t2d.visible, truth.uv, truth.visible, (cam.width, cam.height))
-            m.update(metrics.pixel_errors(t2d.uv, t2d.visible, truth.uv, truth.visible))
+            m = _metrics_2d(t2d, truth, cam.width, cam.height)
+            m.update({f"klt_only_{k}": v for k, v in _metrics_2d(klt, truth, cam.width, cam.height).items()})
             t3d = lift_camera(cam, t2d.uv, t2d.visible, depth, t2d.descriptors, LiftConfig())
             m.update(metrics.errors_3d(t3d.points, t3d.visible, truth.points, truth.visible))
             per_cam.append(m)
@@ -59,10 +66,17 @@ def main() -> None:
                     counts[name] += count
     results: dict[str, object] = {k: float(np.mean([m[k] for m in per_cam])) for k in per_cam[0]}
     results["fps_per_camera_median"] = float(np.median(fps))
+    results["fps_per_camera_with_completion_median"] = float(np.median(fps_completed))
     results["queries_per_camera"] = args.points
     results.update({f"tracks_3d_{k}": v for k, v in links.items()})
     results.update({f"tracks_3d_truth_{k}": v for k, v in reachable.items()})
     emit("tracker_klt", results)
+
+
+def _metrics_2d(tracks: Tracks2D, truth: PointTracks, width: int, height: int) -> dict[str, float]:
+    m = metrics.tapvid(tracks.uv, tracks.visible, truth.uv, truth.visible, (width, height))
+    m.update(metrics.pixel_errors(tracks.uv, tracks.visible, truth.uv, truth.visible))
+    return m
 
 
 if __name__ == "__main__":

@@ -132,6 +132,35 @@ def look_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0)) 
     return make_transform(np.stack([x, y, z], axis=1), eye)
 
 
+def kabsch(X: np.ndarray, Y: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Batched weighted Kabsch-Umeyama (SVD with the determinant correction, no scale): ``R`` (..., 3, 3), ``t`` (..., 3) minimising sum w |R x + t - y|^2 for
+    ``X``, ``Y`` (..., n, 3) and weights ``w`` (..., n) (zero weight = missing point)."""
+    X = np.asarray(X, np.float64)
+    Y = np.asarray(Y, np.float64)
+    w = np.ones(X.shape[:-1]) if w is None else np.asarray(w, np.float64)
+    ws = w.sum(-1)
+    wX = w[..., None] * X
+    return kabsch_from_moments(ws, wX.sum(-2), (w[..., None] * Y).sum(-2), np.swapaxes(wX, -1, -2) @ Y)
+
+
+def kabsch_from_moments(
+    ws: np.ndarray, sx: np.ndarray, sy: np.ndarray, sxy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`kabsch` from the weighted sums of 1, x, y and x y^T ((...,), (..., 3), (..., 3), (..., 3, 3))."""
+    ws = np.maximum(ws, 1e-12)[..., None]
+    cx, cy = sx / ws, sy / ws
+    H = sxy - ws[..., None] * cx[..., :, None] * cy[..., None, :]
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
+    D = np.zeros_like(H)
+    D[..., 0, 0] = 1.0
+    D[..., 1, 1] = 1.0
+    D[..., 2, 2] = np.where(d == 0, 1.0, d)
+    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
+    t = cy - (R @ cx[..., None])[..., 0]
+    return R, t
+
+
 def rotation_angle(R: ArrayLike) -> F64:
     """Rotation angle (...,) in [0, pi] of rotation matrices (..., 3, 3)."""
     R = np.asarray(R, dtype=float)

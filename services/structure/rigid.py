@@ -1,5 +1,5 @@
-"""Rigid-body poses: Kabsch-Umeyama (SVD with the determinant correction, no scale), batched, and a robust
-per-frame pose of each body against its reference keypoints.
+"""Rigid-body poses: a robust per-frame pose of each body against its reference keypoints (Kabsch,
+:func:`shared.geometry.kabsch`).
 
 A body's pose in frame k is ``(R_k, t_k)`` with ``p_k = R_k x + t_k`` for its keypoints' reference coordinates
 x (their world positions in the reference frame), so the pose is the identity there.
@@ -12,37 +12,11 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from shared.geometry import kabsch_from_moments
 from shared.masked import frame_median, row_median
 
 MAD_TO_SIGMA = 1.4826
 MIN_SPREAD = 0.005  # metres: the second principal spread of a frame's inliers that makes them a plane
-
-
-def kabsch(X: np.ndarray, Y: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Batched weighted Kabsch: ``R`` (..., 3, 3), ``t`` (..., 3) minimising sum w |R x + t - y|^2 for
-    ``X``, ``Y`` (..., n, 3) and weights ``w`` (..., n) (zero weight = missing point)."""
-    X = np.asarray(X, np.float64)
-    Y = np.asarray(Y, np.float64)
-    w = np.ones(X.shape[:-1]) if w is None else np.asarray(w, np.float64)
-    ws = w.sum(-1)
-    wX = w[..., None] * X
-    return _from_moments(ws, wX.sum(-2), (w[..., None] * Y).sum(-2), np.swapaxes(wX, -1, -2) @ Y)
-
-
-def _from_moments(ws: np.ndarray, sx: np.ndarray, sy: np.ndarray, sxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Kabsch from the weighted sums of 1, x, y and x y^T ((...,), (..., 3), (..., 3), (..., 3, 3))."""
-    ws = np.maximum(ws, 1e-12)[..., None]
-    cx, cy = sx / ws, sy / ws
-    H = sxy - ws[..., None] * cx[..., :, None] * cy[..., None, :]
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
-    D = np.zeros_like(H)
-    D[..., 0, 0] = 1.0
-    D[..., 1, 1] = 1.0
-    D[..., 2, 2] = np.where(d == 0, 1.0, d)
-    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
-    t = cy - (R @ cx[..., None])[..., 0]
-    return R, t
 
 
 @numba.njit(cache=True, nogil=True)
@@ -104,14 +78,14 @@ def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float
     Yf = np.ascontiguousarray(np.where(visible[..., None], Y, 0.0), np.float64)
     w = visible.astype(np.float64)
     moments = _moments(X, Yf, w)
-    R, t = _from_moments(*moments[:4])
+    R, t = kabsch_from_moments(*moments[:4])
     for _ in range(iterations):
         r = _residuals(X, Yf, R, t)
         scale = MAD_TO_SIGMA * row_median(r, visible)
         cut = np.maximum(3 * np.nan_to_num(scale, nan=noise), 3 * noise)
         w = (visible & (r <= cut[:, None])).astype(np.float64)
         moments = _moments(X, Yf, w)
-        R, t = _from_moments(*moments[:4])
+        R, t = kabsch_from_moments(*moments[:4])
     r = _residuals(X, Yf, R, t)
     inl = w > 0
     count = inl.sum(1)

@@ -1,5 +1,5 @@
-"""Tracking a dataset: per camera, queries in the reference frame, 2D tracks with the chosen backend, lifting to
-3D; then the fusion of all cameras into one track set."""
+"""Tracking a dataset: per camera, queries in the reference frame, 2D tracks with the chosen backend, completed
+with depth (:mod:`services.tracker.complete`), lifted to 3D; then the fusion of all cameras into one track set."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.tracker.complete import CompletionConfig, complete
 from services.tracker.interface import Tracker, TrackerError
 from services.tracker.lift import LiftConfig, lift_camera, query_mask
 from services.tracker.queries import select_queries
@@ -25,6 +26,9 @@ class TrackConfig:
     ref_frame: int = 0
     lift: LiftConfig = field(default_factory=LiftConfig)
     oracle_noise_mm: float = 0.0
+    completion: CompletionConfig | None = field(
+        default_factory=CompletionConfig
+    )  # None: the backend's tracks as they are
 
 
 def make_tracker(config: TrackConfig, dataset: Dataset, camera: Camera, frames: range) -> Tracker:
@@ -61,6 +65,8 @@ def track_camera(rgb: np.ndarray, depth: np.ndarray, camera: Camera, tracker: Tr
         return Tracks3D.create(
             oracle_points, t2d.visible, np.zeros(len(queries)), t2d.uv, t2d.descriptors, (camera.id,)
         )
+    if config.completion is not None:
+        t2d = complete(t2d, rgb, depth, camera.K, config.ref_frame, config.completion)
     return lift_camera(camera, t2d.uv, t2d.visible, depth, t2d.descriptors, config.lift, config.ref_frame)
 
 

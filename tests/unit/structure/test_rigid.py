@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from services.structure.rigid import kabsch, robust_poses
+from services.structure.rigid import robust_poses
+from shared.geometry import kabsch
 
 
 def test_kabsch_matches_scipy_align_vectors(rng):

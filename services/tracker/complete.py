@@ -1,0 +1,223 @@
+"""Depth-aided completion of 2D tracks: a point its tracker lost is seen again where the points that move
+rigidly with it say it is, and the depth there says nothing covers it.
+
+A patch tracker loses points whose look changes while they stay in view (a face turning away from the camera,
+the background showing at a silhouette): on the bench's UR5 scene most of the observations the ``klt`` backend
+misses are of tracks lost for good while their points were visible. A learned tracker infers such points from
+the points around them; with depth this is geometry:
+
+1. Every visible observation is lifted into the camera frame with its depth (the median of 3 x 3 pixels).
+2. A track's *partners* are those of its ``candidates`` nearest tracks (in 3D, in the reference frame) whose 3D
+   distance to it varied by less than ``partner_std`` (std) over at least ``partner_frames`` frames both were
+   seen in: points of the same rigid body, as far as the sequence shows.
+3. For each frame a track is hidden in, its ``partners`` nearest partners seen there fix the rigid motion from
+   the reference frame (Kabsch, trimmed twice: partners farther than ``max(trim_abs, 2.5 x median)`` from the
+   fit are dropped, for a partner across a joint that had barely moved). Fits with fewer than ``min_partners``
+   partners, with partners on a line, or with an RMS residual over ``max_residual`` give nothing.
+4. The depth test, as a renderer decides visibility: where the depth measured at the predicted pixel is the
+   predicted depth within ``z_tol``, the point is in view there. Something nearer covers it; farther away, the
+   prediction is off the surface.
+5. The position is refined by aligning the track's reference patch (``patch`` px), warped by the partners'
+   affine image motion, where the aligned patch matches (NCC >= ``refine_ncc``, moved < ``refine_shift`` px);
+   elsewhere it is the prediction.
+
+``bench.tracker`` (UR5 multisine, seed 1) measures what this adds to the ``klt`` backend.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numba
+import numpy as np
+
+from services.tracker import align
+from services.tracker.interface import Tracks2D
+from services.tracker.queries import gray
+from shared.geometry import kabsch, project, unproject
+from shared.masked import row_median
+
+TRIMS = 2  # rounds of dropping the partners that do not fit
+TRIM_MEDIANS = 2.5  # ... farther from the fit than this many times the median partner residual
+MIN_SPREAD = 0.003  # m: the partners' second principal spread; below it they lie on a line (a free turn about it)
+ALIGN_ITERATIONS = 8
+DEPTH_MEDIAN = 3  # px: depth is the median of this many pixels square
+
+
+@dataclass(frozen=True)
+class CompletionConfig:
+    candidates: int = 96
+    partner_frames: int = 20
+    partner_std: float = 0.005  # m
+    partners: int = 12
+    min_partners: int = 4
+    trim_abs: float = 0.004  # m
+    max_residual: float = 0.005  # m
+    z_tol: float = 0.015  # m
+    refine_ncc: float = 0.6
+    refine_shift: float = 3.0  # px
+    patch: int = 11  # px
+
+
+def complete(
+    tracks: Tracks2D,
+    frames: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    ref_frame: int = 0,
+    config: CompletionConfig | None = None,
+) -> Tracks2D:
+    """``tracks`` of one camera with hidden observations completed (see the module docstring). ``frames``:
+    (T, H, W, 3) uint8 RGB; ``depth``: (T, H, W) metres (0 or NaN invalid); ``K``: (3, 3)."""
+    c = config or CompletionConfig()
+    uv, vis = tracks.uv.copy(), tracks.visible.copy()
+    T, N = vis.shape
+    z = np.full((T, N), np.nan, np.float32)
+    tk, tn = np.nonzero(vis)
+    z[tk, tn] = _depth_at(depth, tk, uv[tk, tn])
+    X = unproject(K, np.nan_to_num(uv), z).astype(np.float32)  # (T, N, 3), NaN where unseen
+    seen = np.isfinite(z)
+    cand, partner = _partners(X, seen, ref_frame, c)
+    if cand.shape[1] < c.min_partners:
+        return tracks
+    k, i = np.nonzero(~vis & seen[ref_frame][None, :])
+    usable = partner[i] & seen[k[:, None], cand[i]]  # (L, M), nearest first
+    keep = (k != ref_frame) & (usable.sum(1) >= c.min_partners)
+    k, i, usable = k[keep], i[keep], usable[keep]
+    first = np.argsort(~usable, axis=1, kind="stable")[:, : c.partners]  # the nearest usable ones ...
+    js = np.take_along_axis(cand[i], first, axis=1)  # (L, P)
+    sel = np.take_along_axis(usable, first, axis=1)  # ... where there are that many
+    A = np.nan_to_num(X[ref_frame][js])
+    B = np.nan_to_num(X[k[:, None], js])
+    R, t, sel = _trimmed_fit(A, B, sel, c.trim_abs)
+    r = np.linalg.norm(np.einsum("lij,lmj->lmi", R, A) + t[:, None] - B, axis=-1)
+    rms = np.sqrt((r**2 * sel).sum(1) / np.maximum(sel.sum(1), 1))
+    good = (sel.sum(1) >= c.min_partners) & (rms < c.max_residual) & (_spread(A, sel) >= MIN_SPREAD)
+    p, zp = project(K, np.einsum("lij,lj->li", R, X[ref_frame, i]) + t)
+    H, W = depth.shape[1:]
+    m = c.patch / 2 + 1
+    inside = (p[:, 0] >= m) & (p[:, 1] >= m) & (p[:, 0] < W - m) & (p[:, 1] < H - m)
+    zo = _depth_at(depth, k, p)
+    ok = good & inside & (np.abs(zo - zp) < c.z_tol)
+    k, i, p, js, sel = k[ok], i[ok], p[ok], js[ok], sel[ok]
+    if len(k):
+        uv[k, i] = _refined(frames, uv, ref_frame, k, i, p, js, sel, c)
+        vis[k, i] = True
+    return replace(tracks, uv=uv, visible=vis)
+
+
+def _depth_at(depth: np.ndarray, k: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Depth (L,) of frames ``k`` (L,) of ``depth`` (T, H, W) around the pixels nearest ``uv`` (L, 2): the
+    median of the valid ones (not 0 or NaN) of the ``DEPTH_MEDIAN`` x ``DEPTH_MEDIAN`` pixels there (the sensor's
+    noise is a few millimetres a pixel); NaN where most are invalid, or off the image."""
+    H, W = depth.shape[1:]
+    if len(k) == 0:
+        return np.zeros(0, np.float32)
+    r = DEPTH_MEDIAN // 2
+    u = np.rint(np.nan_to_num(uv[:, 0], nan=-1.0)).astype(int)
+    v = np.rint(np.nan_to_num(uv[:, 1], nan=-1.0)).astype(int)
+    inside = (u >= r) & (v >= r) & (u < W - r) & (v < H - r)
+    span = np.arange(-r, r + 1)
+    rows = np.clip(v[:, None, None] + span[None, :, None], 0, H - 1)
+    cols = np.clip(u[:, None, None] + span[None, None, :], 0, W - 1)
+    win = depth[k[:, None, None], rows, cols].reshape(len(k), -1).astype(np.float32)
+    win = np.sort(np.where(win > 0, win, np.inf), axis=1)  # invalid (0 or NaN) last
+    valid = np.isfinite(win).sum(1)
+    med = win[np.arange(len(k)), np.maximum(valid - 1, 0) // 2]
+    return np.where(inside & (2 * valid > win.shape[1]), med, np.nan)
+
+
+def _partners(X: np.ndarray, seen: np.ndarray, ref: int, c: CompletionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(N, M) each track's ``candidates`` nearest tracks in the reference frame (nearest first; tracks unseen
+    there are never candidates), and (N, M) which of them are its rigid partners."""
+    at_ref = np.flatnonzero(seen[ref])
+    M = min(c.candidates, len(at_ref) - 1)
+    if M < 1:
+        return np.zeros((len(seen[0]), 0), int), np.zeros((len(seen[0]), 0), bool)
+    Xr = np.nan_to_num(X[ref], nan=np.inf)
+    d = np.linalg.norm(Xr[:, None] - X[ref, at_ref][None], axis=-1)
+    d[at_ref, np.arange(len(at_ref))] = np.inf  # not its own partner
+    d = np.nan_to_num(d, nan=np.inf)
+    cand = at_ref[np.argsort(d, axis=1)[:, :M]]  # (N, M)
+    n, var = _distance_spread(X, seen, cand)
+    return cand, (n >= c.partner_frames) & (var < c.partner_std**2)
+
+
+@numba.njit(cache=True, nogil=True)
+def _distance_spread(X: np.ndarray, seen: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each track i and candidate ``cand[i, m]``: the frames (N, M) both were ``seen`` (T, N) in, and the
+    variance (N, M) of their distance there (points ``X`` (T, N, 3))."""
+    T, N, M = len(X), cand.shape[0], cand.shape[1]
+    count = np.zeros((N, M), np.int64)
+    var = np.zeros((N, M))
+    for i in range(N):
+        for m in range(M):
+            j = cand[i, m]
+            s = s2 = 0.0
+            n = 0
+            for t in range(T):
+                if seen[t, i] and seen[t, j]:
+                    d = np.sqrt(
+                        (X[t, i, 0] - X[t, j, 0]) ** 2 + (X[t, i, 1] - X[t, j, 1]) ** 2 + (X[t, i, 2] - X[t, j, 2]) ** 2
+                    )
+                    s += d
+                    s2 += d * d
+                    n += 1
+            count[i, m] = n
+            if n:
+                var[i, m] = s2 / n - (s / n) ** 2
+    return count, var
+
+
+def _trimmed_fit(
+    A: np.ndarray, B: np.ndarray, sel: np.ndarray, trim_abs: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Kabsch from ``A`` to ``B`` (L, M, 3) over the partners ``sel`` (L, M), dropping those that do not fit
+    (:data:`TRIMS` rounds); R (L, 3, 3), t (L, 3) and the partners kept."""
+    R, t = kabsch(A, B, sel)
+    for _ in range(TRIMS):
+        r = np.linalg.norm(np.einsum("lij,lmj->lmi", R, A) + t[:, None] - B, axis=-1)
+        med = np.nan_to_num(row_median(r, sel))[:, None]  # 0 where none are left
+        sel = sel & (r <= np.maximum(trim_abs, TRIM_MEDIANS * med))
+        R, t = kabsch(A, B, sel)
+    return R, t, sel
+
+
+def _spread(A: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """(L,) the second principal standard deviation of the points ``A`` (L, M, 3) selected by ``sel``."""
+    w = sel[..., None].astype(float)
+    n = np.maximum(w.sum(1), 1)
+    centred = (A - (A * w).sum(1)[:, None] / n[:, None]) * w
+    cov = np.einsum("lmi,lmj->lij", centred, centred) / n[:, None]
+    return np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, 1], 0.0))
+
+
+def _refined(
+    frames: np.ndarray,
+    uv: np.ndarray,
+    ref: int,
+    k: np.ndarray,
+    i: np.ndarray,
+    p: np.ndarray,
+    js: np.ndarray,
+    sel: np.ndarray,
+    c: CompletionConfig,
+) -> np.ndarray:
+    """Positions (L, 2) of tracks ``i`` in frames ``k`` predicted at ``p``: the reference patches aligned there,
+    warped by the partners' (``js`` where ``sel``) affine image motion, where they match; else ``p``."""
+    x = np.where(sel[..., None], uv[ref][js] - uv[ref, i][:, None], 0.0)
+    y = np.where(sel[..., None], np.nan_to_num(uv[k[:, None], js]) - p[:, None], 0.0)
+    xtx = np.einsum("lmi,lmj->lij", x, x) + 1e-3 * np.eye(2)
+    warp = np.swapaxes(np.linalg.solve(xtx, np.einsum("lmi,lmj->lij", x, y)), 1, 2)
+    warp[np.abs(np.linalg.det(warp)) < 0.1] = np.eye(2)
+    reference = align.patches(gray(frames[ref]), uv[ref, i], c.patch)
+    out = p.copy()
+    for f in np.unique(k):
+        at = np.flatnonzero(k == f)
+        pos, score = align.anchor(
+            gray(frames[f]), p[at], np.ascontiguousarray(warp[at]), reference[at], ALIGN_ITERATIONS
+        )
+        moved = np.linalg.norm(pos - p[at], axis=1)
+        good = (score >= c.refine_ncc) & (moved < c.refine_shift)
+        out[at[good]] = pos[good]
+    return out.astype(np.float32)
