@@ -42,8 +42,8 @@ from services.tracker.interface import TrackerError, Tracks2D, check_frames
 from services.tracker.queries import describe, gray
 from shared.masked import row_median
 
-LONG_LOST = 8  # frames: a track lost longer is searched for only every SEARCH_EVERY-th frame (staggered) ...
-SEARCH_EVERY = 3  # ... and the frames it was missed in are recovered by the gap filling
+LONG_LOST = 2  # frames: a track lost longer is searched for only every SEARCH_EVERY-th frame (staggered) ...
+SEARCH_EVERY = 6  # ... and the frames it was missed in are recovered by the gap filling
 RECENT = 5  # frames: lost tracks are also re-identified against the frame they were last seen in, this recently
 COHERENT_PX = 3.0  # a neighbour predicts a lost track's motion if it had moved like the track, within this ...
 COHERENT_SHARE = 0.3  # ... plus this share of the track's own motion (rotation spreads a body's motions)
