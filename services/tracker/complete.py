@@ -6,7 +6,8 @@ the background showing at a silhouette): on the bench's UR5 scene most of the ob
 misses are of tracks lost for good while their points were visible. A learned tracker infers such points from
 the points around them; with depth this is geometry:
 
-1. Every visible observation is lifted into the camera frame with its depth (the median of 3 x 3 pixels).
+1. Every visible observation is lifted into the camera frame with its depth (the median of 3 x 3 pixels, where
+   most of them are valid).
 2. A track's *partners* are those of its ``candidates`` nearest tracks (in 3D, in the reference frame) whose 3D
    distance to it varied by less than ``partner_std`` (std) over at least ``partner_frames`` frames both were
    seen in: points of the same rigid body, as far as the sequence shows.
@@ -14,7 +15,8 @@ the points around them; with depth this is geometry:
    the reference frame (Kabsch, trimmed twice: partners farther than ``max(trim_abs, 2.5 x median)`` from the
    fit are dropped, for a partner across a joint that had barely moved). Fits with fewer than ``min_partners``
    partners, with partners on a line, or with an RMS residual over ``max_residual`` give nothing.
-4. The depth test, as a renderer decides visibility: where the depth measured at the predicted pixel is the
+4. The depth test, as a renderer decides visibility: where the depth measured at the predicted pixel (the
+   median of 3 x 3 pixels, or at a depth edge, where the sensor drops most pixels, the nearest valid one) is the
    predicted depth within ``z_tol``, the point is in view there. Something nearer covers it; farther away, the
    prediction is off the surface.
 5. The position is refined by aligning the track's reference patch (``patch`` px), warped by the partners'
@@ -41,7 +43,8 @@ TRIMS = 2  # rounds of dropping the partners that do not fit
 TRIM_MEDIANS = 2.5  # ... farther from the fit than this many times the median partner residual
 MIN_SPREAD = 0.003  # m: the partners' second principal spread; below it they lie on a line (a free turn about it)
 ALIGN_ITERATIONS = 8
-DEPTH_MEDIAN = 3  # px: depth is the median of this many pixels square
+DEPTH_WINDOW = 3  # px: the side of the window depth is read in (:func:`_depth_at`)
+MIN_NEAREST = 2  # valid pixels there, at least, for the nearest surface
 
 
 @dataclass(frozen=True)
@@ -74,7 +77,7 @@ def complete(
     T, N = vis.shape
     z = np.full((T, N), np.nan, np.float32)
     tk, tn = np.nonzero(vis)
-    z[tk, tn] = _depth_at(depth, tk, uv[tk, tn])
+    z[tk, tn] = _depth_at(depth, tk, uv[tk, tn])[0]
     X = unproject(K, np.nan_to_num(uv), z).astype(np.float32)  # (T, N, 3), NaN where unseen
     seen = np.isfinite(z)
     cand, partner = _partners(X, seen, ref_frame, c)
@@ -97,7 +100,8 @@ def complete(
     H, W = depth.shape[1:]
     m = c.patch / 2 + 1
     inside = (p[:, 0] >= m) & (p[:, 1] >= m) & (p[:, 0] < W - m) & (p[:, 1] < H - m)
-    zo = _depth_at(depth, k, p)
+    median, nearest = _depth_at(depth, k, p)
+    zo = np.where(np.isfinite(median), median, nearest)
     ok = good & inside & (np.abs(zo - zp) < c.z_tol)
     k, i, p, js, sel = k[ok], i[ok], p[ok], js[ok], sel[ok]
     if len(k):
@@ -106,14 +110,16 @@ def complete(
     return replace(tracks, uv=uv, visible=vis)
 
 
-def _depth_at(depth: np.ndarray, k: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Depth (L,) of frames ``k`` (L,) of ``depth`` (T, H, W) around the pixels nearest ``uv`` (L, 2): the
-    median of the valid ones (not 0 or NaN) of the ``DEPTH_MEDIAN`` x ``DEPTH_MEDIAN`` pixels there (the sensor's
-    noise is a few millimetres a pixel); NaN where most are invalid, or off the image."""
+def _depth_at(depth: np.ndarray, k: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Depth of frames ``k`` (L,) of ``depth`` (T, H, W) in the ``DEPTH_WINDOW`` x ``DEPTH_WINDOW`` pixels around
+    the ones nearest ``uv`` (L, 2), of their valid pixels (not 0 or NaN): the median (L,), where most are valid
+    (the sensor's noise is a few millimetres a pixel), and the nearest (L,), where at least ``MIN_NEAREST`` are
+    (a structured-light sensor drops most of the pixels at a depth edge: the surface nearest the camera there is
+    the one that would cover a point). NaN where there are too few valid pixels, or off the image."""
     H, W = depth.shape[1:]
     if len(k) == 0:
-        return np.zeros(0, np.float32)
-    r = DEPTH_MEDIAN // 2
+        return np.zeros(0, np.float32), np.zeros(0, np.float32)
+    r = DEPTH_WINDOW // 2
     u = np.rint(np.nan_to_num(uv[:, 0], nan=-1.0)).astype(int)
     v = np.rint(np.nan_to_num(uv[:, 1], nan=-1.0)).astype(int)
     inside = (u >= r) & (v >= r) & (u < W - r) & (v < H - r)
@@ -123,8 +129,11 @@ def _depth_at(depth: np.ndarray, k: np.ndarray, uv: np.ndarray) -> np.ndarray:
     win = depth[k[:, None, None], rows, cols].reshape(len(k), -1).astype(np.float32)
     win = np.sort(np.where(win > 0, win, np.inf), axis=1)  # invalid (0 or NaN) last
     valid = np.isfinite(win).sum(1)
-    med = win[np.arange(len(k)), np.maximum(valid - 1, 0) // 2]
-    return np.where(inside & (2 * valid > win.shape[1]), med, np.nan)
+    median = win[np.arange(len(k)), np.maximum(valid - 1, 0) // 2]
+    return (
+        np.where(inside & (2 * valid > win.shape[1]), median, np.nan),
+        np.where(inside & (valid >= MIN_NEAREST), win[:, 0], np.nan),
+    )
 
 
 def _partners(X: np.ndarray, seen: np.ndarray, ref: int, c: CompletionConfig) -> tuple[np.ndarray, np.ndarray]:

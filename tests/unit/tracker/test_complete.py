@@ -70,10 +70,12 @@ def render(rng):
 
 
 def truth():
-    """Ground-truth tracks (T, N, 2), visibility (T, N) and which tracks are on the board (N,): a grid on the
-    board and a grid on the wall around it."""
+    """Ground-truth tracks (T, N, 2), visibility (T, N), which tracks are on the board (N,) and which of those
+    are at its left edge (N,), 4 mm in, about a pixel: a grid on the board, a column at its edge and a grid on
+    the wall around it."""
     s = np.linspace(-0.8, 0.8, 9) * BOARD
-    board = np.array([[x, y, 0.0] for x in s for y in s])
+    edge = np.linspace(-0.6, 0.6, 7) * BOARD
+    board = np.array([[x, y, 0.0] for x in s for y in s] + [[0.004 - BOARD, y, 0.0] for y in edge])
     uv = np.stack([project(K, centre(k) + board @ turn(k).T)[0] for k in range(FRAMES)])
     wall_uv = np.array([[x, y] for x in (8.0, 184.0) for y in np.linspace(8, 152, 10)])
     uv = np.concatenate([uv, np.broadcast_to(wall_uv, (FRAMES, *wall_uv.shape))], axis=1).astype(np.float32)
@@ -81,7 +83,8 @@ def truth():
     for k in range(FRAMES):
         px = np.clip(np.rint(uv[k]).astype(int), 0, [W - 1, H - 1])
         visible[k] = ~plate(k)[px[:, 1], px[:, 0]]
-    return uv, visible, np.arange(uv.shape[1]) < len(board)
+    n = np.arange(uv.shape[1])
+    return uv, visible, n < len(board), (n >= len(board) - len(edge)) & (n < len(board))
 
 
 @dataclass(frozen=True)
@@ -91,6 +94,7 @@ class Scene:
     uv: np.ndarray  # the truth
     visible: np.ndarray
     on_board: np.ndarray
+    at_edge: np.ndarray
     lost: np.ndarray  # (T, N) the observations the tracker missed although they are visible
     tracked: Tracks2D  # what the tracker returned
 
@@ -99,11 +103,11 @@ class Scene:
 def scene():
     rng = np.random.default_rng(7)
     rgb, depth = render(rng)
-    uv, visible, on_board = truth()
+    uv, visible, on_board, at_edge = truth()
     lost = np.zeros(visible.shape, bool)
-    lost[LOST.start : LOST.stop, on_board & (np.arange(len(on_board)) % 3 == 0)] = True  # every third board track
+    lost[LOST.start : LOST.stop, on_board & ~at_edge & (np.arange(len(on_board)) % 3 == 0)] = True  # every third
     tracked = Tracks2D(np.where(lost[..., None], np.nan, uv), visible & ~lost, np.zeros((uv.shape[1], 32), np.uint8))
-    return Scene(rgb, depth, uv, visible, on_board, lost, tracked)
+    return Scene(rgb, depth, uv, visible, on_board, at_edge, lost, tracked)
 
 
 def test_points_lost_in_view_are_completed_where_they_are(scene):
@@ -120,6 +124,24 @@ def test_points_covered_by_something_nearer_stay_hidden(scene):
     out = complete(scene.tracked, scene.rgb, scene.depth, K)
     assert (scene.lost & ~scene.visible).sum() > 20  # the plate does cover lost tracks
     assert not out.visible[~scene.visible].any()
+
+
+def test_a_point_at_an_edge_where_the_sensor_dropped_most_depth_pixels_is_completed(scene):
+    # as a structured-light sensor does: within 2 px of a depth edge, two pixels in three have no depth, in the
+    # frames the tracks are lost in (the queries are chosen off depth edges: lift.query_mask)
+    depth = scene.depth.copy()
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    box = np.ones((5, 5), np.uint8)
+    for f in depth[LOST.start : LOST.stop]:
+        f[(cv2.dilate(f, box) - cv2.erode(f, box) > 0.03) & ((u + v) % 3 != 0)] = 0.0
+    lost = np.zeros(scene.visible.shape, bool)
+    lost[LOST.start : LOST.stop, scene.at_edge] = True
+    tracked = replace(scene.tracked, visible=scene.tracked.visible & ~lost)
+    out = complete(tracked, scene.rgb, depth, K)
+    back = lost & scene.visible
+    assert back.sum() > 50
+    assert out.visible[back].mean() > 0.9
+    assert not out.visible[lost & ~scene.visible].any()  # the plate covers some
 
 
 def test_points_whose_rigid_partners_are_hidden_too_are_not_placed_by_points_that_move_otherwise(scene):
