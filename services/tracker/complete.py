@@ -50,7 +50,7 @@ MIN_NEAREST = 2  # valid pixels there, at least, for the nearest surface
 @dataclass(frozen=True)
 class CompletionConfig:
     candidates: int = 96
-    partner_frames: int = 20
+    partner_frames: int = 10
     partner_std: float = 0.005  # m
     partners: int = 12
     min_partners: int = 4
