@@ -3,9 +3,8 @@ Prints, for the tracks the pipeline makes (the ``klt`` backend, then the depth-a
 <delta^x_avg>, AJ and OA, median 2D error, the share of visible observations off by > 4 px, 3D error and tracks
 per link visible in >= 80% of the frames; the same 2D figures for ``klt`` alone (``klt_only_*``); and frames per
 second per camera, of the 2D tracking alone and with the completion (once the kernels are loaded: a process pays
-that once). Beside the tracks per link, the same count for the ground-truth
-tracks of the same queries, lifted the same way (``tracks_3d_truth_*``): what the rig and the queries let a
-perfect tracker reach.
+that once). Beside the tracks per link, the same count for the ground-truth tracks of the same queries, lifted
+the same way (``tracks_3d_truth_*``): what the rig and the queries let a perfect tracker reach.
 Run: ``python -m bench.tracker [--frames 120] [--points 600]``."""
 
 from __future__ import annotations

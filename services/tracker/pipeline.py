@@ -26,9 +26,8 @@ class TrackConfig:
     ref_frame: int = 0
     lift: LiftConfig = field(default_factory=LiftConfig)
     oracle_noise_mm: float = 0.0
-    completion: CompletionConfig | None = field(
-        default_factory=CompletionConfig
-    )  # None: the backend's tracks as they are
+    # None: the backend's tracks as they are, without the depth-aided completion
+    completion: CompletionConfig | None = field(default_factory=CompletionConfig)
 
 
 def make_tracker(config: TrackConfig, dataset: Dataset, camera: Camera, frames: range) -> Tracker:
