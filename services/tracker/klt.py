@@ -13,17 +13,17 @@ and a poor one (below ``reference_ncc_min``) cuts it, unless its patch still mat
 frame the reference check passed (NCC >= ``recent_ncc``): a link turning away from the cameras changes its
 points' look gradually, beyond what the affine warp of the reference patch follows.
 
-Lost tracks are re-identified: each frame, a lost track's position is predicted from its last position moved
-like its nearest live neighbours, and LK searches from there, first against the reference frame (a clean view
-of the point), then, for tracks lost in the last ``RECENT`` frames, against the frame they were last seen in;
-the result must pass the same forward-backward and appearance checks. Where both fail (LK moves the patch
-unwarped, and a face that turned since the reference frame no longer looks like it), the affine motion of a
-wider neighbourhood that moved like the track places it and warps its larger reference patch, which is aligned
-there (``search_*``), and failing that, aligned with its warp refined too (a face turns unevenly, and the
-neighbours' warp is a rough one); a track of the still world is also looked for at its reference position.
-(ORB descriptors were measured to separate the same point from other points poorly on these textures under
-rotation, so re-identification matches patches, which the sub-pixel LK refinement needs anyway; the reference
-descriptors are still returned for the model.)
+Lost tracks are re-identified (in each of the first ``search_all`` frames they are missed in, then in every
+``search_every``-th): a lost track's position is predicted from its last position moved like its nearest live
+neighbours, and LK searches from there, first against the reference frame (a clean view of the point), then, for
+tracks lost in the last ``RECENT`` frames, against the frame they were last seen in; the result must pass the same
+forward-backward and appearance checks. Where both fail (LK moves the patch unwarped, and a face that turned since
+the reference frame no longer looks like it), the affine motion of a wider neighbourhood that moved like the track
+places it and warps its larger reference patch, which is aligned there (``search_*``), and failing that, aligned
+with its warp refined too (a face turns unevenly, and the neighbours' warp is a rough one); a track of the still
+world is also looked for at its reference position. (ORB descriptors were measured to separate the same point from
+other points poorly on these textures under rotation, so re-identification matches patches, which the sub-pixel LK
+refinement needs anyway; the reference descriptors are still returned for the model.)
 
 Backward pass, once the whole sequence is there: every visible segment is extended into the neighbouring
 frames where the track is not visible, right to left and then left to right, with the same checks. Finally
@@ -42,8 +42,6 @@ from services.tracker.interface import TrackerError, Tracks2D, check_frames
 from services.tracker.queries import describe, gray
 from shared.masked import row_median
 
-LONG_LOST = 2  # frames: a track lost longer is searched for only every SEARCH_EVERY-th frame (staggered) ...
-SEARCH_EVERY = 6  # ... and the frames it was missed in are recovered by the gap filling
 RECENT = 5  # frames: lost tracks are also re-identified against the frame they were last seen in, this recently
 COHERENT_PX = 3.0  # a neighbour predicts a lost track's motion if it had moved like the track, within this ...
 COHERENT_SHARE = 0.3  # ... plus this share of the track's own motion (rotation spreads a body's motions)
@@ -72,13 +70,21 @@ class KltConfig:
     search_warped_ncc: float = 0.85  # ... or, failing that, once its warp is refined too, this NCC, ...
     search_warped_area: float = 1.5  # ... with an area within this factor of the neighbourhood's warp
     backward: bool = True
+    # A lost track is searched for in each of the first ``search_all`` frames it is missed in, then in every
+    # ``search_every``-th (staggered over the tracks). In a video the gap filling recovers the frames between,
+    # and the depth-aided completion what no search finds: searching more often cost CPU time and gained nothing
+    # (bench.tracker, 8 and 3 against 2 and 6: OA 95.29 both, off by > 4 px 1.90% against 1.72%).
+    search_all: int = 2
+    search_every: int = 6
 
 
 # For images that come with gaps (the gateway's, as clients send them): a point may move far between two, so one
 # pyramid level more and a wider search, and a larger patch to tell it from others when it is searched for from
 # the reference frame alone. With the video settings, 12 held-out image sets over a whole shoulder sweep (the
 # compose test) lost the upper arm in 2 and were 10 deg off in another.
-SPARSE = KltConfig(levels=3, patch=11, reid_shift=25.0)
+# Each image there is all a client sends, with no gap filling or completion behind it, so lost points are
+# searched for more often.
+SPARSE = KltConfig(levels=3, patch=11, reid_shift=25.0, search_all=8, search_every=3)
 
 
 def _ncc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -90,10 +96,10 @@ def _ncc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return num / den
 
 
-def _due(missed: np.ndarray, stamp: int) -> np.ndarray:
+def _due(missed: np.ndarray, stamp: int, config: KltConfig) -> np.ndarray:
     """Which lost tracks to search for now, from the frames (this one included) each has been missed in: all
-    missed in at most ``LONG_LOST``, the others in every ``SEARCH_EVERY``-th frame (``stamp``), staggered."""
-    return (missed <= LONG_LOST) | ((np.arange(len(missed)) + stamp) % SEARCH_EVERY == 0)
+    missed in at most ``search_all``, the others in every ``search_every``-th frame (``stamp``), staggered."""
+    return (missed <= config.search_all) | ((np.arange(len(missed)) + stamp) % config.search_every == 0)
 
 
 def _coherent(
@@ -199,8 +205,8 @@ class KltTracker:
         ``last`` image of the same camera are followed from there (a small motion, checked by their patches
         alone: the backward LK would double the cost, and the reference check below catches what it would); the
         others are searched for from the reference frame, starting at ``guess`` (N, 2) (where a model predicts
-        them), with the forward-backward and patch checks (a point missed in more than ``LONG_LOST`` images in a
-        row, in every ``SEARCH_EVERY``-th image only, as in :meth:`track`). Then all found points are checked
+        them), with the forward-backward and patch checks (a point missed in more than ``search_all`` images in a
+        row, in every ``search_every``-th image only, as in :meth:`track`). Then all found points are checked
         against (and refined on) the reference patch warped by their neighbours' motion, with the second chance
         against their recent look, as in :meth:`track`."""
         g = image if image.ndim == 2 else gray(image)
@@ -216,7 +222,7 @@ class KltTracker:
             live = np.flatnonzero(last.visible)
             idx, pts = self._step(frames, 2, 1, live, last.uv[live], back=False)
             uv[1, idx], vis[1, idx] = pts, True
-        lost = np.flatnonzero(~vis[1] & _due(missed + 1, count))
+        lost = np.flatnonzero(~vis[1] & _due(missed + 1, count, self.config))
         init = np.asarray(guess, np.float32).reshape(-1, 2)[lost]
         idx, pts = self._step(frames, 0, 1, lost, ref.queries[lost], init=init)
         uv[1, idx], vis[1, idx] = pts, True
@@ -356,7 +362,7 @@ class KltTracker:
             if len(idx):
                 uv[k, idx], vis[k, idx] = pts, True
                 self._verify(grays[k], k, idx, uv, vis, ref, reference, neighbours, recent)
-            lost = np.flatnonzero(~vis[k] & (last_seen >= 0) & _due(np.abs(k - last_seen), k))
+            lost = np.flatnonzero(~vis[k] & (last_seen >= 0) & _due(np.abs(k - last_seen), k, self.config))
             if len(lost):
                 pred = self._predict(np.full(len(lost), k), lost, last_seen[lost], uv, vis, neighbours, ref)
                 # first against the reference frame (a clean view of the point), then against the frame it was
