@@ -133,8 +133,9 @@ def look_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0)) 
 
 
 def kabsch(X: np.ndarray, Y: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Batched weighted Kabsch-Umeyama (SVD with the determinant correction, no scale): ``R`` (..., 3, 3), ``t`` (..., 3) minimising sum w |R x + t - y|^2 for
-    ``X``, ``Y`` (..., n, 3) and weights ``w`` (..., n) (zero weight = missing point)."""
+    """Batched weighted Kabsch-Umeyama (SVD with the determinant correction, no scale): ``R`` (..., 3, 3),
+    ``t`` (..., 3) minimising sum w |R x + t - y|^2 for ``X``, ``Y`` (..., n, 3) and weights ``w`` (..., n) (zero
+    weight = missing point)."""
     X = np.asarray(X, np.float64)
     Y = np.asarray(Y, np.float64)
     w = np.ones(X.shape[:-1]) if w is None else np.asarray(w, np.float64)

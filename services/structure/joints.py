@@ -35,6 +35,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from services.structure.rigid import BodyPoses
+from shared.geometry import rotation_angle
 
 MIN_ICR_ANGLE = np.deg2rad(2.0)
 EXPLAINED = 0.1  # a 1-DoF model leaving at most this share of the rigid model's residual fits ...
@@ -153,7 +154,7 @@ def turn(l: Body, m: Body) -> float:
     k, R, _ = relative_motion(l, m)
     if not len(k):
         return 0.0
-    return float(np.percentile(np.linalg.norm(Rotation.from_matrix(R).as_rotvec(), axis=1), 95))
+    return float(np.percentile(rotation_angle(R), 95))
 
 
 def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tolerance: float = 3.0) -> JointFit:

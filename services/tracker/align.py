@@ -194,6 +194,19 @@ def affine(
     return pos, W, score
 
 
+def local_warps(x: np.ndarray, y: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """(L, 2, 2) a track's local image motion ``A`` from its neighbours: the least-squares linear maps from
+    their offsets ``x`` (L, K, 2) to the track in one frame to their offsets ``y`` (L, K, 2) in another, over the
+    pairs ``ok`` (L, K). The identity where fewer than 3 pairs fix one, or where it would collapse the patch
+    (collinear neighbours leave a direction undetermined)."""
+    x = np.where(ok[..., None], x, 0.0)
+    y = np.where(ok[..., None], y, 0.0)
+    xtx = np.einsum("lki,lkj->lij", x, x) + 1e-3 * np.eye(2)
+    A = np.swapaxes(np.linalg.solve(xtx, np.einsum("lki,lkj->lij", x, y)), 1, 2)
+    A[(ok.sum(1) < 3) | (np.abs(np.linalg.det(A)) < 0.1)] = np.eye(2)
+    return A
+
+
 @numba.njit(cache=True, nogil=True)
 def patches(img: np.ndarray, pts: np.ndarray, size: int) -> np.ndarray:
     """Bilinear patches (N, size, size) float32 of ``img`` (H, W) centred on ``pts`` (N, 2) (``size`` odd)."""

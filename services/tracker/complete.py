@@ -214,11 +214,7 @@ def _refined(
 ) -> np.ndarray:
     """Positions (L, 2) of tracks ``i`` in frames ``k`` predicted at ``p``: the reference patches aligned there,
     warped by the partners' (``js`` where ``sel``) affine image motion, where they match; else ``p``."""
-    x = np.where(sel[..., None], uv[ref][js] - uv[ref, i][:, None], 0.0)
-    y = np.where(sel[..., None], np.nan_to_num(uv[k[:, None], js]) - p[:, None], 0.0)
-    xtx = np.einsum("lmi,lmj->lij", x, x) + 1e-3 * np.eye(2)
-    warp = np.swapaxes(np.linalg.solve(xtx, np.einsum("lmi,lmj->lij", x, y)), 1, 2)
-    warp[np.abs(np.linalg.det(warp)) < 0.1] = np.eye(2)
+    warp = align.local_warps(uv[ref][js] - uv[ref, i][:, None], uv[k[:, None], js] - p[:, None], sel)
     reference = align.patches(gray(frames[ref]), uv[ref, i], c.patch)
     out = p.copy()
     for f in np.unique(k):

@@ -312,18 +312,11 @@ class KltTracker:
     def _local_affine(
         self, k: int, idx: np.ndarray, uv: np.ndarray, vis: np.ndarray, ref: int, neighbours: np.ndarray
     ) -> np.ndarray:
-        """(L, 2, 2) image-motion Jacobians from the reference frame to frame k around tracks ``idx``: least
-        squares over the neighbours visible in frame k (identity where fewer than 3 are, or where their motion
-        would collapse the patch: collinear neighbours leave a direction undetermined)."""
+        """(L, 2, 2) image-motion Jacobians from the reference frame to frame k around tracks ``idx``, from the
+        neighbours visible in frame k (:func:`align.local_warps`)."""
         js = neighbours[idx]
-        ok = vis[k, js]
-        X = np.where(ok[..., None], uv[ref, js] - uv[ref, idx][:, None], 0.0)
-        Y = np.where(ok[..., None], uv[k, js] - uv[k, idx][:, None], 0.0)
-        XtX = np.einsum("lki,lkj->lij", X, X) + 1e-3 * np.eye(2)
-        XtY = np.einsum("lki,lkj->lij", X, Y)
-        A = np.swapaxes(np.linalg.solve(XtX, XtY), 1, 2)
-        A[(ok.sum(1) < 3) | (np.abs(np.linalg.det(A)) < 0.1)] = np.eye(2)
-        return A.astype(np.float32)
+        x, y = uv[ref, js] - uv[ref, idx][:, None], uv[k, js] - uv[k, idx][:, None]
+        return align.local_warps(x, y, vis[k, js]).astype(np.float32)
 
     def _anchor(
         self, img: np.ndarray, uv: np.ndarray, A: np.ndarray, reference: np.ndarray
