@@ -27,6 +27,7 @@ class Mechanism:
     label: np.ndarray  # (N,) true body, 0 = base
     values: np.ndarray  # (T, J) true joint values relative to frame 0
     joints: list[Joint]
+    poses: np.ndarray  # (B, T, 4, 4) true body poses, T_world_body relative to frame 0
 
 
 def chain(
@@ -67,7 +68,7 @@ def chain(
     P += rng.normal(0, noise, P.shape)
     visible = rng.random(P.shape[:2]) >= dropout
     visible[0] = True
-    return Mechanism(Tracks3D.create(P.astype(np.float32), visible), label, values, joints)
+    return Mechanism(Tracks3D.create(P.astype(np.float32), visible), label, values, joints, np.stack(poses))
 
 
 def true_model(m: Mechanism) -> KinematicModel:

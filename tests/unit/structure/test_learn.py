@@ -4,7 +4,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from services.structure.estimator import estimate
 from services.structure.learn import LearnConfig, LearnError, learn
@@ -181,12 +180,7 @@ def _with_a_cluster_at_the_elbow(monkeypatch, across: float):
     m = chain(joints, frames=80)
     rng = np.random.default_rng(3)
     near = np.c_[rng.uniform(-across, across, 12), rng.uniform(-0.1, 0.1, 12), 0.45 + rng.uniform(-across, across, 12)]
-    pose = np.broadcast_to(np.eye(4), (m.tracks.frames, 4, 4)).copy()
-    for j, jt in zip(range(2), joints, strict=True):  # link 2's pose: both joints' motions, as chain() builds it
-        R = Rotation.from_rotvec(m.values[:, j, None] * np.asarray(jt.axis, float)).as_matrix()
-        M = np.broadcast_to(np.eye(4), (m.tracks.frames, 4, 4)).copy()
-        M[:, :3, :3], M[:, :3, 3] = R, np.asarray(jt.point) - R @ np.asarray(jt.point)
-        pose = pose @ M
+    pose = m.poses[2]
     P = near @ np.swapaxes(pose[:, :3, :3], 1, 2) + pose[:, None, :3, 3] + rng.normal(0, 0.001, (len(pose), 12, 3))
     tracks = Tracks3D.create(
         np.concatenate([m.tracks.points, P.astype(np.float32)], 1),
