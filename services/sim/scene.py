@@ -45,6 +45,22 @@ def builtin_mjcf() -> Path:
     return Path(str(resources.files("services.sim") / "assets" / "ur5.xml"))
 
 
+def zoo_names() -> list[str]:
+    """Names of the zoo's mechanisms (MJCF files under ``assets/zoo``), sorted."""
+    return sorted(p.stem for p in _zoo_dir().glob("*.xml"))
+
+
+def zoo_mjcf(name: str) -> Path:
+    """The MJCF file of zoo mechanism ``name``; raises :class:`SceneError` naming the known ones."""
+    if name not in zoo_names():
+        raise SceneError(f"no zoo mechanism {name!r}: the zoo has {', '.join(zoo_names())}")
+    return _zoo_dir() / f"{name}.xml"
+
+
+def _zoo_dir() -> Path:
+    return Path(str(resources.files("services.sim") / "assets" / "zoo"))
+
+
 def load_spec(mjcf: Path | None) -> mujoco.MjSpec:
     """The MjSpec of ``mjcf`` (or the built-in arm); raises :class:`SceneError` for a missing or invalid file."""
     path = builtin_mjcf() if mjcf is None else Path(mjcf)
@@ -65,10 +81,13 @@ def load_spec(mjcf: Path | None) -> mujoco.MjSpec:
 
 
 def add_generated_textures(spec: mujoco.MjSpec, rng: np.random.Generator) -> int:
-    """Give every geom without a material a random-dot material of its own colour; returns how many."""
+    """Give every geom without a texture (no material, or a plain-colour material: rgba and no texture) a
+    random-dot material of its own, of a random colour; a plain-colour material's shading (specular, shininess,
+    reflectance, emission, alpha) carries over. Returns how many geoms got one."""
     count = 0
+    plain = {m.name: m for m in spec.materials if not any(m.textures)}
     for geom in spec.geoms:
-        if geom.material:
+        if geom.material and geom.material not in plain:
             continue
         base = rng.uniform(0.15, 0.85, 3)
         mark = np.where(base > 0.5, base - 0.45, base + 0.45)
@@ -86,6 +105,10 @@ def add_generated_textures(spec: mujoco.MjSpec, rng: np.random.Generator) -> int
             height=20,
         )
         mat = spec.add_material(name=f"obik_mat_{count}")
+        if geom.material:
+            own = plain[geom.material]
+            mat.specular, mat.shininess, mat.reflectance = own.specular, own.shininess, own.reflectance
+            mat.emission, mat.rgba = own.emission, [1.0, 1.0, 1.0, own.rgba[3]]
         mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
         if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
             mat.texrepeat = [30, 30]
@@ -131,6 +154,16 @@ def mjcf_cameras(model: mujoco.MjModel, width: int, height: int) -> list[Camera]
         K = intrinsics_from_fovy(np.deg2rad(model.cam_fovy[i]), width, height)
         cams.append(Camera.create(name, width, height, K, make_transform(R, data.cam_xpos[i])))
     return cams
+
+
+@dataclass(frozen=True)
+class Contact:
+    """Two geoms that touch: ``bodies`` and ``geoms`` by name (MuJoCo's order), ``depth`` metres (> 0:
+    interpenetration, < 0: the gap between them)."""
+
+    bodies: tuple[str, str]
+    geoms: tuple[str, str]
+    depth: float
 
 
 class Scene:
@@ -201,13 +234,26 @@ class Scene:
 
     def penetrating_contacts(self, tolerance: float = 1e-4) -> list[tuple[str, str]]:
         """Pairs of bodies whose geoms interpenetrate (deeper than ``tolerance`` metres) at the current qpos."""
-        mujoco.mj_collision(self.model, self.data)
-        pairs = []
-        for c in self.data.contact[: self.data.ncon]:
-            if c.dist < -tolerance:
-                b1, b2 = self.model.geom_bodyid[c.geom1], self.model.geom_bodyid[c.geom2]
-                pairs.append((self.body_names[b1], self.body_names[b2]))
-        return pairs
+        return [c.bodies for c in self.contacts(-tolerance)]
+
+    def contacts(self, within: float) -> list[Contact]:
+        """Geom pairs that MuJoCo's collision filter lets collide and that are closer than ``within`` metres at
+        the current qpos (negative: interpenetrating deeper than ``-within``; positive: touching or nearly)."""
+        m, d = self.model, self.data
+        margin = m.geom_margin.copy()
+        try:
+            m.geom_margin[:] = margin + max(within, 0.0)
+            mujoco.mj_collision(m, d)
+        finally:
+            m.geom_margin[:] = margin
+        out = []
+        for c in d.contact[: d.ncon]:
+            if c.dist < within:
+                g1, g2 = int(c.geom1), int(c.geom2)
+                bodies = (self.body_names[m.geom_bodyid[g1]], self.body_names[m.geom_bodyid[g2]])
+                geoms = (m.geom(g1).name or f"geom{g1}", m.geom(g2).name or f"geom{g2}")
+                out.append(Contact(bodies, geoms, float(-c.dist)))
+        return out
 
     def joint_axes_world(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis directions (J, 3) and anchors (J, 3) of the joints in the world frame, at the current qpos."""

@@ -1,10 +1,15 @@
-"""Excitation trajectories: joint values (T, J) around the scene's home pose, inside joint ranges, free of
-self-collision and floor contact.
+"""Excitation trajectories: joint values (T, J) around the scene's home pose, inside joint ranges, free of new
+contacts (self-collision, floor).
 
 Kinds: ``static``; ``single:<joint>`` (one joint sweeps a sinusoid, the others hold: the paper's 1-DoF
 experiment); ``sequential`` (each joint in turn, a smooth raised-cosine excursion); ``multisine`` (every joint a
-sum of two sines at distinct, incommensurate frequencies with seeded phases). A trajectory that collides is
-shrunk towards home until it does not.
+sum of two sines at distinct, incommensurate frequencies with seeded phases).
+
+Contacts are excused between bodies that already touch at home (a bridge resting on its rails) and between a
+joint's parent body and its child link (unless the parent is the world body itself, which holds the floor); any
+other interpenetration is a new contact. A trajectory with one is shrunk towards home, all joints together;
+where that does not free it, only the joints that move the colliding bodies against each other shrink further.
+When those reach the smallest excursion and still collide, the trajectory is refused, naming the pair.
 """
 
 from __future__ import annotations
@@ -14,12 +19,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.sim.scene import Scene
+from services.sim.scene import Contact, Scene
 
 REVOLUTE_AMPLITUDE = 0.6  # radians, before clipping to the joint range
 PRISMATIC_FRACTION = 0.4  # of the half range
 SHRINK = 0.8
 MAX_SHRINKS = 12
+MIN_SCALE = SHRINK ** (MAX_SHRINKS - 1)  # the smallest excursion tried, as a share of the full one
+PENETRATION = 1e-4  # metres: interpenetration deeper than this is a contact
+HOME_GAP = 1e-3  # metres: bodies closer than this at home rest on each other
 
 
 class TrajectoryError(ValueError):
@@ -79,6 +87,45 @@ def _shape(spec: TrajectorySpec, names: list[str], frames: int, rng: np.random.G
     return np.clip(out, -1.0, 1.0)
 
 
+def excused_pairs(scene: Scene) -> frozenset[tuple[str, str]]:
+    """Body pairs (sorted names) whose contacts the excitation keeps: those closer than ``HOME_GAP`` at home,
+    and each joint's parent body (not the world body) with every body of the joint's child link."""
+    scene.set_qpos(scene.home)
+    pairs = {tuple(sorted(c.bodies)) for c in scene.contacts(HOME_GAP)}
+    world = scene.body_names[0]
+    for j in scene.joints:
+        if j.parent_body != world:
+            link = scene.links[scene.body_names.index(j.child_body)]
+            pairs |= {
+                tuple(sorted((j.parent_body, b)))
+                for b, lk in zip(scene.body_names, scene.links, strict=True)
+                if lk == link
+            }
+    return frozenset((a, b) for a, b in pairs)
+
+
+def new_contacts(scene: Scene, q: np.ndarray, excused: frozenset[tuple[str, str]]) -> list[Contact]:
+    """Interpenetrations (deeper than ``PENETRATION``) at joint values ``q`` (J,) between bodies not excused."""
+    scene.set_qpos(q)
+    return [c for c in scene.contacts(-PENETRATION) if tuple(sorted(c.bodies)) not in excused]
+
+
+def moving_joints(scene: Scene, a: str, b: str) -> list[int]:
+    """Indices of the joints that move body ``a`` relative to body ``b`` (the joints on the tree path between them)."""
+    m = scene.model
+    child = {scene.body_names.index(j.child_body): i for i, j in enumerate(scene.joints)}
+
+    def above(body: int) -> set[int]:
+        out = set()
+        while body != 0:
+            if body in child:
+                out.add(child[body])
+            body = int(m.body_parentid[body])
+        return out
+
+    return sorted(above(scene.body_names.index(a)) ^ above(scene.body_names.index(b)))
+
+
 def generate(
     scene: Scene,
     spec: TrajectorySpec,
@@ -86,24 +133,64 @@ def generate(
     rng: np.random.Generator,
     acceptable: Callable[[np.ndarray], bool] | None = None,
 ) -> np.ndarray:
-    """Joint values (T, J) in ``scene.joints`` order. ``acceptable(q)`` may add a per-frame check (the rig's
-    view, say) on top of the collision check; the excursion shrinks until every frame passes."""
+    """Joint values (T, J) in ``scene.joints`` order: the kind's shape at the default amplitudes, through
+    :func:`excursion`."""
     if frames <= 0:
         raise TrajectoryError(f"frames must be > 0, got {frames}")
-    home, amp = _amplitudes(scene)
-    shape = _shape(spec, [j.name for j in scene.joints], frames, rng)
-    base_contacts = set(_contacts(scene, home))
-    if base_contacts:
-        raise TrajectoryError(f"the home pose already has interpenetrating bodies: {sorted(base_contacts)}")
+    _, amp = _amplitudes(scene)
+    return excursion(scene, _shape(spec, [j.name for j in scene.joints], frames, rng), amp, acceptable)
+
+
+def excursion(
+    scene: Scene,
+    shape: np.ndarray,
+    amplitudes: np.ndarray,
+    acceptable: Callable[[np.ndarray], bool] | None = None,
+) -> np.ndarray:
+    """Joint values (T, J) ``home + scales * amplitudes * shape`` (``shape`` (T, J) in [-1, 1], ``amplitudes``
+    (J,) rad or m) free of new contacts, and passing ``acceptable(q)`` (a per-frame check such as the rig's
+    view) where given: all scales 1, 0.8, 0.8^2, ... together, then only the joints that move the first
+    colliding pair's bodies against each other (all joints where ``acceptable`` failed). Raises
+    :class:`TrajectoryError` naming the pair when those joints collide even at ``MIN_SCALE``."""
+    home = scene.home
+    excused = excused_pairs(scene)
+
+    def failure(q: np.ndarray) -> list[Contact] | None:
+        """None when every frame of ``q`` passes; else the new contacts of the first frame that fails ([]:
+        ``acceptable`` refused it)."""
+        for qk in q:
+            hits = new_contacts(scene, qk, excused)
+            if hits or (acceptable is not None and not acceptable(qk)):
+                return hits
+        return None
+
     scale = 1.0
     for _ in range(MAX_SHRINKS):
-        q = home + scale * amp * shape
-        if all(not _contacts(scene, qk) and (acceptable is None or acceptable(qk)) for qk in q):
+        q = home + scale * amplitudes * shape
+        if failure(q) is None:
             return q
         scale *= SHRINK
-    raise TrajectoryError("no collision-free excursion found around the home pose")
+    scales = np.ones(len(scene.joints))
+    while True:
+        q = home + scales * amplitudes * shape
+        hits = failure(q)
+        if hits is None:
+            return q
+        culprits = moving_joints(scene, *hits[0].bodies) if hits else list(range(len(scales)))
+        shrinkable = [i for i in culprits if scales[i] > MIN_SCALE * (1 + 1e-9)]
+        if not shrinkable:
+            if hits:
+                raise TrajectoryError(_refusal(scene, hits[0], culprits))
+            raise TrajectoryError("no excursion around the home pose passes the per-frame check (links in view)")
+        scales[shrinkable] *= SHRINK
 
 
-def _contacts(scene: Scene, q: np.ndarray) -> list[tuple[str, str]]:
-    scene.set_qpos(q)
-    return scene.penetrating_contacts()
+def _refusal(scene: Scene, hit: Contact, culprits: list[int]) -> str:
+    a, b = hit.bodies
+    names = ", ".join(scene.joints[i].name for i in culprits)
+    return (
+        f"no collision-free excitation: bodies {a!r} and {b!r} (geoms {hit.geoms[0]!r}, {hit.geoms[1]!r}) "
+        f"interpenetrate by {hit.depth * 1000:.1f} mm even at {MIN_SCALE:.0%} of the excursion of joint(s) {names}; "
+        f"give them room around the home pose (the 'home' keyframe, joint ranges, geom sizes) or exclude the pair "
+        f'with <contact><exclude body1="{a}" body2="{b}"/></contact>'
+    )
