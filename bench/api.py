@@ -27,7 +27,8 @@ from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
 from services.structure.learn import learn
-from services.structure.model import build_model, load_model, save_model
+from services.structure.model import build_model
+from services.structure.store import ModelStore
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset, depth_to_mm
 from tests.conftest import free_port, image_set_files, wait_for
@@ -39,8 +40,7 @@ def main() -> None:
         ds = Dataset.open(record(Simulation.prepare(SimConfig(frames=150, seed=1)), tmp / "learn"))
         tracks = track_dataset(ds, TrackConfig())
         reference = {c.id: (ds.rgb(c.id, 0), depth_to_mm(np.nan_to_num(ds.depth(c.id, 0)))) for c in ds.cameras}
-        save_model(tmp / "model", build_model(learn(tracks), tracks, list(ds.cameras)), reference)
-        model = load_model(tmp / "model")
+        model = ModelStore(tmp / "model").save(build_model(learn(tracks), tracks, list(ds.cameras), reference))
         held = Dataset.open(record(Simulation.prepare(SimConfig(frames=40, seed=2)), tmp / "held"))
         port = free_port()
         serve = [sys.executable, "-m", "services.cli", "serve", "--model", str(tmp / "model"), "--port", str(port)]

@@ -15,6 +15,7 @@ import resource
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -28,11 +29,9 @@ from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
 from services.structure.learn import LearnConfig, learn
-from services.structure.model import (
-    build_model,
-    save_model,
-)
+from services.structure.model import build_model
 from services.structure.observe import estimate_sequence, observe_dataset
+from services.structure.store import ModelStore, reference_pngs
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset, depth_to_mm
 from shared.tracks import Tracks3D
@@ -100,11 +99,11 @@ def section_arm(tmp: Path, frames: int = 150) -> dict[str, Any]:
     reference = {
         c.id: (dataset.rgb(c.id, 0), depth_to_mm(np.nan_to_num(dataset.depth(c.id, 0)))) for c in dataset.cameras
     }
-    model = save_model(tmp / "model", model, reference)
+    model = ModelStore(tmp / "model").save(replace(model, reference=reference_pngs(reference)))
     print(json.dumps(result, default=float), file=sys.stderr)
     held = record(Simulation.prepare(SimConfig(frames=60, seed=2)), tmp / "held_out")
     held_ds = Dataset.open(held)
-    pts, vis = observe_dataset(model, tmp / "model", held_ds, range(held_ds.frames))
+    pts, vis = observe_dataset(model, held_ds, range(held_ds.frames))
     est = estimate_sequence(model, pts, vis).positions
     doc = json.loads((held / "ground_truth.json").read_text())
     truths = {t.name: t for t in ev.truth_from_ground_truth(doc)}

@@ -49,13 +49,13 @@ def _table(rows: list[list[str]], header: list[str]) -> str:
 
 def _report(model_dir: Path, held_out: Path) -> str:
     from services.structure import evaluate as ev
-    from services.structure.model import load_model
     from services.structure.observe import estimate_sequence, observe_dataset
+    from services.structure.store import ModelStore
     from shared.dataset import Dataset
 
-    model = load_model(model_dir)
+    model = ModelStore(model_dir).load()
     dataset = Dataset.open(held_out)
-    points, visible = observe_dataset(model, model_dir, dataset, range(dataset.frames))
+    points, visible = observe_dataset(model, dataset, range(dataset.frames))
     est = estimate_sequence(model, points, visible).positions
     truths = ev.truth_from_ground_truth(json.loads((held_out / "ground_truth.json").read_text()))
     matched = ev.match_by_geometry(model.doc["joints"], truths)

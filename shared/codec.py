@@ -24,6 +24,15 @@ class CodecError(ValueError):
     """A payload that is not a valid encoding of the expected message type."""
 
 
+class ArrayRef(msgspec.Struct, frozen=True, rename={"start": "offset"}):
+    """How the JSON header of a binary payload names one of its arrays."""
+
+    dtype: str
+    shape: list[int]
+    start: int
+    nbytes: int
+
+
 def encode(msg: msgspec.Struct) -> bytes:
     """Bytes of ``msg``: JSON, or the binary framing when it holds numpy arrays."""
     buffers: list[bytes] = []
@@ -64,14 +73,19 @@ def decode(payload: bytes, msg_type: type[M]) -> M:
 
     def dec_hook(typ: type, obj: Any) -> Any:
         if typ is np.ndarray and isinstance(obj, dict) and "__nd__" in obj:
-            start, nbytes = int(obj["offset"]), int(obj["nbytes"])
-            if start + nbytes > len(body):
-                raise CodecError("array buffer runs past the end of the payload")
-            arr = np.frombuffer(body[start : start + nbytes], dtype=np.dtype(obj["dtype"]))
-            return arr.reshape(obj["shape"])
+            ref = msgspec.convert(obj, ArrayRef)
+            dtype = np.dtype(ref.dtype)
+            if dtype.hasobject or ref.start < 0 or ref.nbytes < 0 or ref.start + ref.nbytes > len(body):
+                raise CodecError(
+                    f"array {ref.dtype} {ref.shape} at {ref.start}+{ref.nbytes} runs past the end of the payload"
+                )
+            arr = np.frombuffer(body[ref.start : ref.start + ref.nbytes], dtype=dtype)
+            return arr.reshape(ref.shape)
         raise NotImplementedError(f"cannot decode {typ}")
 
     try:
         return msgspec.json.decode(header, type=msg_type, dec_hook=dec_hook)
-    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as exc:
+    except CodecError as exc:
+        raise CodecError(f"invalid {msg_type.__name__}: {exc}") from exc
+    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError, NotImplementedError) as exc:
         raise CodecError(f"invalid {msg_type.__name__}: {exc}") from exc

@@ -3,16 +3,46 @@ buffers (see :mod:`shared.codec`). Arrays keep the conventions of :mod:`shared.g
 
 from __future__ import annotations
 
-from typing import Any, Literal
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal
 
 import msgspec
 import numpy as np
+
+NAME_PATTERN = r"^(?!.*\.\.)[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z"
+"""Every name that arrives from the bus or HTTP and may become part of a path or a key (run ids, camera ids,
+model versions, file names): 1-64 characters of letters, digits, ``_``, ``.`` and ``-``, not starting with a
+dot or a dash, and never ``..``. Refused by the codec (and :func:`check_name`) otherwise."""
+
+Name = Annotated[str, msgspec.Meta(pattern=NAME_PATTERN)]
+_NAME = re.compile(NAME_PATTERN)
+
+
+class InvalidName(ValueError):
+    """A name that does not match :data:`NAME_PATTERN`, or a path that would leave its root."""
+
+
+def check_name(kind: str, value: object) -> str:
+    """``value`` when it is a valid name (:data:`NAME_PATTERN`), else :class:`InvalidName` naming ``kind``."""
+    if not isinstance(value, str) or not _NAME.match(value):
+        raise InvalidName(f"invalid {kind} {value!r}: use 1-64 letters, digits, '_', '.' or '-' (no '..')")
+    return value
+
+
+def under(root: Path, *names: str) -> Path:
+    """``root / name / ...`` for valid names, checked to stay under ``root`` (symbolic links resolved)."""
+    path = Path(root).joinpath(*(check_name("path part", n) for n in names))
+    base = Path(root).resolve()
+    if not path.resolve().is_relative_to(base):
+        raise InvalidName(f"{path} is outside {base}")
+    return path
 
 
 class CameraInfo(msgspec.Struct, frozen=True):
     """One calibrated camera, as in ``rig.yaml``: K (9,) row-major, D distortion, T_world_cam (16,)."""
 
-    id: str
+    id: Name
     width: int
     height: int
     K: list[float]
@@ -28,19 +58,20 @@ class LearnRequest(msgspec.Struct, frozen=True):
     """Start (or stop) a learning run: a static segment then an excitation trajectory, or the replay of a
     recorded dataset whose first ``static_frames`` frames show the mechanism standing still."""
 
-    run_id: str
+    run_id: Name
     action: Literal["start", "stop"] = "start"
     trajectory: str = "multisine"
     frames: int = 150
     static_frames: int = 40
     seed: int = 0
-    dataset: str | None = None
+    dataset: str | None = None  # a recorded dataset, relative to the simulator's dataset root
+    force: bool = False  # make the learned model current even where it is worse than the current one
 
 
 class RunStatus(msgspec.Struct, frozen=True):
     """Progress or failure of a learning run, reported by one service."""
 
-    run_id: str
+    run_id: Name
     service: str
     state: Literal["running", "done", "failed"]
     stage: str
@@ -53,7 +84,7 @@ class FrameSet(msgspec.Struct, frozen=True):
     the static (noise) part or the motion part of a run; the last frame of a run has ``last`` set and
     ``total`` says how many frames the run has."""
 
-    run_id: str
+    run_id: Name
     seq: int
     total: int
     stamp: float
@@ -62,6 +93,7 @@ class FrameSet(msgspec.Struct, frozen=True):
     cameras: list[CameraInfo]
     rgb: np.ndarray
     depth_mm: np.ndarray
+    force: bool = False  # the run's LearnRequest.force
 
 
 class TrackSet(msgspec.Struct, frozen=True):
@@ -71,7 +103,7 @@ class TrackSet(msgspec.Struct, frozen=True):
     pixels; ``reference_rgb`` (C, H, W, 3) uint8 and ``reference_depth_mm`` (C, H, W) uint16: every camera's
     first motion frame, the model's reference frame."""
 
-    run_id: str
+    run_id: Name
     static_frames: int
     cameras: list[CameraInfo]
     points: np.ndarray
@@ -81,6 +113,7 @@ class TrackSet(msgspec.Struct, frozen=True):
     uv: np.ndarray
     reference_rgb: np.ndarray
     reference_depth_mm: np.ndarray
+    force: bool = False  # the run's LearnRequest.force
 
 
 class JointState(msgspec.Struct, frozen=True):
@@ -103,7 +136,7 @@ class ModelMessage(msgspec.Struct, frozen=True):
 
     model: dict[str, Any]
     sidecar: bytes = b""
-    reference: dict[str, bytes] = {}  # PNG files of the reference frame: "<camera_id>_rgb", "<camera_id>_depth"
+    reference: dict[Name, bytes] = {}  # PNG files of the reference frame: "<camera_id>_rgb", "<camera_id>_depth"
 
 
 MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (

@@ -1,71 +1,56 @@
 """The gateway on the bus: models arrive on ``obik/model`` (an advanced subscriber that also gets the latest one
-when the gateway joins late), are persisted in the gateway's model directory (so a restart serves them even with
-no bus) and swapped in; every estimate is published on ``obik/joints``. Samples are handled by a worker thread,
-not in the Zenoh callback."""
+when the gateway joins late), are validated completely, persisted in the gateway's model store (so a restart serves
+them even with no bus) and swapped in; every estimate is published on ``obik/joints``; learning runs are started on
+``obik/sim/control`` and followed on ``obik/run/status/**`` (:class:`~shared.runs.RunBook`, with the services'
+presence on ``obik/service/**``). Model samples are handled by a worker thread, not in the Zenoh callback; every
+handler is guarded (a bad sample is logged, counted and skipped)."""
 
 from __future__ import annotations
 
-import json
 import logging
-import os
-import shutil
-import threading
-from dataclasses import replace
-from pathlib import Path
-from typing import Any
+import time
 
 import zenoh
 import zenoh.ext
 
-from services.api.gateway import ModelHolder, read_references
-from services.structure.model import ModelError, load_model, model_from_files
+from services.api.gateway import ModelHolder
+from services.structure.store import ModelError, ModelStore, from_message
 from shared import codec, topics
 from shared.messages import JointState, LearnRequest, ModelMessage, RunStatus
-from shared.runs import request_run, run_finished
-from shared.service import drain
+from shared.runs import RunBook, request_run
+from shared.service import Rejections, Stop, drain, guarded, spawn
 
 log = logging.getLogger(__name__)
 
 
-def persist(model_dir: Path, message: ModelMessage) -> dict[str, Any]:
-    """Write a model message as a model directory (sidecar first, ``model.json`` replaced last); returns the
-    ``model.json`` written."""
-    model_dir.mkdir(parents=True, exist_ok=True)
-    doc = dict(message.model)
-    sidecar = str(doc.get("sidecar") or f"keypoints-{doc['version']}.npz")
-    doc["sidecar"] = sidecar
-    (model_dir / sidecar).write_bytes(message.sidecar)
-    if message.reference:
-        ref_dir = model_dir / f"reference-{doc['version']}"
-        ref_dir.mkdir(exist_ok=True)
-        for name, png in message.reference.items():
-            (ref_dir / f"{Path(name).name}.png").write_bytes(png)
-        doc["reference"] = ref_dir.name
-    else:
-        doc.pop("reference", None)
-    tmp = model_dir / ".model.json.tmp"
-    tmp.write_text(json.dumps(doc))
-    os.replace(tmp, model_dir / "model.json")
-    for old in [*model_dir.glob("keypoints-*.npz"), *model_dir.glob("reference-*")]:
-        if old.name not in (sidecar, doc.get("reference")):
-            shutil.rmtree(old) if old.is_dir() else old.unlink()
-    return doc
-
-
-def load_persisted(model_dir: Path, holder: ModelHolder) -> None:
+def load_persisted(store: ModelStore, holder: ModelHolder) -> None:
+    """Serve the store's current model (or its newest readable version) if it has one."""
     try:
-        model = load_model(model_dir)
-        holder.swap(model, read_references(model, model_dir))
-        log.info("serving the persisted model from %s", model_dir)
+        model, why = store.load_any()
     except ModelError as exc:
         log.info("no persisted model (%s)", exc)
+        return
+    if why is not None:
+        log.warning("the current model cannot be read (%s); serving the kept version %s", why, model.version)
+    holder.swap(model)
+    log.info("serving the persisted model %s from %s", model.version, store.root)
 
 
 class GatewayBus:
-    def __init__(self, session: zenoh.Session, holder: ModelHolder, model_dir: Path) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        holder: ModelHolder,
+        store: ModelStore,
+        stop: Stop,
+        runs: RunBook,
+    ) -> None:
         self.holder = holder
-        self.model_dir = model_dir
-        self._stop = threading.Event()
+        self.store = store
+        self.runs = runs
+        self.rejections = Rejections()
+        self._stop = stop
+        self._session = session
         self._models = zenoh.ext.declare_advanced_subscriber(
             session,
             topics.MODEL,
@@ -73,58 +58,52 @@ class GatewayBus:
             history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
         )
         self._joints = session.declare_publisher(topics.JOINTS)
-        self._session = session
-        self._runs: dict[str, RunStatus] = {}  # the last status of each run, by run id
-        self._runs_lock = threading.Lock()
-        self._status = session.declare_subscriber(topics.RUN_STATUS_ALL, self._on_status)
-        self._worker = threading.Thread(
-            target=drain, args=(self._models, self._stop, self._on_model), name="gateway-models", daemon=True
+        self._presence = session.liveliness().declare_subscriber(
+            topics.SERVICES_ALL, guarded(self._on_presence, self.rejections), history=True
         )
-        self._worker.start()
+        self._status = session.declare_subscriber(topics.RUN_STATUS_ALL, guarded(self._on_status, self.rejections))
+        self._worker = spawn("gateway-models", lambda: drain(self._models, stop, self._on_model, self.rejections), stop)
 
     def _on_model(self, sample: zenoh.Sample) -> None:
-        try:
-            message = codec.decode(sample.payload.to_bytes(), ModelMessage)
-            model = model_from_files(dict(message.model), message.sidecar)  # a bad model is never persisted
-        except (codec.CodecError, ModelError) as exc:
-            log.warning("ignoring a bad model message: %s", exc)
-            return
+        model = from_message(codec.decode(sample.payload.to_bytes(), ModelMessage))  # validated before any write
         current = self.holder.get()
         if current is not None and current.version == model.version:
             return
-        model = replace(model, doc=persist(self.model_dir, message))
-        self.holder.swap(model, read_references(model, self.model_dir))
+        model = self.store.save(model)
+        self.holder.swap(model)
         log.info("now serving model %s", model.version)
 
+    def _on_presence(self, sample: zenoh.Sample) -> None:
+        name = topics.service_name(str(sample.key_expr))
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.runs.service_gone(name, time.monotonic())
+        else:
+            self.runs.service_up(name)
+
     def _on_status(self, sample: zenoh.Sample) -> None:
-        try:
-            status = codec.decode(sample.payload.to_bytes(), RunStatus)
-        except codec.CodecError:
-            return
-        with self._runs_lock:
-            self._runs[status.run_id] = status
+        status = codec.decode(sample.payload.to_bytes(), RunStatus)
+        key = str(sample.key_expr)
+        if key != topics.run_status(status.service):
+            raise ValueError(f"a status of the {status.service} service on {key}")
+        if (why := self.runs.take(status, time.monotonic())) is not None:
+            raise ValueError(f"status of run {status.run_id} refused: {why}")
 
     def learning(self) -> RunStatus | None:
-        """The status of a run in progress, if any: started and not yet done by the structure service or failed."""
-        with self._runs_lock:
-            for status in self._runs.values():
-                if not run_finished(status):
-                    return status
-        return None
+        """The status of a run in progress, if any: started and not yet finished, failed or timed out."""
+        return self.runs.learning(time.monotonic())
 
     def last_failure(self) -> RunStatus | None:
-        with self._runs_lock:
-            failed = [s for s in self._runs.values() if s.state == "failed"]
-        return failed[-1] if failed else None
+        return self.runs.last_failure()
+
+    def rejected(self) -> dict[str, int]:
+        """Bus samples refused so far, by key."""
+        return self.rejections.counts()
 
     def start_run(self, request: LearnRequest) -> str | None:
         """Ask the simulator for a learning run; None when it accepted, else its reason."""
         if (why := request_run(self._session, request, timeout_s=5.0)) is not None:
             return why
-        with self._runs_lock:
-            self._runs[request.run_id] = RunStatus(
-                run_id=request.run_id, service="api", state="running", stage="requested"
-            )
+        self.runs.requested(request.run_id, time.monotonic())
         return None
 
     def publish(self, state: JointState) -> None:
@@ -134,5 +113,6 @@ class GatewayBus:
         self._stop.set()
         self._worker.join(timeout=5)
         self._status.undeclare()
+        self._presence.undeclare()
         self._models.undeclare()
         self._joints.undeclare()

@@ -9,16 +9,16 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
 
-import cv2
 import numpy as np
 
+from services.api.errors import GatewayError
+from services.api.images import decode_pair, image_pairs
 from services.structure.estimator import Estimate, estimate, spread
-from services.structure.model import Model
+from services.structure.store import Model
 from services.tracker.klt import SPARSE, KltTracker, Reference, Sighting
 from services.tracker.lift import LiftConfig, sample_depth
-from shared.dataset import depth_from_mm, read_rgb
+from shared.dataset import depth_from_mm
 from shared.geometry import pixel_to_world, world_to_pixel
 from shared.messages import JointState
 from shared.rig import Camera, cameras_from_dicts
@@ -26,10 +26,7 @@ from shared.rig import Camera, cameras_from_dicts
 CAMERA_WORKERS = 4
 BASE_KEYPOINTS = 30  # per camera
 BODY_KEYPOINTS = 40  # per camera and moving body
-
-
-class GatewayError(ValueError):
-    """A request the model cannot answer; the message names the problem (an HTTP 422)."""
+MAX_COORDINATE_M = 1000.0  # keypoints farther from the world origin are no observation of a mechanism
 
 
 @dataclass(frozen=True)
@@ -45,8 +42,8 @@ class Served:
     pool: ThreadPoolExecutor  # the cameras of one image set are worked on in parallel (OpenCV releases the GIL)
 
     @classmethod
-    def create(cls, model: Model, images: dict[str, np.ndarray], pool: ThreadPoolExecutor) -> Served:
-        """``images``: the reference frame (RGB) of each camera that has one. Image estimates use up to
+    def create(cls, model: Model, pool: ThreadPoolExecutor) -> Served:
+        """Each camera's keypoints are found in image sets from the model's reference frame. Image estimates use up to
         ``BODY_KEYPOINTS`` of each camera's keypoints on each body the joints move (more add little to a body's
         pose and cost search time), and up to ``BASE_KEYPOINTS`` on the base (its pose is fixed; they tell that
         it is seen) but none on bodies no joint reaches: they cannot inform a joint value."""
@@ -58,28 +55,20 @@ class Served:
             bodies = [spread(np.flatnonzero(mine & (k.body == b)), BODY_KEYPOINTS) for b in k.children]
             base = spread(np.flatnonzero(mine & (k.body == k.base)), BASE_KEYPOINTS)
             keypoints[cid] = sel = np.sort(np.concatenate([*bodies, base]))
-            if cid in images and len(sel):
-                refs[cid] = tracker.reference(images[cid], model.uv[sel])
+            image = model.reference_rgb(cid) if len(sel) else None
+            if image is not None:
+                refs[cid] = tracker.reference(image, model.uv[sel])
         cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])} if model.doc["cameras"] else {}
         return cls(model, cameras, keypoints, refs, tracker, pool)
-
-
-def read_references(model: Model, model_dir: Path) -> dict[str, np.ndarray]:
-    if "reference" not in model.doc:
-        return {}
-    ref_dir = Path(model_dir) / model.doc["reference"]
-    return {
-        cid: read_rgb(ref_dir / f"{cid}_rgb.png") for cid in model.camera_ids if (ref_dir / f"{cid}_rgb.png").exists()
-    }
 
 
 class ModelHolder:
     """The model served. A swap is atomic; a request keeps the snapshot it started with. It also remembers the
     last estimate of each model, where estimating the next image set starts."""
 
-    def __init__(self, model: Model | None = None, references: dict[str, np.ndarray] | None = None) -> None:
+    def __init__(self, model: Model | None = None) -> None:
         self._pool = ThreadPoolExecutor(max_workers=CAMERA_WORKERS, thread_name_prefix="camera")
-        self._served = None if model is None else Served.create(model, references or {}, self._pool)
+        self._served = None if model is None else Served.create(model, self._pool)
         self._last: dict[str, Last] = {}
         self._arrivals = itertools.count()
         self._lock = threading.Lock()
@@ -92,8 +81,8 @@ class ModelHolder:
         with self._lock:
             return self._served
 
-    def swap(self, model: Model, references: dict[str, np.ndarray] | None = None) -> None:
-        served = Served.create(model, references or {}, self._pool)  # outside the lock: requests go on meanwhile
+    def swap(self, model: Model) -> None:
+        served = Served.create(model, self._pool)  # outside the lock: requests go on meanwhile
         with self._lock:
             self._served = served
 
@@ -152,6 +141,8 @@ class KeypointObservation:
                 raise GatewayError(f"keypoint {i}: expected [x, y, z], got {len(row)} numbers")
             if not all(math.isfinite(v) for v in row):
                 raise GatewayError(f"keypoint {i}: coordinates must be finite numbers")
+            if max(abs(v) for v in row) > MAX_COORDINATE_M:
+                raise GatewayError(f"keypoint {i}: {row} is over {MAX_COORDINATE_M:.0f} m from the world origin")
             pts[i] = row
         return cls(pts, np.isfinite(pts).all(1))
 
@@ -213,84 +204,6 @@ def _camera_points(
     return points, seen
 
 
-class TooLarge(GatewayError):
-    """An uploaded file over the per-file limit (an HTTP 413)."""
-
-
-class WrongType(GatewayError):
-    """An uploaded file of a content type the gateway does not take (an HTTP 415)."""
-
-
-IMAGE_TYPES = {"rgb": ("image/png", "image/jpeg"), "depth": ("image/png",)}
-
-
-def _image_pairs(
-    files: dict[str, tuple[bytes, str | None]], served: Served, max_file_bytes: int
-) -> dict[str, dict[str, bytes]]:
-    """``files[field] = (bytes, content type)`` with fields ``rgb_<camera_id>`` and ``depth_<camera_id>`` -> per
-    camera its two files, checked against the model's cameras, the per-file limit and the content types."""
-    cameras = served.cameras
-    pairs: dict[str, dict[str, tuple[bytes, str | None]]] = {}
-    for field, item in files.items():
-        kind, _, cid = field.partition("_")
-        if kind not in IMAGE_TYPES or not cid:
-            raise GatewayError(f"unexpected field {field!r}: send rgb_<camera_id> and depth_<camera_id> files")
-        if cid not in cameras:
-            raise GatewayError(f"unknown camera {cid!r}; the model has {sorted(cameras)}")
-        pairs.setdefault(cid, {})[kind] = item
-    if not pairs:
-        raise GatewayError("no images: send rgb_<camera_id> and depth_<camera_id> files for the model's cameras")
-    for cid, got in pairs.items():
-        for kind in IMAGE_TYPES:
-            if kind not in got:
-                raise GatewayError(f"camera {cid}: {'rgb' if kind == 'depth' else 'depth'}_{cid} without {kind}_{cid}")
-        for kind, (data, ctype) in got.items():
-            if len(data) > max_file_bytes:
-                raise TooLarge(f"{kind}_{cid} is {len(data)} bytes, over the {max_file_bytes}-byte limit")
-            if ctype and ctype not in IMAGE_TYPES[kind]:
-                raise WrongType(f"{kind}_{cid} is {ctype}; it must be one of {', '.join(IMAGE_TYPES[kind])}")
-    return {cid: {kind: data for kind, (data, _) in got.items()} for cid, got in pairs.items()}
-
-
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-PNG_COLOURS = {0: "grey", 2: "RGB", 3: "palette", 4: "grey-alpha", 6: "RGBA"}  # IHDR colour types
-
-
-def _png_format(data: bytes) -> tuple[int, int] | None:
-    """Bit depth and colour type from a PNG's header (None for anything else)."""
-    if len(data) < 26 or not data.startswith(PNG_SIGNATURE) or data[12:16] != b"IHDR":
-        return None
-    return data[24], data[25]
-
-
-def _decode_pair(camera: Camera, pair: dict[str, bytes]) -> tuple[np.ndarray, np.ndarray]:
-    """One camera's (image (H, W) uint8 grey, depth (H, W) uint16 mm), checked against the camera. The RGB image
-    is decoded straight to grey (the keypoint search works on intensities); a PNG's header tells whether it was
-    an 8-bit colour image."""
-    cid = camera.id
-    png = _png_format(pair["rgb"])
-    if png is not None and (png[0] != 8 or png[1] not in (2, 3, 6)):
-        colour = PNG_COLOURS.get(png[1], f"colour type {png[1]}")
-        raise GatewayError(f"rgb_{cid} must be an 8-bit colour image; this PNG is {colour}, {png[0]} bits per sample")
-    images = {}
-    for kind, flag in (("rgb", cv2.IMREAD_GRAYSCALE), ("depth", cv2.IMREAD_UNCHANGED)):
-        data = pair[kind]
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), flag) if data else None
-        if img is None:
-            raise GatewayError(f"{kind}_{cid} is not a readable image")
-        if img.shape[:2] != (camera.height, camera.width):
-            raise GatewayError(
-                f"{kind}_{cid} is {img.shape[1]}x{img.shape[0]}; camera {cid} is {camera.width}x{camera.height}"
-            )
-        images[kind] = img
-    depth = images["depth"]
-    if depth.dtype != np.uint16 or depth.ndim != 2:
-        raise GatewayError(
-            f"depth_{cid} must be a single-channel 16-bit PNG in millimetres, got {depth.dtype} {depth.shape}"
-        )
-    return images["rgb"], depth
-
-
 def estimate_image_set(
     served: Served,
     files: dict[str, tuple[bytes, str | None]],
@@ -298,20 +211,20 @@ def estimate_image_set(
     last: Last | None,
     started: float | None = None,
 ) -> tuple[JointState, dict[str, Sighting]]:
-    """Joint values from one image set, ``files`` as for :func:`_image_pairs`. Each camera's pair is decoded,
+    """Joint values from one image set, ``files`` as for :func:`~services.api.images.image_pairs`. Each camera's pair is decoded,
     checked, and its model keypoints followed from where the ``last`` image set showed them, or found from the
     model's reference frame starting where the model puts them at the last estimate, then lifted with the depth:
     one task per camera, in parallel. The joints are estimated from all cameras together. Also returns this set's
     sightings, the start of the next. The latency counts from ``started`` (``time.perf_counter()``; default: now)."""
     t = time.perf_counter() if started is None else started
-    pairs = _image_pairs(files, served, max_file_bytes)
+    pairs = image_pairs(files, served.cameras, max_file_bytes)
     model = served.model
     for cid in pairs:
         if len(served.keypoints[cid]) and cid not in served.references:
             raise GatewayError(f"the model has no reference image of camera {cid!r}: it cannot estimate from images")
 
     def camera(cid: str) -> tuple[np.ndarray, Sighting] | None:
-        image, depth = _decode_pair(served.cameras[cid], pairs[cid])
+        image, depth = decode_pair(served.cameras[cid], pairs[cid])
         sel = served.keypoints[cid]
         if len(sel) == 0:
             return None  # the camera sees none of the keypoints that tell joint values

@@ -16,8 +16,10 @@ from services.api.app import create_app
 from services.api.bus import GatewayBus, load_persisted
 from services.api.gateway import ModelHolder
 from services.api.settings import ApiSettings
+from services.structure.store import ModelStore
 from shared.bus import BusSettings
 from shared.messages import JointState, LearnRequest, RunStatus
+from shared.runs import RunBook
 from shared.service import configure_logging, run_service
 
 STARTUP_S = 10.0
@@ -48,6 +50,9 @@ class BusSlot:
             return "the gateway is not connected to the bus yet"
         return self._bus.start_run(request)
 
+    def rejected(self) -> dict[str, int]:
+        return self._bus.rejected() if self._bus is not None else {}
+
 
 def _serve(server: uvicorn.Server) -> threading.Thread:
     thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
@@ -62,7 +67,8 @@ def main() -> int:
     settings = ApiSettings()
     configure_logging(settings.log_level)
     holder = ModelHolder()
-    load_persisted(settings.model_dir, holder)
+    store = ModelStore(settings.model_dir)
+    load_persisted(store, holder)
     slot = BusSlot()
     app = create_app(settings, holder, slot)
     server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning"))
@@ -72,7 +78,11 @@ def main() -> int:
         return 2
     try:
         return run_service(
-            "api", BusSettings(), lambda session, _stop: slot.attach(GatewayBus(session, holder, settings.model_dir))
+            "api",
+            BusSettings(),
+            lambda session, stop: slot.attach(
+                GatewayBus(session, holder, store, stop, RunBook(settings.run_timeouts_s))
+            ),
         )
     finally:
         server.should_exit = True

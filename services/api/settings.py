@@ -17,6 +17,9 @@ class ApiSettings(BaseSettings):
     max_file_bytes: int = 8 * 1024 * 1024
     max_in_flight: int = 8  # estimates running or waiting; beyond it requests get 503 instead of growing latency
     model_dir: Path = Path(".obik/api-model")  # the model served, persisted so that a restart serves it without a bus
+    # A learning run fails when the service of its stage says nothing for this long (seconds; "api": from the
+    # request until the simulator's first word) or leaves the bus.
+    run_timeouts_s: dict[str, float] = {"api": 30.0, "sim": 600.0, "tracker": 1800.0, "structure": 1800.0}
 
     @field_validator("api_key")
     @classmethod

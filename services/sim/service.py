@@ -20,9 +20,10 @@ from services.sim.settings import SimSettings
 from services.sim.simulator import SimConfig, Simulation
 from shared import codec, topics
 from shared.dataset import Dataset, depth_to_mm
-from shared.messages import CameraInfo, FrameSet, LearnRequest
+from shared.messages import CameraInfo, FrameSet, InvalidName, LearnRequest, under
 from shared.rig import rig_message
 from shared.runs import StatusReporter
+from shared.service import Rejections, guarded
 
 log = logging.getLogger(__name__)
 
@@ -36,9 +37,10 @@ class SimService:
         self._worker: threading.Thread | None = None
         self._stop_run = threading.Event()
         self._rig: bytes | None = None
+        self.rejections = Rejections()
         self._queryables = [
-            session.declare_queryable(topics.SIM_CONTROL, self._on_control),
-            session.declare_queryable(topics.SIM_RIG, self._on_rig),
+            session.declare_queryable(topics.SIM_CONTROL, guarded(self._on_control, self.rejections)),
+            session.declare_queryable(topics.SIM_RIG, guarded(self._on_rig, self.rejections)),
         ]
 
     def config(self, request: LearnRequest) -> SimConfig:
@@ -57,7 +59,9 @@ class SimService:
     def _on_control(self, query: zenoh.Query) -> None:
         try:
             request = codec.decode(query.payload.to_bytes() if query.payload else b"", LearnRequest)
-        except codec.CodecError as exc:
+            if request.dataset is not None:
+                self.dataset_path(request.dataset)
+        except ValueError as exc:  # CodecError and InvalidName among them
             query.reply_err(str(exc))
             return
         with self._lock:
@@ -75,6 +79,14 @@ class SimService:
             )
             self._worker.start()
         query.reply(query.key_expr, codec.encode(request))
+
+    def dataset_path(self, name: str) -> Path:
+        """The recorded dataset ``name`` (a path relative to the dataset root, of valid names), checked to lie
+        under the root; raises :class:`~shared.messages.InvalidName`."""
+        parts = Path(name).parts
+        if not parts or Path(name).is_absolute():
+            raise InvalidName(f"dataset {name!r} must be a path relative to the simulator's dataset root")
+        return under(self.settings.dataset_root, *parts)
 
     def _on_rig(self, query: zenoh.Query) -> None:
         if self._rig is None:
@@ -102,13 +114,14 @@ class SimService:
             cameras=cameras,
             rgb=rgb,
             depth_mm=depth_mm,
+            force=request.force,
         )
         self._frames.put(codec.encode(msg))
 
     def _run(self, request: LearnRequest) -> None:
         try:
             if request.dataset:
-                self._replay(request, Path(request.dataset))
+                self._replay(request, self.dataset_path(request.dataset))
             else:
                 self._simulate(request)
         except Exception as exc:  # the run fails, the service lives on and says why

@@ -14,4 +14,5 @@ class SimSettings(BaseSettings):
     width: int = 640
     height: int = 480
     depth_noise: str = "default"
+    dataset_root: Path = Path(".obik/datasets")  # LearnRequest.dataset is read from under here, nowhere else
     fps: float = 30.0  # stamps of published frames; rendering runs as fast as it can

@@ -13,8 +13,9 @@ import numpy as np
 from services.errors import CliError
 from services.structure.learn import LearnConfig
 from services.structure.learn import learn as learn_tracks
-from services.structure.model import build_model, figures_arrays, load_model, save_model
+from services.structure.model import build_model, figures_arrays
 from services.structure.observe import estimate_sequence, observe_dataset
+from services.structure.store import ModelStore
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset, depth_to_mm
 from shared.progress import Progress
@@ -47,14 +48,13 @@ def learn(args: argparse.Namespace) -> int:
         static = _tracks_of(args.static, args.tracker, None)[0] if args.static else None
         config = LearnConfig(clustering=args.clustering, gamma=args.gamma)
         learned = learn_tracks(tracks, config, static, cameras)
-        model = build_model(learned, tracks, cameras)
         reference = None
         if dataset is not None:
             k = dataset.frame_range(args.frames).start + config.reference_frame
             reference = {
                 c.id: (dataset.rgb(c.id, k), depth_to_mm(np.nan_to_num(dataset.depth(c.id, k)))) for c in cameras
             }
-        save_model(args.out, model, reference, figures_arrays(learned))
+        model = ModelStore(args.out).save(build_model(learned, tracks, cameras, reference), figures_arrays(learned))
     except ValueError as exc:
         raise CliError(str(exc)) from exc
     print(json.dumps(_summary(model.doc), indent=2))
@@ -77,7 +77,7 @@ def estimate(args: argparse.Namespace) -> int:
     if (args.dataset is None) == (args.tracks is None):
         raise CliError("give either a DATASET or --tracks TRACKS.npz")
     try:
-        model = load_model(args.model)
+        model = ModelStore(args.model).load()
         if args.tracks is not None:
             tracks = load_tracks(args.tracks)
             frames = range(tracks.frames) if not args.frames else range(args.frames[0], args.frames[1] or tracks.frames)
@@ -87,7 +87,7 @@ def estimate(args: argparse.Namespace) -> int:
             dataset = Dataset.open(args.dataset)
             frames = dataset.frame_range(args.frames)
             cameras_from_dicts(model.doc["cameras"])  # the model's rig must be readable
-            points, visible = observe_dataset(model, args.model, dataset, frames)
+            points, visible = observe_dataset(model, dataset, frames)
         estimates = estimate_sequence(model, points, visible)
     except ValueError as exc:
         raise CliError(str(exc)) from exc

@@ -5,22 +5,19 @@ and the joint estimates of a whole sequence."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from services.structure.estimator import Estimates, estimate_frames
-from services.structure.model import Model, ModelError
+from services.structure.store import Model, ModelError
 from services.tracker.klt import KltTracker
 from services.tracker.lift import LiftConfig, lift_camera
-from shared.dataset import Dataset, depth_from_mm, read_depth_mm, read_rgb
+from shared.dataset import Dataset, depth_from_mm
 
 
-def observe_dataset(model: Model, model_dir: Path, dataset: Dataset, frames: range) -> tuple[np.ndarray, np.ndarray]:
+def observe_dataset(model: Model, dataset: Dataset, frames: range) -> tuple[np.ndarray, np.ndarray]:
     """Points (F, N, 3) and visibility (F, N) of the model's N keypoints in ``frames`` of ``dataset``."""
-    if "reference" not in model.doc:
+    if not model.reference:
         raise ModelError("the model has no reference images: learn it from a dataset to estimate from images")
-    ref_dir = Path(model_dir) / model.doc["reference"]
     F, N = len(frames), len(model.camera)
     points = np.full((F, N, 3), np.nan, np.float32)
     visible = np.zeros((F, N), bool)
@@ -30,8 +27,10 @@ def observe_dataset(model: Model, model_dir: Path, dataset: Dataset, frames: ran
             continue
         cam = dataset.camera(cid)
         rgb, depth = dataset.load_camera(cid, frames)
-        ref_rgb = read_rgb(ref_dir / f"{cid}_rgb.png")
-        ref_depth = depth_from_mm(read_depth_mm(ref_dir / f"{cid}_depth.png"))
+        ref_rgb, ref_depth_mm = model.reference_rgb(cid), model.reference_depth_mm(cid)
+        if ref_rgb is None or ref_depth_mm is None:
+            raise ModelError(f"the model has no readable reference images of camera {cid}")
+        ref_depth = depth_from_mm(ref_depth_mm)
         if ref_rgb.shape != rgb.shape[1:]:
             raise ModelError(
                 f"camera {cid}: images are {rgb.shape[2]}x{rgb.shape[1]}, the model's are {ref_rgb.shape[1]}x{ref_rgb.shape[0]}"

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import shutil
-import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,9 +22,10 @@ from services.tracker.pipeline import TrackConfig, track_dataset
 from services.tracker.settings import TrackerSettings
 from shared import codec, topics
 from shared.dataset import Dataset, depth_to_mm, frame_name, write_depth, write_rgb
-from shared.messages import CameraInfo, FrameSet, RunStatus, TrackSet
+from shared.messages import CameraInfo, FrameSet, RunStatus, TrackSet, under
 from shared.rig import Camera, save_rig
 from shared.runs import StatusReporter
+from shared.service import Rejections, Stop, guarded, spawn
 
 log = logging.getLogger(__name__)
 POLL_S = 0.02
@@ -38,11 +38,36 @@ class Recording:
     cameras: list[CameraInfo]
     frames: int = 0
     static_frames: int = 0
+    force: bool = False
     pending: list[Future[None]] = field(default_factory=list)
 
 
+def check_frame(frame: FrameSet, cameras: list[CameraInfo] | None) -> None:
+    """Raise ValueError naming what is wrong with ``frame``: arrays that are not (C, H, W, 3) uint8 RGB and
+    (C, H, W) uint16 depth for its C cameras and their sizes, cameras that differ from the run's (``cameras``,
+    None for a run's first frame), or duplicate camera ids."""
+    cams = frame.cameras
+    ids = [c.id for c in cams]
+    if not cams or len(set(ids)) != len(ids):
+        raise ValueError(f"frame set {frame.seq} of run {frame.run_id}: cameras {ids} must be distinct and not none")
+    if cameras is not None and cams != cameras:
+        raise ValueError(f"frame set {frame.seq} of run {frame.run_id}: its cameras differ from the run's")
+    shapes = {(c.height, c.width) for c in cams}
+    if len(shapes) != 1:
+        raise ValueError(f"frame set {frame.seq}: cameras of different sizes {sorted(shapes)} in one frame set")
+    (h, w), n = shapes.pop(), len(cams)
+    if frame.rgb.dtype != np.uint8 or frame.rgb.shape != (n, h, w, 3):
+        raise ValueError(
+            f"frame set {frame.seq}: rgb is {frame.rgb.dtype} {frame.rgb.shape}, expected uint8 {(n, h, w, 3)}"
+        )
+    if frame.depth_mm.dtype != np.uint16 or frame.depth_mm.shape != (n, h, w):
+        raise ValueError(
+            f"frame set {frame.seq}: depth_mm is {frame.depth_mm.dtype} {frame.depth_mm.shape}, expected uint16 {(n, h, w)}"
+        )
+
+
 class TrackerService:
-    def __init__(self, session: zenoh.Session, settings: TrackerSettings, stop: threading.Event) -> None:
+    def __init__(self, session: zenoh.Session, settings: TrackerSettings, stop: Stop) -> None:
         self.settings = settings
         self.status = StatusReporter(session, "tracker")
         self._stop = stop
@@ -51,16 +76,15 @@ class TrackerService:
         )
         self._sub = session.declare_subscriber(topics.SIM_FRAMES, zenoh.handlers.FifoChannel(512))
         self._cancelled: set[str] = set()  # runs the simulator gave up on (stopped or failed): not tracked
-        self._sim_status = session.declare_subscriber(topics.run_status("sim"), self._on_sim_status)
+        self.rejections = Rejections()
+        self._sim_status = session.declare_subscriber(
+            topics.run_status("sim"), guarded(self._on_sim_status, self.rejections)
+        )
         self._writer = ThreadPoolExecutor(max_workers=2)
-        self._worker = threading.Thread(target=self._drain, name="tracker-frames", daemon=True)
-        self._worker.start()
+        self._worker = spawn("tracker-frames", self._drain, stop)
 
     def _on_sim_status(self, sample: zenoh.Sample) -> None:
-        try:
-            status = codec.decode(sample.payload.to_bytes(), RunStatus)
-        except codec.CodecError:
-            return
+        status = codec.decode(sample.payload.to_bytes(), RunStatus)
         if status.state == "failed":
             self._cancelled.add(status.run_id)
 
@@ -82,8 +106,10 @@ class TrackerService:
             idle = 0.0
             try:
                 frame = codec.decode(sample.payload.to_bytes(), FrameSet)
-            except codec.CodecError as exc:
-                log.warning("dropping a bad frame set: %s", exc)
+                check_frame(frame, None if current is None or current.run_id != frame.run_id else current.cameras)
+            except ValueError as exc:  # CodecError among them
+                log.warning("skipped a frame set on %s: %s", sample.key_expr, exc)
+                self.rejections.add(str(sample.key_expr))
                 continue
             if frame.run_id in self._cancelled:
                 continue
@@ -97,15 +123,16 @@ class TrackerService:
                 current = None
 
     def _start(self, frame: FrameSet) -> Recording:
-        root = self.settings.work_dir / frame.run_id
+        self.settings.work_dir.mkdir(parents=True, exist_ok=True)
+        root = under(self.settings.work_dir, frame.run_id)
         shutil.rmtree(root, ignore_errors=True)
         cams = [Camera.from_info(c) for c in frame.cameras]
         for c in cams:
-            (root / c.id / "rgb").mkdir(parents=True)
-            (root / c.id / "depth").mkdir(parents=True)
+            under(root, c.id, "rgb").mkdir(parents=True)
+            under(root, c.id, "depth").mkdir(parents=True)
         save_rig(root / "rig.yaml", cams)
         self.status(frame.run_id, "running", "tracker", f"recording {frame.total} frames")
-        return Recording(frame.run_id, root, list(frame.cameras))
+        return Recording(frame.run_id, root, list(frame.cameras), force=frame.force)
 
     def _record(self, rec: Recording, frame: FrameSet) -> None:
         name = frame_name(rec.frames)
@@ -119,15 +146,15 @@ class TrackerService:
 
     def _discard(self, rec: Recording) -> None:
         for f in rec.pending:
-            f.result()
+            f.exception()  # waits; a failed write matters no more
         shutil.rmtree(rec.root, ignore_errors=True)
         self.status(rec.run_id, "failed", "tracker", "the simulator gave up on the run: nothing tracked")
 
     def _finish(self, rec: Recording, note: str = "") -> None:
-        for f in rec.pending:
-            f.result()
-        rec.pending.clear()
         try:
+            for f in rec.pending:
+                f.result()
+            rec.pending.clear()
             if rec.frames <= rec.static_frames:
                 raise ValueError(f"the run has {rec.frames} frames, {rec.static_frames} of them static: no motion")
             self.status(rec.run_id, "running", "tracker", f"tracking {rec.frames} frames {note}".strip())
@@ -151,6 +178,7 @@ class TrackerService:
                 uv=tracks.uv,
                 reference_rgb=np.stack([dataset.rgb(c.id, k) for c in rec.cameras]),
                 reference_depth_mm=np.stack([depth_to_mm(dataset.depth(c.id, k)) for c in rec.cameras]),
+                force=rec.force,
             )
             self._tracks.put(codec.encode(msg))
             self.status(rec.run_id, "done", "tracker", f"{tracks.count} tracks over {tracks.frames} frames")

@@ -14,7 +14,7 @@ import zenoh.ext
 from services import stack
 from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
-from services.structure.model import model_from_files
+from services.structure.store import ModelStore, from_message
 from shared import codec, topics
 from shared.bus import BusSettings, open_session
 from shared.messages import LearnRequest, ModelMessage, RunStatus
@@ -47,6 +47,7 @@ def test_learning_run_over_the_bus(tmp_path):
         "SIM_HEIGHT": "240",
         "TRACKER_POINTS_PER_CAMERA": "300",
         "TRACKER_WORK_DIR": str(tmp_path / "runs"),
+        "SIM_DATASET_ROOT": str(tmp_path / "datasets"),
         "STRUCTURE_MODEL_DIR": str(tmp_path / "model"),
         "API_PORT": str(api_port),
         "API_MODEL_DIR": str(tmp_path / "api-model"),
@@ -67,7 +68,7 @@ def test_learning_run_over_the_bus(tmp_path):
             # and the same estimate arrives on obik/joints
             joints: queue.Queue = queue.Queue()
             jsub = session.declare_subscriber(topics.JOINTS, lambda s: joints.put(json.loads(s.payload.to_bytes())))
-            X = model_from_files(dict(model.model), model.sidecar).kinematics.X
+            X = from_message(model).kinematics.X
             answer = post_json(api + "/v1/estimate/keypoints", {"points": keypoint_rows(X)})
             assert max(abs(v) for v in answer["position"] if v is not None) < 1e-3
             published = joints.get(timeout=10)
@@ -108,9 +109,12 @@ def test_learning_run_over_the_bus(tmp_path):
             # a recorded dataset replays through the same pipeline (a user's real recording would)
             root = record(
                 Simulation.prepare(SimConfig(trajectory="single:elbow", frames=45, width=320, height=240)),
-                tmp_path / "rec",
+                tmp_path / "datasets" / "rec",
             )
-            events = _run(session, LearnRequest(run_id="run3", dataset=str(root), static_frames=0))
+            # read only from under the simulator's dataset root: an absolute path elsewhere is refused
+            refused = request_run(session, LearnRequest(run_id="run4", dataset=str(root), static_frames=0))
+            assert refused is not None and "relative" in refused
+            events = _run(session, LearnRequest(run_id="run3", dataset="rec", static_frames=0, force=True))
             assert events[-1].service == "structure" and events[-1].state == "done", events
             replayed = fetch_latest(session)
             assert replayed.model["version"] != model.model["version"]
@@ -127,6 +131,6 @@ def test_learning_run_over_the_bus(tmp_path):
     from services.api.settings import ApiSettings
 
     holder = ModelHolder()
-    load_persisted(tmp_path / "api-model", holder)
+    load_persisted(ModelStore(tmp_path / "api-model"), holder)
     served = TestClient(create_app(ApiSettings(), holder)).get("/v1/model").json()
     assert served["state"] == "ready" and served["version"] == replayed.model["version"]

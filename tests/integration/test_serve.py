@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from services.structure.learn import learn
-from services.structure.model import build_model, save_model
+from services.structure.model import build_model
+from services.structure.store import ModelStore
 from tests.conftest import free_port, keypoint_rows, post_json, wait_for
 from tests.unit.structure.synthetic import Joint, chain
 
@@ -26,7 +27,7 @@ def _get(url: str) -> int:
 
 def test_serve_answers_keypoint_estimates(tmp_path):
     m = chain([Joint("revolute", (0, 1, 0), (0, 0, 0.15))])
-    model = save_model(tmp_path / "model", build_model(learn(m.tracks), m.tracks, []))
+    model = ModelStore(tmp_path / "model").save(build_model(learn(m.tracks), m.tracks, []))
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "services.cli", "serve", "--model", str(tmp_path / "model"), "--port", str(port)],

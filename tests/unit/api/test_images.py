@@ -8,13 +8,14 @@ import pytest
 from fastapi.testclient import TestClient
 
 from services.api.app import create_app
-from services.api.gateway import ModelHolder, read_references
+from services.api.gateway import ModelHolder
 from services.api.settings import ApiSettings
 from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
 from services.structure.learn import learn
-from services.structure.model import build_model, load_model, save_model
+from services.structure.model import build_model
+from services.structure.store import ModelStore
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset, depth_to_mm
 from tests.conftest import image_set_files
@@ -33,14 +34,14 @@ def served(tmp_path_factory):
     tracks = track_dataset(ds, TrackConfig(points_per_camera=400))
     learned = learn(tracks)
     reference = {c.id: (ds.rgb(c.id, 0), depth_to_mm(np.nan_to_num(ds.depth(c.id, 0)))) for c in ds.cameras}
-    save_model(tmp / "model", build_model(learned, tracks, list(ds.cameras)), reference)
-    model = load_model(tmp / "model")
-    return ds, model, read_references(model, tmp / "model"), json.loads((root / "ground_truth.json").read_text())
+    ModelStore(tmp / "model").save(build_model(learned, tracks, list(ds.cameras), reference))
+    model = ModelStore(tmp / "model").load()
+    return ds, model, json.loads((root / "ground_truth.json").read_text())
 
 
 def test_image_sets_give_the_joint_values(served):
-    ds, model, refs, doc = served
-    c = TestClient(create_app(ApiSettings(), ModelHolder(model, refs)))
+    ds, model, doc = served
+    c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
     truths = [t for t in ev.truth_from_ground_truth(doc) if t.name == "shoulder_lift"]  # the joint that moves
     ((i, truth),) = ev.match_by_geometry(model.doc["joints"], truths).items()
     sign = 1.0 if np.dot(model.doc["joints"][i]["axis"], truth.axis) >= 0 else -1.0
@@ -54,7 +55,7 @@ def test_image_sets_give_the_joint_values(served):
     assert np.isfinite(errors).all(), errors
     assert np.median(errors) < 0.5 and np.percentile(errors, 95) < 2.0, errors
     # a subset of the cameras still answers
-    c = TestClient(create_app(ApiSettings(), ModelHolder(model, refs)))
+    c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
     r = c.post("/v1/estimate", files=image_set_files(ds, 2, ds.cameras[:2]))
     assert r.status_code == 200
     assert abs(sign * r.json()["position"][i] - truth.values[2]) < np.deg2rad(0.5)
@@ -65,8 +66,8 @@ def _png(img):
 
 
 def test_bad_image_requests(served):
-    ds, model, refs, _ = served
-    c = TestClient(create_app(ApiSettings(max_file_bytes=2_000_000), ModelHolder(model, refs)))
+    ds, model, _ = served
+    c = TestClient(create_app(ApiSettings(max_file_bytes=2_000_000), ModelHolder(model)))
     cam = ds.cameras[0].id
     good = image_set_files(ds, 3, ds.cameras[:1])
 

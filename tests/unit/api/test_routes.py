@@ -137,6 +137,9 @@ class FakeBus:
     def last_failure(self):
         return None
 
+    def rejected(self):
+        return {"obik/model": 2}
+
     def start_run(self, request):
         if self.refuse:
             return self.refuse

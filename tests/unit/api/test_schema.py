@@ -29,6 +29,9 @@ class AcceptingRuns:
     def last_failure(self):
         return None
 
+    def rejected(self):
+        return {}
+
     def start_run(self, request):
         return None
 

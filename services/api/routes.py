@@ -1,0 +1,261 @@
+"""The gateway's routes. What they need comes through dependencies on ``request.app.state`` (set by
+:func:`services.api.app.create_app`): the settings, the model holder, the bus (``Runs``; None without one), the
+metrics and the estimates in flight. CPU-bound estimation runs in the thread pool, so the health endpoints stay
+responsive. Errors are JSON ``{"detail": ...}``."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Annotated, Any, Protocol
+
+import msgspec
+import numpy as np
+from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi.responses import JSONResponse, Response
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from starlette.concurrency import run_in_threadpool
+
+from services.api.errors import GatewayError, TooLarge, WrongType
+from services.api.gateway import KeypointObservation, ModelHolder, estimate_image_set, estimate_keypoints
+from services.api.schemas import EstimateResponse, KeypointsRequest, LearnBody
+from services.api.settings import ApiSettings
+from services.structure.store import Model
+from shared.messages import JointState, LearnRequest, RunStatus
+
+IMAGES = "/v1/estimate"
+KEYPOINTS = "/v1/estimate/keypoints"
+LEARN = "/v1/learn"
+MEDIA_TYPES = {IMAGES: "multipart/form-data", KEYPOINTS: "application/json", LEARN: "application/json"}
+
+
+class Runs(Protocol):
+    """What the routes need of the bus: joint estimates out, learning runs started and followed, and the count of
+    bus samples refused."""
+
+    def publish(self, state: JointState) -> None: ...
+    def learning(self) -> RunStatus | None: ...
+    def last_failure(self) -> RunStatus | None: ...
+    def start_run(self, request: LearnRequest) -> str | None: ...
+    def rejected(self) -> dict[str, int]: ...
+
+
+@dataclass(frozen=True)
+class Metrics:
+    registry: CollectorRegistry
+    requests: Counter
+    latency: Histogram
+    version: Gauge
+    rejected: Gauge
+
+    @classmethod
+    def create(cls) -> Metrics:
+        r = CollectorRegistry()
+        return cls(
+            r,
+            Counter("obik_requests_total", "HTTP requests", ["route", "status"], registry=r),
+            Histogram("obik_estimate_seconds", "estimate latency", registry=r),
+            Gauge("obik_model_info", "the model served (label: version)", ["version"], registry=r),
+            Gauge("obik_bus_rejected_total", "bus samples refused, by key", ["key"], registry=r),
+        )
+
+
+class InFlight:
+    """At most ``limit`` estimates at once; beyond it a 503 instead of a growing latency."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit, self._n, self._lock = limit, 0, threading.Lock()
+
+    @contextmanager
+    def slot(self) -> Iterator[None]:
+        with self._lock:
+            if self._n >= self.limit:
+                raise HTTPException(
+                    503, "busy: too many estimates in flight, retry shortly", headers={"Retry-After": "1"}
+                )
+            self._n += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._n -= 1
+
+
+def _state(request: Request, name: str) -> Any:
+    return getattr(request.app.state, name)
+
+
+def settings_dep(request: Request) -> ApiSettings:
+    return _state(request, "settings")
+
+
+def holder_dep(request: Request) -> ModelHolder:
+    return _state(request, "holder")
+
+
+def bus_dep(request: Request) -> Runs | None:
+    return _state(request, "bus")
+
+
+def metrics_dep(request: Request) -> Metrics:
+    return _state(request, "metrics")
+
+
+def model_dep(holder: Annotated[ModelHolder, Depends(holder_dep)]) -> Model:
+    """The model now served; a request keeps it even if a new one is swapped in meanwhile."""
+    model = holder.get()
+    if model is None:
+        raise HTTPException(503, "no model yet: learn one first", headers={"Retry-After": "5"})
+    return model
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    keys = [k for k, _ in pairs]
+    if len(set(keys)) != len(keys):
+        raise HTTPException(422, f"duplicate fields in the JSON body: {sorted({k for k in keys if keys.count(k) > 1})}")
+    return dict(pairs)
+
+
+async def no_duplicate_keys(request: Request) -> None:
+    """422 for a JSON body that names a field twice (JSON parsers keep the last silently)."""
+    with contextlib.suppress(ValueError):  # not JSON: the body's own validation answers it
+        json.loads(await request.body(), object_pairs_hook=_unique_keys)
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+Settings = Annotated[ApiSettings, Depends(settings_dep)]
+Holder = Annotated[ModelHolder, Depends(holder_dep)]
+Bus = Annotated["Runs | None", Depends(bus_dep)]
+Measures = Annotated[Metrics, Depends(metrics_dep)]
+Served = Annotated[Model, Depends(model_dep)]
+
+probes = APIRouter()
+v1 = APIRouter(prefix="/v1")
+
+
+@probes.get("/healthz")
+def healthz() -> dict[str, str]:
+    return {"status": "ok"}
+
+
+@probes.get("/readyz")
+def readyz(holder: Holder) -> JSONResponse:
+    model = holder.get()
+    if model is None:
+        return JSONResponse({"detail": "no model loaded"}, status_code=503, headers={"Retry-After": "5"})
+    return JSONResponse({"status": "ready", "version": model.version})
+
+
+@probes.get("/metrics")
+def metrics(holder: Holder, measures: Measures, bus: Bus) -> Response:
+    model = holder.get()
+    if model is not None:
+        measures.version.labels(model.version).set(1)
+    for key, n in (bus.rejected() if bus is not None else {}).items():
+        measures.rejected.labels(key).set(n)
+    return Response(generate_latest(measures.registry), media_type=CONTENT_TYPE_LATEST)
+
+
+@v1.get("/model")
+def get_model(holder: Holder, bus: Bus) -> dict[str, Any]:
+    model = holder.get()
+    run = bus.learning() if bus is not None else None
+    failure = bus.last_failure() if bus is not None else None
+    extra: dict[str, Any] = {}
+    if run is not None:
+        extra["run"] = {"run_id": run.run_id, "service": run.service, "stage": run.stage, "message": run.message}
+    if failure is not None:
+        extra["last_failure"] = {"run_id": failure.run_id, "service": failure.service, "message": failure.message}
+    if run is not None:
+        return {"state": "learning", "version": model.version if model else None, **extra}
+    if model is None:
+        return {"state": "none", "version": None, **extra}
+    return {"state": "ready", **model.doc, **extra}
+
+
+@v1.post("/learn", status_code=202, dependencies=[Depends(no_duplicate_keys)])
+def start_learning(body: LearnBody, bus: Bus) -> dict[str, str]:
+    if bus is None:
+        raise HTTPException(503, "no bus: this gateway serves a model from disk and cannot learn")
+    if (run := bus.learning()) is not None:
+        raise HTTPException(409, f"run {run.run_id} is still learning")
+    run_id = uuid.uuid4().hex[:8]
+    request = LearnRequest(
+        run_id=run_id,
+        trajectory=body.trajectory,
+        frames=body.frames,
+        static_frames=body.static_frames,
+        force=body.force,
+    )
+    if (why := bus.start_run(request)) is not None:
+        raise HTTPException(409 if "already" in why else 503, why)
+    return {"run_id": run_id}
+
+
+def _answer(state: JointState, measures: Metrics, bus: Runs | None) -> dict[str, Any]:
+    measures.latency.observe(state.latency_ms / 1000)
+    if bus is not None:
+        bus.publish(state)
+    out = msgspec.structs.asdict(state)
+    out["position"] = [_finite(v) for v in state.position]
+    out["residual_mm"] = _finite(state.residual_mm)
+    return out
+
+
+async def _files(request: Request) -> dict[str, tuple[bytes, str | None]]:
+    form = await request.form(max_files=64, max_fields=64)
+    files: dict[str, tuple[bytes, str | None]] = {}
+    for field, value in form.multi_items():
+        if isinstance(value, str):
+            raise HTTPException(422, f"field {field!r} must be a file")
+        if field in files:
+            raise HTTPException(422, f"field {field!r} is given twice: send one file per field")
+        files[field] = (await value.read(), value.content_type)
+    return files
+
+
+@v1.post("/estimate", response_model=EstimateResponse)
+async def estimate_from_images(
+    request: Request, holder: Holder, settings: Settings, measures: Measures, bus: Bus
+) -> dict[str, Any]:
+    """Multipart ``rgb_<camera_id>`` (PNG or JPEG) and ``depth_<camera_id>`` (16-bit PNG, mm) for some or all of
+    the model's cameras."""
+    started = time.perf_counter()
+    arrival = holder.arrival()
+    served = holder.served()
+    if served is None:
+        raise HTTPException(503, "no model yet: learn one first", headers={"Retry-After": "5"})
+    files = await _files(request)
+    with _state(request, "in_flight").slot():
+        try:  # decoding and estimating run in worker threads: health endpoints answer meanwhile
+            last = holder.last(served.model.version)
+            state, sightings = await run_in_threadpool(
+                estimate_image_set, served, files, settings.max_file_bytes, last, started
+            )
+        except TooLarge as exc:
+            raise HTTPException(413, str(exc)) from exc
+        except WrongType as exc:
+            raise HTTPException(415, str(exc)) from exc
+        except GatewayError as exc:
+            raise HTTPException(422, str(exc)) from exc
+    holder.remember(served.model.version, np.array(state.position, float), sightings, arrival)
+    return _answer(state, measures, bus)
+
+
+@v1.post("/estimate/keypoints", response_model=EstimateResponse, dependencies=[Depends(no_duplicate_keys)])
+def estimate(body: KeypointsRequest, model: Served, measures: Measures, bus: Bus) -> dict[str, Any]:
+    try:
+        state = estimate_keypoints(model, KeypointObservation.parse(body.points, model))
+    except GatewayError as exc:
+        raise HTTPException(422, str(exc)) from exc
+    return _answer(state, measures, bus)
