@@ -1,9 +1,12 @@
-"""``obik sim record``."""
+"""``obik sim record``: the dataset's path on stdout; on stderr how far each joint moved (radians or metres,
+and pixels in the rig's images, with a warning where that is below what learning needs) and the progress."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+
+import numpy as np
 
 from services.errors import CliError
 from services.sim.recorder import record as record_dataset
@@ -27,6 +30,8 @@ def record(args: argparse.Namespace) -> int:
     )
     try:
         sim = Simulation.prepare(config)
+        if np.ptp(sim.qpos, axis=0).any():  # a static recording moves nothing: no joint to report
+            sys.stderr.write("".join(f"excitation: {m.describe()}\n" for m in sim.motions))
         with Progress("rendering", sys.stderr) as bar:
             out = record_dataset(sim, args.out, bar.update)
     except ValueError as exc:

@@ -1,54 +1,162 @@
-"""Camera rigs for the simulator: the default rig (3 cameras around the mechanism, aimed at the centre of its
-workspace, like the paper's Fig. 1) and the check that a trajectory keeps every link in view."""
+"""Camera rigs for the simulator: the default rig fitted to the mechanism, its lighting, and the check that a
+trajectory keeps every link in view.
+
+The default rig has three cameras spread in azimuth and elevation around the mechanism. Each one looks along its
+own fixed direction at the mechanism's bounding volume over the whole excitation (every moving geom at every
+sampled configuration, plus the stationary base it stands on) and stands as close as that volume allows while
+staying inside the image with a margin: the mechanism fills the image in its tighter dimension, whatever its size.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
+import mujoco
 import numpy as np
 
 from services.sim.scene import Scene
-from shared.geometry import intrinsics_from_fovy, look_at, world_to_pixel
+from shared.geometry import intrinsics_from_fovy, look_at, make_transform, world_to_pixel
 from shared.rig import Camera
 
 DEFAULT_FOVY = np.deg2rad(50.0)
+MIN_FOVY = np.deg2rad(15.0)
 AZIMUTHS = np.deg2rad([-45.0, 75.0, 195.0])
-ELEVATION = np.deg2rad(28.0)
-MARGIN = 1.05
+ELEVATIONS = np.deg2rad([22.0, 42.0, 30.0])
+MARGIN = 0.08  # the volume's projection stays this fraction of the half image inside each edge
+MIN_DEPTH = 0.2  # metres: no point of the volume nearer to a camera than this
+MAX_SAMPLES = 240  # configurations of the excitation sampled for the volume
+BASE_REACH = 0.5  # stationary geoms count as base within this fraction of the moving volume's diagonal
+# Lighting added to an MJCF without lights of its own (headlight values replace MuJoCo's defaults only).
+HEADLIGHT = {"ambient": (0.35, 0.35, 0.35), "diffuse": (0.45, 0.45, 0.45), "specular": (0.0, 0.0, 0.0)}
+MUJOCO_HEADLIGHT = {"ambient": (0.1, 0.1, 0.1), "diffuse": (0.4, 0.4, 0.4), "specular": (0.5, 0.5, 0.5)}
+KEY_LIGHTS = (((-0.5, 0.5, -1.0), (0.6, 0.6, 0.6)), ((1.0, -0.5, -1.0), (0.3, 0.3, 0.3)))  # (dir, diffuse)
 
 
-def _mechanism_geoms(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """Centres (G, 3) and bounding radii (G,) of the geoms not attached to the world body itself (the floor)."""
+def geom_corners(scene: Scene, geoms: Sequence[int]) -> np.ndarray:
+    """World corners (len(geoms) * 8, 3) of the geoms' bounding boxes (MuJoCo ``geom_aabb``, in each geom's
+    frame) at the scene's current configuration."""
     m, d = scene.model, scene.data
-    ids = [g for g in range(m.ngeom) if m.geom_bodyid[g] != 0]
-    return d.geom_xpos[ids].copy(), m.geom_rbound[ids].copy()
+    if not len(geoms):
+        return np.zeros((0, 3))
+    ids = np.asarray(geoms, dtype=int)
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+    aabb = m.geom_aabb[ids]
+    local = aabb[:, None, :3] + signs[None] * aabb[:, None, 3:]  # (G, 8, 3)
+    R = d.geom_xmat[ids].reshape(-1, 3, 3)
+    world = np.einsum("gij,gkj->gki", R, local) + d.geom_xpos[ids][:, None]
+    return world.reshape(-1, 3)
 
 
-def workspace(scene: Scene, qpos: np.ndarray) -> tuple[np.ndarray, float]:
-    """Centre (3,) and radius (m) of a sphere holding the mechanism's geoms over the trajectory (T, J)."""
-    samples = []
-    for q in qpos[:: max(1, len(qpos) // 40)]:
+def moving_geoms(scene: Scene) -> list[int]:
+    """Geoms of the bodies that move (whose rigid group is not ``world``)."""
+    m = scene.model
+    return [g for g in range(m.ngeom) if scene.links[m.geom_bodyid[g]] != "world"]
+
+
+def base_geoms(scene: Scene, moving: np.ndarray) -> list[int]:
+    """Stationary geoms near the moving volume ``moving`` (P, 3) world points: the base, rails or frame the
+    mechanism stands on. Planes (the floor) and geoms larger or farther than ``BASE_REACH`` of the moving
+    volume's diagonal from its box (a table, a wall) are left out."""
+    m = scene.model
+    lo, hi = moving.min(0), moving.max(0)
+    reach = BASE_REACH * float(np.linalg.norm(hi - lo))
+    out = []
+    for g in range(m.ngeom):
+        if scene.links[m.geom_bodyid[g]] != "world" or m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE:
+            continue
+        corners = geom_corners(scene, [g])
+        gap = np.maximum(0.0, np.maximum(lo - corners.max(0), corners.min(0) - hi))
+        if np.linalg.norm(gap) <= reach and np.linalg.norm(np.ptp(corners, 0)) <= 2 * reach + 1e-9:
+            out.append(g)
+    return out
+
+
+def mechanism_volume(scene: Scene, qpos: np.ndarray) -> np.ndarray:
+    """World points (P, 3) whose hull holds the mechanism over the configurations ``qpos`` (T, J): the box
+    corners of every moving geom at up to ``MAX_SAMPLES`` evenly spaced configurations, and of the base's geoms
+    at the first. Leaves the scene at ``qpos[0]``."""
+    geoms = moving_geoms(scene)
+    if not geoms:
+        raise ValueError("the scene has no moving geoms to aim cameras at")
+    step = max(1, int(np.ceil(len(qpos) / MAX_SAMPLES)))
+    points = []
+    for q in qpos[::step]:
         scene.set_qpos(q)
-        samples.append(_mechanism_geoms(scene))
-    centres = np.concatenate([c for c, _ in samples])
-    radii = np.concatenate([r for _, r in samples])
-    centre = ((centres - radii[:, None]).min(0) + (centres + radii[:, None]).max(0)) / 2
-    return centre, float((np.linalg.norm(centres - centre, axis=1) + radii).max())
+        points.append(geom_corners(scene, geoms))
+    scene.set_qpos(qpos[0])
+    moving = np.concatenate(points)
+    return np.concatenate([moving, geom_corners(scene, base_geoms(scene, moving))])
+
+
+def fit_view(points: np.ndarray, direction: np.ndarray, K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """``T_world_cam`` of a camera looking along ``-direction`` (unit, world) that holds ``points`` (P, 3) inside
+    the image with ``MARGIN``, as near as that allows: aimed so that the points' projection is centred, at the
+    distance where it touches the margin in the image's tighter dimension."""
+    target = (points.min(0) + points.max(0)) / 2
+    R = look_at(target + direction, target)[:3, :3]
+    half = np.array([width / 2, height / 2]) * (1 - MARGIN)
+    f = np.array([K[0, 0], K[1, 1]])
+    distance = 0.0
+    for _ in range(8):
+        q = (points - target) @ R  # camera-axis coordinates relative to the target
+        need = (f * np.abs(q[:, :2]) / half).max(1) - q[:, 2]
+        distance = max(float(need.max()), MIN_DEPTH - float(q[:, 2].min()))
+        depth = q[:, 2] + distance
+        uv = f * q[:, :2] / depth[:, None]  # pixels from the image centre
+        offset = (uv.min(0) + uv.max(0)) / 2
+        if np.all(np.abs(offset) < 0.5):
+            break
+        target = target + R[:, :2] @ (offset * distance / f)
+    return make_transform(R, target + distance * direction)
 
 
 def default_rig(scene: Scene, qpos: np.ndarray, width: int, height: int) -> list[Camera]:
-    """Three cameras around the workspace, elevated, all seeing all of it."""
-    centre, radius = workspace(scene, qpos)
-    fov = min(DEFAULT_FOVY, 2 * np.arctan(np.tan(DEFAULT_FOVY / 2) * width / height))
-    distance = MARGIN * radius / np.tan(fov / 2)
-    K = intrinsics_from_fovy(DEFAULT_FOVY, width, height)
+    """Three cameras (``AZIMUTHS`` x ``ELEVATIONS``, world z up) fitted to the mechanism's volume over the
+    excitation ``qpos`` (T, J), all seeing all of it; a pure function of the scene and ``qpos``. A camera that
+    ``MIN_DEPTH`` keeps farther than the fit wants narrows its field of view (down to ``MIN_FOVY``) instead."""
+    points = mechanism_volume(scene, qpos)
     cams = []
-    for i, az in enumerate(AZIMUTHS):
-        direction = np.array([np.cos(az) * np.cos(ELEVATION), np.sin(az) * np.cos(ELEVATION), np.sin(ELEVATION)])
-        eye = centre + distance * direction
-        eye[2] = max(eye[2], 0.3)
-        cams.append(Camera.create(f"cam{i}", width, height, K, look_at(eye, centre)))
+    for i, (az, el) in enumerate(zip(AZIMUTHS, ELEVATIONS, strict=True)):
+        direction = np.array([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)])
+        fovy = DEFAULT_FOVY
+        for _ in range(6):
+            K = intrinsics_from_fovy(fovy, width, height)
+            cam = Camera.create(f"cam{i}", width, height, K, fit_view(points, direction, K, width, height))
+            lo, hi, _ = image_extent(cam, points)
+            fill = float(((hi - lo) / (np.array([width, height]) * (1 - MARGIN))).max())
+            if fill > 0.97 or fovy <= MIN_FOVY:
+                break
+            fovy = max(MIN_FOVY, 2 * np.arctan(np.tan(fovy / 2) * fill))
+        cams.append(cam)
     return cams
+
+
+def image_extent(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Projected box of ``points`` (P, 3) world in ``camera``: its low and high pixel corners (2,) and the
+    smallest depth (m; <= 0 when a point is behind the camera)."""
+    uv, z = world_to_pixel(camera.K, camera.T_world_cam, points)
+    return uv.min(0), uv.max(0), float(z.min())
+
+
+def add_lights(spec: mujoco.MjSpec) -> bool:
+    """Light a spec that has no lights of its own: two directional lights from above and, where the headlight
+    is MuJoCo's default, a brighter headlight without specular glare. Returns whether it changed the spec."""
+    if len(spec.lights):
+        return False
+    head = spec.visual.headlight
+    if all(np.allclose(getattr(head, k), v) for k, v in MUJOCO_HEADLIGHT.items()):
+        for key, value in HEADLIGHT.items():
+            setattr(head, key, value)
+    for i, (direction, diffuse) in enumerate(KEY_LIGHTS):
+        spec.worldbody.add_light(
+            name=f"obik_light_{i}",
+            type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+            pos=[0.0, 0.0, 3.0],
+            dir=list(direction),
+            diffuse=list(diffuse),
+            castshadow=i == 0,
+        )
+    return True
 
 
 def links_in_view(scene: Scene, cameras: Sequence[Camera]) -> bool:

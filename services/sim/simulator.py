@@ -3,19 +3,21 @@ recorder (``obik sim record``) and by the sim service (frames on the bus)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from services.sim import noise, rigs, trajectories
+from services.sim import excitation, noise, rigs, trajectories
 from services.sim.render import RigRenderer
 from services.sim.scene import Scene, SceneError, build_scene, mjcf_cameras
 from shared.dataset import depth_to_mm
 from shared.rig import Camera, load_rig
 
 FPS = 30.0
+ENVELOPE_SEEDS = 4  # multisines whose excursions the default rig holds, beside a sequential sweep
+PLAN_ROUNDS = 3
 
 
 @dataclass(frozen=True)
@@ -45,19 +47,51 @@ class Frame:
     depth_mm: np.ndarray
 
 
+def plan_default_rig(scene: Scene, width: int, height: int) -> tuple[list[Camera], np.ndarray]:
+    """The default rig and the amplitudes (J,) rad or m fitted to each other: the rig holds the mechanism over
+    an envelope of the excitation (a sequential sweep and ``ENVELOPE_SEEDS`` multisines at those amplitudes),
+    and the amplitudes move every joint's bodies by the target pixels in that rig (a few rounds, the rig fitted
+    last). Depends on the scene and the image size only."""
+    shapes = [excitation.unit_shape(scene, trajectories.TrajectorySpec("sequential"), 120, np.random.default_rng(0))]
+    for seed in range(ENVELOPE_SEEDS):
+        rng = np.random.default_rng(seed)
+        shapes.append(excitation.unit_shape(scene, trajectories.TrajectorySpec("multisine"), 90, rng))
+    envelope = np.concatenate(shapes)
+    amplitudes = excitation.default_amplitudes(scene)
+    for _ in range(PLAN_ROUNDS):
+        cameras = rigs.default_rig(scene, scene.home + amplitudes * envelope, width, height)
+        chosen = excitation.choose_amplitudes(scene, cameras)
+        if np.allclose(chosen, amplitudes, rtol=0.02, atol=1e-6):
+            return cameras, amplitudes
+        amplitudes = chosen
+    return rigs.default_rig(scene, scene.home + amplitudes * envelope, width, height), amplitudes
+
+
 class Simulation:
     """A prepared simulation: the scene with its cameras and a collision-free trajectory ``qpos`` (T, J)."""
 
-    def __init__(self, scene: Scene, cameras: list[Camera], qpos: np.ndarray, config: SimConfig) -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        cameras: list[Camera],
+        qpos: np.ndarray,
+        config: SimConfig,
+        motions: Sequence[excitation.JointMotion] = (),
+    ) -> None:
         self.scene = scene
         self.cameras = cameras
         self.qpos = qpos
         self.config = config
+        self.motions = tuple(motions)  # how far each joint moved over qpos, in rad or m and in pixels
 
     @classmethod
     def prepare(cls, config: SimConfig) -> Simulation:
-        """Build the scene, choose the rig and generate the trajectory; raises a ``ValueError`` subclass
-        (SceneError, RigError, TrajectoryError) that names the problem."""
+        """Build the scene, choose the rig and the per-joint amplitudes, and generate the trajectory; raises a
+        ``ValueError`` subclass (SceneError, RigError, TrajectoryError) that names the problem.
+
+        Without ``config.rig`` and MJCF cameras, the rig and the amplitudes are fitted to each other
+        (:func:`plan_default_rig`); otherwise the amplitudes are chosen for the given cameras. Both depend on the
+        scene and the image size only, so every recording of a scene shares its rig and amplitudes."""
         if config.frames <= 0:
             raise trajectories.TrajectoryError(f"frames must be > 0, got {config.frames}")
         texture = config.texture and config.mjcf is not None
@@ -67,19 +101,23 @@ class Simulation:
         spec = trajectories.TrajectorySpec.parse(config.trajectory, [j.name for j in scene.joints])
         cameras = load_rig(config.rig) if config.rig else mjcf_cameras(scene.model, config.width, config.height)
         own_cameras = bool(cameras) and config.rig is None
-        if not cameras:  # the default rig depends on the scene only, so every recording of it shares cameras
-            sweep = trajectories.generate(
-                scene, trajectories.TrajectorySpec("sequential"), 120, np.random.default_rng(0)
-            )
-            cameras = rigs.default_rig(scene, sweep, config.width, config.height)
+        if cameras:
+            amplitudes = excitation.choose_amplitudes(scene, cameras)
+        else:
+            cameras, amplitudes = plan_default_rig(scene, config.width, config.height)
 
         def in_view(_q: np.ndarray) -> bool:
             return rigs.links_in_view(scene, cameras)
 
-        qpos = trajectories.generate(scene, spec, config.frames, np.random.default_rng(config.seed), in_view)
-        if not own_cameras:
-            scene = build_scene(config.mjcf, cameras, texture=texture, rng=np.random.default_rng(config.seed))
-        return cls(scene, cameras, qpos, config)
+        shape = excitation.unit_shape(scene, spec, config.frames, np.random.default_rng(config.seed))
+        qpos = excitation.excite(scene, shape, amplitudes, in_view)
+        motions = excitation.motions(scene, cameras, qpos)
+        rendered = build_scene(
+            config.mjcf, None if own_cameras else cameras, texture=texture, rng=np.random.default_rng(config.seed)
+        )
+        if rigs.add_lights(rendered.spec):
+            rendered = Scene(rendered.spec)
+        return cls(rendered, cameras, qpos, config, motions)
 
     def frames(self, qpos: np.ndarray | None = None, seed_offset: int = 0) -> Iterator[Frame]:
         """Render the frames of ``qpos`` (default: the trajectory) with the configured sensor noise. Runs in the

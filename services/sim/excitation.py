@@ -1,0 +1,200 @@
+"""Excitation amplitudes that make every joint observable in the rig's images, and the report of how much each
+joint moved.
+
+A joint's pixel travel between two values ``a`` and ``b``: with every other joint at home, the points of the
+bodies it moves (the box corners of their geoms, see :func:`services.sim.rigs.geom_corners`) are projected into
+every camera at ``a`` and at ``b``; per camera the median over the points of their pixel displacement, then the
+median over the cameras. Each joint gets the smallest amplitude around home whose travel from ``home - A`` to
+``home + A`` reaches ``TARGET_PX`` (per 480 image rows), never below the trajectory's default amplitude and never
+beyond the joint's range or ``REVOLUTE_MAX`` / ``PRISMATIC_MAX`` of its half range.
+
+Trajectories keep the shapes of :mod:`services.sim.trajectories` (each joint's excursions rescaled to reach
+exactly ``home - A`` and ``home + A``); one with a new contact (as the trajectories module counts them), or that
+the caller's check refuses, shrinks towards home until it does not.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.sim import trajectories
+from services.sim.rigs import geom_corners
+from services.sim.scene import Scene
+from shared.geometry import world_to_pixel
+from shared.rig import Camera
+
+TARGET_PX = 40.0  # wanted travel of a joint's moved points, pixels per 480 image rows
+WARN_PX = 15.0  # below this (per 480 rows) a joint is reported as too weakly excited to learn
+REVOLUTE_MAX = 1.2  # radians
+PRISMATIC_MAX = 0.8  # fraction of the half range
+ONE_SIDED = 0.25
+SHRINK = 0.8
+MAX_SHRINKS = 12
+
+
+@dataclass(frozen=True)
+class JointMotion:
+    """How far one joint moved over a trajectory: ``low``/``high`` its extreme values (rad or m), ``travel_px``
+    the pixel travel between them (module docstring), ``warn_px`` the travel below which it is too weak."""
+
+    name: str
+    type: str  # "revolute" | "prismatic"
+    low: float
+    high: float
+    travel_px: float
+    warn_px: float
+
+    @property
+    def weak(self) -> bool:
+        return self.travel_px < self.warn_px
+
+    def describe(self) -> str:
+        unit = "rad" if self.type == "revolute" else "m"
+        line = (
+            f"{self.name} ({self.type}): {self.low:+.3f} .. {self.high:+.3f} {unit} "
+            f"(range {self.high - self.low:.3f} {unit}), {self.travel_px:.1f} px"
+        )
+        if self.weak:
+            line += f"  WARNING: below the {self.warn_px:.0f} px learning needs; this joint may not be found"
+        return line
+
+
+def moved_geoms(scene: Scene, joint: int) -> list[int]:
+    """Geoms of the bodies that joint ``joint`` (index into ``scene.joints``) moves: its child body's subtree."""
+    m = scene.model
+    child = scene.body_names.index(scene.joints[joint].child_body)
+    moved = {child}
+    for b in range(child + 1, m.nbody):  # MuJoCo orders bodies depth-first: descendants follow their parent
+        if int(m.body_parentid[b]) in moved:
+            moved.add(b)
+    return [g for g in range(m.ngeom) if int(m.geom_bodyid[g]) in moved]
+
+
+def _moved_points(scene: Scene, joint: int, value: float) -> np.ndarray:
+    q = scene.home.copy()
+    q[joint] = value
+    scene.set_qpos(q)
+    geoms = moved_geoms(scene, joint)
+    if geoms:
+        return geom_corners(scene, geoms)
+    return scene.data.xpos[[scene.body_names.index(scene.joints[joint].child_body)]].copy()
+
+
+def travel_px(scene: Scene, cameras: Sequence[Camera], joint: int, a: float, b: float) -> float:
+    """Pixel travel (module docstring) of joint ``joint`` between values ``a`` and ``b`` (rad or m), in the
+    cameras' own pixels. Points behind a camera do not count; leaves the scene at home."""
+    pa, pb = _moved_points(scene, joint, a), _moved_points(scene, joint, b)
+    scene.set_qpos(scene.home)
+    per_camera = []
+    for cam in cameras:
+        ua, za = world_to_pixel(cam.K, cam.T_world_cam, pa)
+        ub, zb = world_to_pixel(cam.K, cam.T_world_cam, pb)
+        ok = (za > 0) & (zb > 0)
+        per_camera.append(float(np.median(np.linalg.norm(ua[ok] - ub[ok], axis=1))) if ok.any() else 0.0)
+    return float(np.median(per_camera)) if per_camera else 0.0
+
+
+def amplitude_limits(scene: Scene) -> np.ndarray:
+    """Largest amplitude (J,) per joint: symmetric around home inside its range, at most ``REVOLUTE_MAX`` rad
+    or ``PRISMATIC_MAX`` of the half range."""
+    out = np.empty(len(scene.joints))
+    for i, j in enumerate(scene.joints):
+        lo, hi = j.range
+        cap = REVOLUTE_MAX if j.type == "revolute" else PRISMATIC_MAX * (hi - lo) / 2
+        out[i] = max(0.0, min(cap, scene.home[i] - lo, hi - scene.home[i]))
+    return out
+
+
+def default_amplitudes(scene: Scene) -> np.ndarray:
+    """The trajectories' own amplitudes (J,): ``REVOLUTE_AMPLITUDE`` rad or ``PRISMATIC_FRACTION`` of the half
+    range, inside :func:`amplitude_limits`."""
+    wanted = np.array(
+        [
+            trajectories.REVOLUTE_AMPLITUDE
+            if j.type == "revolute"
+            else trajectories.PRISMATIC_FRACTION * (j.range[1] - j.range[0]) / 2
+            for j in scene.joints
+        ]
+    )
+    return np.minimum(wanted, amplitude_limits(scene))
+
+
+def target_px(cameras: Sequence[Camera], per_480: float = TARGET_PX) -> float:
+    """A travel given per 480 image rows, in the pixels of the rig's (first) camera."""
+    return per_480 * (cameras[0].height / 480.0 if cameras else 1.0)
+
+
+def choose_amplitudes(scene: Scene, cameras: Sequence[Camera], per_480: float = TARGET_PX) -> np.ndarray:
+    """Amplitudes (J,) rad or m (module docstring): per joint the smallest one in [default, limit] whose
+    travel from ``home - A`` to ``home + A`` reaches the target, the limit where none does."""
+    floor, limit = default_amplitudes(scene), amplitude_limits(scene)
+    target = target_px(cameras, per_480)
+    home = scene.home
+    out = floor.copy()
+    for j in range(len(scene.joints)):
+
+        def travel(a: float, j: int = j) -> float:
+            return travel_px(scene, cameras, j, home[j] - a, home[j] + a)
+
+        if limit[j] <= floor[j] or travel(floor[j]) >= target:
+            continue
+        if travel(limit[j]) <= target:
+            out[j] = limit[j]
+            continue
+        lo, hi = floor[j], limit[j]
+        for _ in range(20):
+            mid = (lo + hi) / 2
+            lo, hi = (lo, mid) if travel(mid) >= target else (mid, hi)
+        out[j] = hi
+    return out
+
+
+def unit_shape(scene: Scene, spec: trajectories.TrajectorySpec, frames: int, rng: np.random.Generator) -> np.ndarray:
+    """The trajectory kind's excursions (T, J) around home, made to reach exactly -1 and +1 per joint (joints it
+    holds stay 0), so that every joint sweeps its whole ``home - A .. home + A``: a joint whose excursion keeps
+    to one side of home (its smaller side under ``ONE_SIDED`` of the larger) is multiplied by ``cos(pi t)``
+    (t: 0 .. 1 over the sequence), which turns it to the other side halfway; then each side is scaled to 1.
+    Starts at 0; raises what :func:`services.sim.trajectories.generate` raises."""
+    q = trajectories.generate(scene, spec, frames, rng) - scene.home
+    top, bottom = q.max(0), -q.min(0)
+    one_sided = np.minimum(top, bottom) < ONE_SIDED * np.maximum(top, bottom)
+    q[:, one_sided] *= np.cos(np.pi * np.linspace(0.0, 1.0, len(q)))[:, None]
+    top, bottom = q.max(0), -q.min(0)
+    up = np.divide(q, top, out=np.zeros_like(q), where=(q > 0) & (top > 1e-12))
+    down = np.divide(q, bottom, out=np.zeros_like(q), where=(q < 0) & (bottom > 1e-12))
+    return up + down
+
+
+def excite(
+    scene: Scene,
+    shape: np.ndarray,
+    amplitudes: np.ndarray,
+    acceptable: Callable[[np.ndarray], bool] | None = None,
+) -> np.ndarray:
+    """Joint values (T, J) ``home + s * amplitudes * shape`` for the largest ``s`` in 1, 0.8, 0.8^2, ... at which
+    no frame has a contact that :func:`services.sim.trajectories.new_contacts` counts and ``acceptable(q)`` (if
+    given) holds for every frame. Raises :class:`services.sim.trajectories.TrajectoryError` when none does."""
+    home = scene.home
+    excused = trajectories.excused_pairs(scene)
+    scale = 1.0
+    for _ in range(MAX_SHRINKS):
+        q = home + scale * amplitudes * shape
+        if all(
+            not trajectories.new_contacts(scene, qk, excused) and (acceptable is None or acceptable(qk)) for qk in q
+        ):
+            return q
+        scale *= SHRINK
+    raise trajectories.TrajectoryError("no collision-free excursion found around the home pose")
+
+
+def motions(scene: Scene, cameras: Sequence[Camera], qpos: np.ndarray) -> list[JointMotion]:
+    """How far each joint moved over ``qpos`` (T, J): its extremes and their pixel travel in ``cameras``."""
+    low, high = qpos.min(0), qpos.max(0)
+    warn = target_px(cameras, WARN_PX)
+    return [
+        JointMotion(j.name, j.type, float(low[i]), float(high[i]), travel_px(scene, cameras, i, low[i], high[i]), warn)
+        for i, j in enumerate(scene.joints)
+    ]
