@@ -8,14 +8,14 @@ median over the cameras. Each joint gets the smallest amplitude around home whos
 ``home + A`` reaches ``TARGET_PX`` (per 480 image rows), never below the trajectory's default amplitude and never
 beyond the joint's range or ``REVOLUTE_MAX`` / ``PRISMATIC_MAX`` of its half range.
 
-Trajectories keep the shapes of :mod:`services.sim.trajectories` (each joint's excursions rescaled to reach
-exactly ``home - A`` and ``home + A``); one with a new contact (as the trajectories module counts them), or that
-the caller's check refuses, shrinks towards home until it does not.
+Trajectories keep the shapes of :mod:`services.sim.trajectories`, each joint's excursions rescaled to reach
+exactly ``home - A`` and ``home + A`` (:func:`unit_shape`); :func:`services.sim.trajectories.excursion` turns
+shape and amplitudes into joint values free of new contacts.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,8 +31,6 @@ WARN_PX = 15.0  # below this (per 480 rows) a joint is reported as too weakly ex
 REVOLUTE_MAX = 1.2  # radians
 PRISMATIC_MAX = 0.8  # fraction of the half range
 ONE_SIDED = 0.25
-SHRINK = 0.8
-MAX_SHRINKS = 12
 
 
 @dataclass(frozen=True)
@@ -166,28 +164,6 @@ def unit_shape(scene: Scene, spec: trajectories.TrajectorySpec, frames: int, rng
     up = np.divide(q, top, out=np.zeros_like(q), where=(q > 0) & (top > 1e-12))
     down = np.divide(q, bottom, out=np.zeros_like(q), where=(q < 0) & (bottom > 1e-12))
     return up + down
-
-
-def excite(
-    scene: Scene,
-    shape: np.ndarray,
-    amplitudes: np.ndarray,
-    acceptable: Callable[[np.ndarray], bool] | None = None,
-) -> np.ndarray:
-    """Joint values (T, J) ``home + s * amplitudes * shape`` for the largest ``s`` in 1, 0.8, 0.8^2, ... at which
-    no frame has a contact that :func:`services.sim.trajectories.new_contacts` counts and ``acceptable(q)`` (if
-    given) holds for every frame. Raises :class:`services.sim.trajectories.TrajectoryError` when none does."""
-    home = scene.home
-    excused = trajectories.excused_pairs(scene)
-    scale = 1.0
-    for _ in range(MAX_SHRINKS):
-        q = home + scale * amplitudes * shape
-        if all(
-            not trajectories.new_contacts(scene, qk, excused) and (acceptable is None or acceptable(qk)) for qk in q
-        ):
-            return q
-        scale *= SHRINK
-    raise trajectories.TrajectoryError("no collision-free excursion found around the home pose")
 
 
 def motions(scene: Scene, cameras: Sequence[Camera], qpos: np.ndarray) -> list[JointMotion]:

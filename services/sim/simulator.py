@@ -110,7 +110,7 @@ class Simulation:
             return rigs.links_in_view(scene, cameras)
 
         shape = excitation.unit_shape(scene, spec, config.frames, np.random.default_rng(config.seed))
-        qpos = excitation.excite(scene, shape, amplitudes, in_view)
+        qpos = trajectories.excursion(scene, shape, amplitudes, in_view)
         motions = excitation.motions(scene, cameras, qpos)
         rendered = build_scene(
             config.mjcf, None if own_cameras else cameras, texture=texture, rng=np.random.default_rng(config.seed)
