@@ -14,7 +14,7 @@ import numpy as np
 
 from services.api.errors import GatewayError
 from services.api.images import decode_pair, image_pairs
-from services.structure.estimator import Estimate, estimate, spread
+from services.structure.estimator import MAX_COORDINATE_M, Estimate, estimate, spread
 from services.structure.store import Model
 from services.tracker.klt import SPARSE, KltTracker, Reference, Sighting
 from services.tracker.lift import LiftConfig, sample_depth
@@ -26,7 +26,6 @@ from shared.rig import Camera, cameras_from_dicts
 CAMERA_WORKERS = 4
 BASE_KEYPOINTS = 30  # per camera
 BODY_KEYPOINTS = 40  # per camera and moving body
-MAX_COORDINATE_M = 1000.0  # keypoints farther from the world origin are no observation of a mechanism
 
 
 @dataclass(frozen=True)

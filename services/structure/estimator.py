@@ -29,6 +29,8 @@ ITERATIONS = 30
 TOLERANCE = 1e-6  # radians or metres: when every frame's step is this small, the refinement ends
 
 
+MAX_COORDINATE_M = 1000.0  # world coordinates beyond this are not observations of a mechanism
+
 @dataclass(frozen=True)
 class KinematicModel:
     """What estimation needs: keypoint reference coordinates ``X`` (N, 3) and body labels ``body`` (N,) (-1 for
@@ -405,7 +407,9 @@ def estimate_frames(
     the robust loss stops trusting a residual."""
     Y = np.asarray(Y, np.float64)
     F, J = len(Y), len(model.children)
-    seen = np.asarray(seen, bool) & np.isfinite(Y).all(-1) & (model.body >= 0)
+    with np.errstate(invalid="ignore"):
+        near = (np.abs(Y) <= MAX_COORDINATE_M).all(-1)  # farther is no observation of a mechanism (and overflows)
+    seen = np.asarray(seen, bool) & near & (model.body >= 0)
     bodies = [model.base, *model.children]
     counts = np.stack([(seen & (model.body == b)).sum(1) for b in bodies], 1)
     visible = counts >= 3

@@ -180,8 +180,8 @@ def _arrays(sidecar: bytes) -> dict[str, np.ndarray]:
     for name, shape in shapes.items():
         if arrays[name].shape != shape:
             raise ModelError(f"sidecar array {name} is {arrays[name].shape}, expected {shape} for {n} keypoints")
-    if not np.isfinite(arrays["X"]).all():
-        raise ModelError("sidecar array X has non-finite coordinates")
+    if not np.isfinite(arrays["X"][arrays["body"] >= 0]).all():
+        raise ModelError("sidecar array X has non-finite coordinates of keypoints on a body")
     return arrays
 
 

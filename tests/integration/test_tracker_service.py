@@ -3,7 +3,6 @@ the way (frames travel with drop-on-congestion) keeps its reference frame, and s
 the motion starts from."""
 
 import queue
-import threading
 
 import numpy as np
 import pytest
@@ -14,6 +13,7 @@ from services.tracker.settings import TrackerSettings
 from shared import codec, topics
 from shared.bus import BusSettings, open_session
 from shared.messages import FrameSet, TrackSet
+from shared.service import Stop
 from tests.conftest import free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -28,7 +28,7 @@ def test_a_lost_first_motion_frame_does_not_move_the_reference(tmp_path):
     cameras = [c.to_info() for c in sim.cameras]
     bus = BusSettings(mode="router", connect=[], listen=[f"tcp/127.0.0.1:{free_port()}"])
     got: queue.Queue = queue.Queue()
-    stop = threading.Event()
+    stop = Stop()
     with open_session(bus) as session:
         sub = session.declare_subscriber(topics.TRACKS, lambda s: got.put(codec.decode(s.payload.to_bytes(), TrackSet)))
         service = TrackerService(session, TrackerSettings(work_dir=tmp_path, points_per_camera=200), stop)
