@@ -1,7 +1,9 @@
 """The Zenoh bus: settings, the mapping to ``zenoh.Config``, a session opener and presence (liveliness).
 
 Every service and the CLI read the same bus settings from ``OBIK_ZENOH_*`` environment variables
-(``OBIK_ZENOH_MODE``, ``OBIK_ZENOH_CONNECT``, ``OBIK_ZENOH_LISTEN`` as JSON lists, ``OBIK_ZENOH_MULTICAST``).
+(``OBIK_ZENOH_MODE``, ``OBIK_ZENOH_CONNECT``, ``OBIK_ZENOH_LISTEN`` as JSON lists, ``OBIK_ZENOH_MULTICAST``;
+on a secured bus (:mod:`shared.access`) ``OBIK_ZENOH_USER`` and ``OBIK_ZENOH_PASSWORD_FILE``, and for the router
+``OBIK_ZENOH_CONFIG``, the configuration file with its user dictionary and access control).
 Multicast scouting is off by default: peers find each other through the endpoints given, which keeps all traffic
 on the addresses configured (127.0.0.1 on a laptop, in tests and in CI).
 """
@@ -9,6 +11,7 @@ on the addresses configured (127.0.0.1 on a laptop, in tests and in CI).
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Literal
 
 import zenoh
@@ -30,11 +33,17 @@ class BusSettings(BaseSettings):
     listen: list[str] = Field(default_factory=list)
     multicast: bool = False
     connect_timeout_ms: int = -1  # -1: a client waits for its router, so start order does not matter
+    user: str | None = None  # on a secured bus: this process's user ...
+    password_file: Path | None = None  # ... and the file holding its password
+    config: Path | None = None  # a Zenoh configuration file read first (the router's, on a secured bus)
 
 
 def zenoh_config(settings: BusSettings) -> zenoh.Config:
     """The ``zenoh.Config`` for ``settings`` (unknown keys fail loudly inside zenoh)."""
-    conf = zenoh.Config()
+    conf = zenoh.Config.from_file(str(settings.config)) if settings.config else zenoh.Config()
+    if settings.user:
+        password = settings.password_file.read_text().strip() if settings.password_file else ""
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": settings.user, "password": password}))
     conf.insert_json5("mode", json.dumps(settings.mode))
     if settings.connect:
         conf.insert_json5("connect/endpoints", json.dumps(settings.connect))

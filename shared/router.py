@@ -15,7 +15,11 @@ from shared.service import configure_logging, run_service
 def router_settings(listen: list[str] | None = None) -> BusSettings:
     base = BusSettings()
     return BusSettings(
-        mode="router", connect=[], listen=listen or base.listen or [DEFAULT_ROUTER], multicast=base.multicast
+        mode="router",
+        connect=[],
+        listen=listen or base.listen or [DEFAULT_ROUTER],
+        multicast=base.multicast,
+        config=base.config,
     )
 
 

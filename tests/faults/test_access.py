@@ -1,0 +1,106 @@
+"""The secured bus (issue 26, "the bus itself"): a router configured by ``shared.access.setup`` refuses clients
+without valid credentials, and users that do not own a key cannot publish on it, hold its queryable or its
+presence token, or start runs; the owners' traffic, the model's advanced publisher included, flows."""
+
+import queue
+import time
+
+import pytest
+import zenoh
+
+from shared import codec, topics
+from shared.access import OPERATOR, password_file, setup
+from shared.bus import BusSettings, alive_services, declare_presence, open_session
+from shared.messages import LearnRequest, ModelMessage
+from shared.models import ModelPublisher, fetch_latest
+from shared.runs import request_run
+from tests.conftest import free_port, wait_for
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture
+def secured(tmp_path):
+    config = setup(tmp_path / "bus")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with open_session(BusSettings(mode="router", connect=[], listen=[endpoint], config=config)):
+        yield endpoint, tmp_path / "bus"
+
+
+def as_user(endpoint, bus_dir, user, password_path=None) -> zenoh.Session:
+    pw = password_path or password_file(bus_dir, user)
+    return open_session(BusSettings(connect=[endpoint], connect_timeout_ms=2000, user=user, password_file=pw))
+
+
+def test_setup_keeps_its_passwords(tmp_path):
+    setup(tmp_path)
+    before = password_file(tmp_path, "api").read_text()
+    setup(tmp_path)
+    assert (
+        password_file(tmp_path, "api").read_text() == before
+        and oct(password_file(tmp_path, "api").stat().st_mode)[-3:] == "600"
+    )
+
+
+def test_clients_without_valid_credentials_cannot_join(secured, tmp_path):
+    endpoint, bus_dir = secured
+    with pytest.raises(Exception, match="connect"):
+        open_session(BusSettings(connect=[endpoint], connect_timeout_ms=2000))
+    wrong = tmp_path / "wrong"
+    wrong.write_text("not-the-password")
+    with pytest.raises(Exception, match="connect"):
+        as_user(endpoint, bus_dir, "api", wrong)
+
+
+def test_only_the_structure_service_publishes_models(secured):
+    endpoint, bus_dir = secured
+    got: queue.Queue = queue.Queue()
+    with as_user(endpoint, bus_dir, "api") as api, as_user(endpoint, bus_dir, "structure") as structure:
+        sub = zenoh.ext.declare_advanced_subscriber(
+            api,
+            topics.MODEL,
+            lambda s: got.put(s.payload.to_bytes()),
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+        )
+        time.sleep(0.5)
+        for user in ("api", "tracker", "sim", OPERATOR):
+            with as_user(endpoint, bus_dir, user) as other:
+                other.put(topics.MODEL, b"forged by " + user.encode())
+                ModelPublisher(other).publish(ModelMessage({"forged": user}))
+        time.sleep(1.0)
+        assert got.empty(), got.get()
+        publisher = ModelPublisher(structure)
+        publisher.publish(ModelMessage({"version": "v1"}))
+        assert codec.decode(got.get(timeout=5), ModelMessage).model == {"version": "v1"}
+        with as_user(endpoint, bus_dir, OPERATOR) as reader:
+            assert fetch_latest(reader, 5).model == {"version": "v1"}  # the queryable answers everyone
+        publisher.close()
+        sub.undeclare()
+
+
+def test_only_the_api_and_the_operator_start_runs_and_only_the_sim_answers(secured):
+    endpoint, bus_dir = secured
+    with as_user(endpoint, bus_dir, "sim") as sim, as_user(endpoint, bus_dir, "tracker") as tracker:
+        q = sim.declare_queryable(topics.SIM_CONTROL, lambda query: query.reply(topics.SIM_CONTROL, b"{}"))
+        fake = tracker.declare_queryable(topics.SIM_CONTROL, lambda query: query.reply(topics.SIM_CONTROL, b"fake"))
+        time.sleep(0.5)
+        for user in ("api", OPERATOR):
+            with as_user(endpoint, bus_dir, user) as asker:
+                replies = [r.ok.payload.to_bytes() for r in asker.get(topics.SIM_CONTROL, timeout=3) if r.ok]
+                assert replies == [b"{}"], (user, replies)
+        for user in ("tracker", "structure"):
+            with as_user(endpoint, bus_dir, user) as asker:
+                assert request_run(asker, LearnRequest("r"), timeout_s=2) == "no simulator on the bus"
+        q.undeclare()
+        fake.undeclare()
+
+
+def test_a_service_presence_cannot_be_faked(secured):
+    endpoint, bus_dir = secured
+    with as_user(endpoint, bus_dir, "tracker") as tracker, as_user(endpoint, bus_dir, OPERATOR) as op:
+        fake = declare_presence(tracker, "structure")
+        real = declare_presence(tracker, "tracker")
+        assert wait_for(lambda: "tracker" in alive_services(op, 0.5), 5)
+        assert "structure" not in alive_services(op, 1.0)
+        fake.undeclare()
+        real.undeclare()
