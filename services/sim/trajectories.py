@@ -8,8 +8,8 @@ sum of two sines at distinct, incommensurate frequencies with seeded phases).
 Contacts are excused between bodies that already touch at home (a bridge resting on its rails) and between a
 joint's parent body and its child link (unless the parent is the world body itself, which holds the floor); any
 other interpenetration is a new contact. A trajectory with one is shrunk towards home, all joints together;
-where that does not free it, only the joints that move the colliding bodies against each other shrink further.
-When those reach the smallest excursion and still collide, the trajectory is refused, naming the pair.
+one that still collides at the smallest excursion is refused, naming the pair, the joints that move it and
+what to change.
 """
 
 from __future__ import annotations
@@ -147,42 +147,26 @@ def excursion(
     amplitudes: np.ndarray,
     acceptable: Callable[[np.ndarray], bool] | None = None,
 ) -> np.ndarray:
-    """Joint values (T, J) ``home + scales * amplitudes * shape`` (``shape`` (T, J) in [-1, 1], ``amplitudes``
-    (J,) rad or m) free of new contacts, and passing ``acceptable(q)`` (a per-frame check such as the rig's
-    view) where given: all scales 1, 0.8, 0.8^2, ... together, then only the joints that move the first
-    colliding pair's bodies against each other (all joints where ``acceptable`` failed). Raises
-    :class:`TrajectoryError` naming the pair when those joints collide even at ``MIN_SCALE``."""
+    """Joint values (T, J) ``home + s * amplitudes * shape`` (``shape`` (T, J) in [-1, 1], ``amplitudes`` (J,)
+    rad or m) for the largest ``s`` in 1, 0.8, ..., ``MIN_SCALE`` at which no frame has a new contact and
+    ``acceptable(q)`` (a per-frame check such as the rig's view) holds where given. Raises
+    :class:`TrajectoryError` when none does, naming the colliding pair and the joints that move it."""
     home = scene.home
     excused = excused_pairs(scene)
-
-    def failure(q: np.ndarray) -> list[Contact] | None:
-        """None when every frame of ``q`` passes; else the new contacts of the first frame that fails ([]:
-        ``acceptable`` refused it)."""
-        for qk in q:
-            hits = new_contacts(scene, qk, excused)
-            if hits or (acceptable is not None and not acceptable(qk)):
-                return hits
-        return None
-
     scale = 1.0
     for _ in range(MAX_SHRINKS):
         q = home + scale * amplitudes * shape
-        if failure(q) is None:
+        hits: list[Contact] = []
+        for qk in q:
+            hits = new_contacts(scene, qk, excused)
+            if hits or (acceptable is not None and not acceptable(qk)):
+                break
+        else:
             return q
         scale *= SHRINK
-    scales = np.ones(len(scene.joints))
-    while True:
-        q = home + scales * amplitudes * shape
-        hits = failure(q)
-        if hits is None:
-            return q
-        culprits = moving_joints(scene, *hits[0].bodies) if hits else list(range(len(scales)))
-        shrinkable = [i for i in culprits if scales[i] > MIN_SCALE * (1 + 1e-9)]
-        if not shrinkable:
-            if hits:
-                raise TrajectoryError(_refusal(scene, hits[0], culprits))
-            raise TrajectoryError("no excursion around the home pose passes the per-frame check (links in view)")
-        scales[shrinkable] *= SHRINK
+    if not hits:
+        raise TrajectoryError("no excursion around the home pose passes the per-frame check (links in view)")
+    raise TrajectoryError(_refusal(scene, hits[0], moving_joints(scene, *hits[0].bodies)))
 
 
 def _refusal(scene: Scene, hit: Contact, culprits: list[int]) -> str:

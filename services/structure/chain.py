@@ -1,7 +1,12 @@
-"""The kinematic chain: stationary bodies first (no motion relative to the world), then, as a minimum spanning
-tree over joint costs grown from them (Prim), the body joined to the tree by the best-fitting 1-DoF joint, and
-so on. A serial arm comes out as a path; a branching mechanism as a tree. Joints are listed in the order the
-bodies were added."""
+"""The kinematic chain: stationary bodies first (no motion relative to the world), then, as a spanning tree grown
+from them (Prim), the body joined to the tree by the best 1-DoF joint, and so on. A serial arm comes out as a
+path; a branching mechanism as a tree. Joints are listed in the order the bodies were added.
+
+The best joint: of the fits whose residual is within ``EQUALLY_GOOD`` times that of the lowest-cost fit, the one
+whose child moves least relative to its parent. Motions compose along a chain, so where two attachments fit
+equally well (two fingers on parallel slides: each finger slides relative to the other as well as relative to
+the palm; two parallel slides in series) the one with the least motion is the real joint, the other the sum of
+two joints' motions."""
 
 from __future__ import annotations
 
@@ -11,6 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.structure.joints import JointFit
+
+EQUALLY_GOOD = 2.0
 
 
 @dataclass(frozen=True)
@@ -29,22 +36,26 @@ def build_chain(base: int, bodies: list[int], fit_pair: Callable[[int, int], Joi
     remaining = set(bodies) - {base}
     fits: dict[tuple[int, int], JointFit] = {}
     while remaining:
-        best: JointFit | None = None
+        candidates = []
         for parent in order:
             for child in sorted(remaining):
                 if (parent, child) not in fits:
                     fits[parent, child] = fit_pair(parent, child)
-                fit = fits[parent, child]
-                if fit.type not in ("revolute", "prismatic"):
-                    continue
-                if best is None or fit.cost < best.cost:
-                    best = fit
-        if best is None:
+                if fits[parent, child].type in ("revolute", "prismatic"):
+                    candidates.append(fits[parent, child])
+        if not candidates:
             break
+        cheapest = min(candidates, key=lambda f: f.cost)
+        best = min((f for f in candidates if f.residual <= EQUALLY_GOOD * cheapest.residual), key=motion)
         order.append(best.child)
         joints.append(best)
         remaining.discard(best.child)
     return Chain(order, joints, sorted(remaining), fits)
+
+
+def motion(fit: JointFit) -> float:
+    """How far (metres, the rigid model's residual) the fit's child moves relative to its parent."""
+    return fit.residuals.get("rigid", np.inf)
 
 
 def union_rigid(n: int, rigid_pairs: Sequence[tuple[int, int]], apart: Sequence[tuple[int, int]] = ()) -> np.ndarray:
