@@ -13,7 +13,11 @@ services:
     environment:
       OBIK_ZENOH_LISTEN: '["tcp/127.0.0.1:${OBIK_TEST_ZENOH_PORT:-17447}"]'
       OBIK_ZENOH_MULTICAST: "false"
-      OBIK_ZENOH_CONNECT: '["tcp/127.0.0.1:${OBIK_TEST_ZENOH_PORT:-17447}"]'  # for the healthcheck's client
+      OBIK_ZENOH_CONFIG: /data/bus/router.json5
+      # for the healthcheck's client
+      OBIK_ZENOH_CONNECT: '["tcp/127.0.0.1:${OBIK_TEST_ZENOH_PORT:-17447}"]'
+      OBIK_ZENOH_USER: operator
+      OBIK_ZENOH_PASSWORD_FILE: /data/bus/operator.password
     healthcheck:
       interval: 2s
       timeout: 5s

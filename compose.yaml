@@ -3,6 +3,10 @@
 # Settings are environment variables (README, "Run with docker compose"). The image is built from
 # docker/Dockerfile on OBIK_BASE_IMAGE (python:3.11-slim-bookworm; a local base where no registry is reachable).
 # compose.test.yaml overrides this for tests and CI: host networking, 127.0.0.1 only, the Python router.
+# The bus is secured (shared/access.py): the one-shot service bus-setup writes a password per service and the
+# router's user dictionary and access control into the volume "bus" (kept across runs); every service joins as
+# its own user, and only the structure service may publish on obik/model, only the api and the operator
+# (`docker compose run --rm bus-setup cat /data/bus/operator.password`) may start runs on obik/sim/control.
 
 x-obik: &obik
   image: ${OBIK_IMAGE:-obik:latest}
@@ -15,6 +19,8 @@ x-obik: &obik
   depends_on:
     router:
       condition: service_started
+    bus-setup:
+      condition: service_completed_successfully
 
 x-bus: &bus
   OBIK_ZENOH_MODE: client
@@ -27,20 +33,40 @@ x-presence: &presence
   retries: 12
 
 services:
+  bus-setup:
+    image: ${OBIK_IMAGE:-obik:latest}
+    build:
+      context: .
+      dockerfile: docker/Dockerfile
+      args:
+        BASE_IMAGE: ${OBIK_BASE_IMAGE:-python:3.11-slim-bookworm}
+    command: ["obik", "bus", "setup", "/data/bus"]
+    volumes:
+      - bus:/data/bus
+
   router:
     image: ${OBIK_ROUTER_IMAGE:-eclipse/zenoh:1.10.2}  # the same Zenoh version as eclipse-zenoh in pyproject.toml
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    command: ["-c", "/data/bus/router.json5", "--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
     restart: unless-stopped
+    volumes:
+      - bus:/data/bus:ro
+    depends_on:
+      bus-setup:
+        condition: service_completed_successfully
 
   sim:
     <<: *obik
     command: ["python", "-m", "services.sim"]
     environment:
       <<: *bus
+      OBIK_ZENOH_USER: sim
+      OBIK_ZENOH_PASSWORD_FILE: /data/bus/sim.password
       SIM_WIDTH: ${SIM_WIDTH:-640}
       SIM_HEIGHT: ${SIM_HEIGHT:-480}
+      SIM_DATASET_ROOT: /data/datasets
     volumes:
-      - datasets:/data/datasets  # recorded datasets to replay (LearnRequest.dataset)
+      - datasets:/data/datasets  # recorded datasets to replay (LearnRequest.dataset, relative to it)
+      - bus:/data/bus:ro
     healthcheck:
       <<: *presence
       test: ["CMD", "obik", "ping", "sim"]
@@ -50,10 +76,13 @@ services:
     command: ["python", "-m", "services.tracker"]
     environment:
       <<: *bus
+      OBIK_ZENOH_USER: tracker
+      OBIK_ZENOH_PASSWORD_FILE: /data/bus/tracker.password
       TRACKER_BACKEND: ${TRACKER_BACKEND:-klt}
       TRACKER_WORK_DIR: /data/datasets/runs
     volumes:
       - datasets:/data/datasets
+      - bus:/data/bus:ro
     healthcheck:
       <<: *presence
       test: ["CMD", "obik", "ping", "tracker"]
@@ -63,10 +92,13 @@ services:
     command: ["python", "-m", "services.structure"]
     environment:
       <<: *bus
+      OBIK_ZENOH_USER: structure
+      OBIK_ZENOH_PASSWORD_FILE: /data/bus/structure.password
       STRUCTURE_MODEL_DIR: /data/models/structure
       STRUCTURE_CLUSTERING: ${STRUCTURE_CLUSTERING:-quasi-clique}
     volumes:
       - models:/data/models
+      - bus:/data/bus:ro
     healthcheck:
       <<: *presence
       test: ["CMD", "obik", "ping", "structure"]
@@ -76,6 +108,8 @@ services:
     command: ["python", "-m", "services.api"]
     environment:
       <<: *bus
+      OBIK_ZENOH_USER: api
+      OBIK_ZENOH_PASSWORD_FILE: /data/bus/api.password
       API_HOST: 0.0.0.0
       API_PORT: "8000"
       API_MODEL_DIR: /data/models/api
@@ -84,9 +118,12 @@ services:
       - "${API_PUBLISH:-127.0.0.1:8000}:8000"
     volumes:
       - models:/data/models
+      - bus:/data/bus:ro
     depends_on:
       router:
         condition: service_started
+      bus-setup:
+        condition: service_completed_successfully
       structure:
         condition: service_healthy
     healthcheck:
@@ -98,3 +135,4 @@ services:
 volumes:
   models:
   datasets:
+  bus:

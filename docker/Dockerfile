@@ -26,7 +26,7 @@ COPY services /src/services
 RUN pip install --no-cache-dir --disable-pip-version-check --no-deps --no-build-isolation /src
 
 FROM base AS runtime
-RUN useradd --create-home --uid 1000 obik && mkdir -p /data/models /data/datasets && chown -R obik:obik /data
+RUN useradd --create-home --uid 1000 obik && mkdir -p /data/models /data/datasets /data/bus && chown -R obik:obik /data
 COPY --from=build /opt/obik /opt/obik
 USER obik
 WORKDIR /data

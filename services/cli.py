@@ -79,7 +79,9 @@ def _cmd_ping(args: argparse.Namespace) -> int:
 
     try:
         # a client that listens nowhere, also inside the router's container, where OBIK_ZENOH_LISTEN is the router's
-        with open_session(BusSettings(listen=[], connect_timeout_ms=int(args.timeout * 1000))) as session:
+        # and without the router's configuration file, which is not a client's
+        settings = BusSettings(listen=[], config=None, connect_timeout_ms=int(args.timeout * 1000))
+        with open_session(settings) as session:
             alive = set(alive_services(session, timeout_s=args.timeout))
     except Exception as exc:  # zenoh raises a bare ZError when no router answers
         raise CliError(f"cannot reach the bus at {', '.join(BusSettings().connect)}") from exc
@@ -88,10 +90,23 @@ def _cmd_ping(args: argparse.Namespace) -> int:
     return 1 if missing else 0
 
 
+def _cmd_bus(args: argparse.Namespace) -> int:
+    from shared.access import setup
+
+    try:
+        config = setup(args.dir)
+    except OSError as exc:
+        raise CliError(f"cannot write the bus credentials under {args.dir}: {exc.strerror}") from exc
+    print(config)
+    return 0
+
+
 def _stack_config(args: argparse.Namespace):
     from services.stack import StackConfig
 
-    return StackConfig(run_dir=Path(args.run_dir), host=args.host, port=args.port, timeout_s=args.timeout)
+    return StackConfig(
+        run_dir=Path(args.run_dir), host=args.host, port=args.port, timeout_s=args.timeout, secure=args.secure
+    )
 
 
 def _cmd_stack(args: argparse.Namespace) -> int:
@@ -178,7 +193,15 @@ def build_parser() -> argparse.ArgumentParser:
     stk.add_argument("--host", default="127.0.0.1")
     stk.add_argument("--port", type=int, default=7447)
     stk.add_argument("--timeout", type=float, default=60.0, help="at most this many seconds to wait for the services")
+    stk.add_argument(
+        "--secure", action="store_true", help="authenticated bus with access control (credentials in RUN_DIR/bus)"
+    )
     stk.set_defaults(func=_cmd_stack)
+
+    bus = sub.add_parser("bus", help="bus security: 'setup DIR' writes credentials and the router's access control")
+    bus.add_argument("action", choices=("setup",))
+    bus.add_argument("dir", type=Path, metavar="DIR")
+    bus.set_defaults(func=_cmd_bus)
 
     png = sub.add_parser("ping", help="exit 0 when the named services are present on the bus (OBIK_ZENOH_*)")
     png.add_argument("services", nargs="+", metavar="SERVICE", help="router, sim, tracker, structure or api")

@@ -14,7 +14,9 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+from shared.access import OPERATOR, password_file, setup
 from shared.bus import BusSettings, alive_services, open_session
 
 SERVICES = ("sim", "tracker", "structure", "api")
@@ -31,6 +33,11 @@ class StackConfig:
     host: str = "127.0.0.1"
     port: int = 7447
     timeout_s: float = 60.0
+    secure: bool = False  # an authenticated bus with access control, credentials under run_dir/bus
+
+    @property
+    def bus_dir(self) -> Path:
+        return self.run_dir / "bus"
 
     @property
     def endpoint(self) -> str:
@@ -84,7 +91,21 @@ def _check_port_free(host: str, port: int) -> None:
 
 
 def _client(cfg: StackConfig) -> BusSettings:
-    return BusSettings(mode="client", connect=[cfg.endpoint], connect_timeout_ms=2000)
+    """The bus as the operator joins it (the command line, on a secured bus as ``operator``)."""
+    return BusSettings(mode="client", connect=[cfg.endpoint], connect_timeout_ms=2000, **_credentials(cfg, OPERATOR))
+
+
+def _credentials(cfg: StackConfig, user: str) -> dict[str, Any]:
+    if not cfg.secure:
+        return {}
+    return {"user": user, "password_file": password_file(cfg.bus_dir, user)}
+
+
+def _bus_env(cfg: StackConfig, user: str) -> dict[str, str]:
+    creds = _credentials(cfg, user)
+    if not creds:
+        return {}
+    return {"OBIK_ZENOH_USER": user, "OBIK_ZENOH_PASSWORD_FILE": str(creds["password_file"].resolve())}
 
 
 def _spawn(cfg: StackConfig, name: str, module: str, bus_env: dict[str, str]) -> int:
@@ -110,17 +131,13 @@ def up(cfg: StackConfig, extra_env: dict[str, str] | None = None) -> dict[str, i
     cfg.run_dir.mkdir(parents=True, exist_ok=True)
     env = dict(extra_env or {})
     env["OBIK_ZENOH_MULTICAST"] = "false"
-    pids = {
-        "router": _spawn(
-            cfg,
-            "router",
-            "shared.router",
-            {**env, "OBIK_ZENOH_MODE": "router", "OBIK_ZENOH_LISTEN": json.dumps([cfg.endpoint])},
-        )
-    }
+    router_env = {**env, "OBIK_ZENOH_MODE": "router", "OBIK_ZENOH_LISTEN": json.dumps([cfg.endpoint])}
+    if cfg.secure:
+        router_env["OBIK_ZENOH_CONFIG"] = str(setup(cfg.bus_dir).resolve())
+    pids = {"router": _spawn(cfg, "router", "shared.router", router_env)}
     client_env = {**env, "OBIK_ZENOH_MODE": "client", "OBIK_ZENOH_CONNECT": json.dumps([cfg.endpoint])}
     for name in SERVICES:
-        pids[name] = _spawn(cfg, name, f"services.{name}", client_env)
+        pids[name] = _spawn(cfg, name, f"services.{name}", {**client_env, **_bus_env(cfg, name)})
     try:
         wait_until_present(cfg, set(PROCESSES))
     except StackError:

@@ -26,9 +26,10 @@ import yaml
 from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
-from shared import topics
+from shared import codec, topics
 from shared.bus import BusSettings, alive_services, open_session
 from shared.dataset import Dataset
+from shared.messages import ModelMessage, RunStatus
 from shared.models import fetch_latest
 from tests.conftest import free_port, image_set_files, wait_for
 
@@ -46,6 +47,7 @@ class Stack:
     file: Path
     api: str
     zenoh: str
+    secrets: Path  # where the operator's password is copied out of the bus volume
 
     def compose(self, *args: str, check: bool = True, timeout: float = 300) -> subprocess.CompletedProcess:
         cmd = ["docker-compose", "-p", self.project, "-f", str(self.file), *args]
@@ -64,7 +66,13 @@ class Stack:
         assert ok, {s: self.state(s) for s in services} | {"logs": self.compose("logs", "--tail=20").stdout[-4000:]}
 
     def bus(self) -> BusSettings:
-        return BusSettings(connect=[self.zenoh], connect_timeout_ms=5000)
+        """The bus as the operator joins it (the bus is secured: shared.access)."""
+        password = self.secrets / "operator.password"
+        if not password.exists():
+            out = self.compose("run", "--rm", "--no-deps", "-T", "bus-setup", "cat", "/data/bus/operator.password")
+            self.secrets.mkdir(parents=True, exist_ok=True)
+            password.write_text(out.stdout.strip())
+        return BusSettings(connect=[self.zenoh], connect_timeout_ms=5000, user="operator", password_file=password)
 
 
 def _unavailable() -> str | None:
@@ -99,7 +107,13 @@ def stack(tmp_path_factory):
     zenoh_port, api_port = free_port(), free_port()
     env = {**os.environ, "OBIK_TEST_ZENOH_PORT": str(zenoh_port), "OBIK_TEST_API_PORT": str(api_port)}
     file = _render(tmp_path_factory.mktemp("compose") / "compose.yaml", env)
-    s = Stack(f"obiktest{os.getpid()}", file, f"http://127.0.0.1:{api_port}", f"tcp/127.0.0.1:{zenoh_port}")
+    s = Stack(
+        f"obiktest{os.getpid()}",
+        file,
+        f"http://127.0.0.1:{api_port}",
+        f"tcp/127.0.0.1:{zenoh_port}",
+        tmp_path_factory.mktemp("secrets"),
+    )
     try:
         s.compose("up", "-d", "--no-build")
         s.healthy(*SERVICES)
@@ -177,6 +191,24 @@ def test_learned_model_estimates_held_out_frames(stack, learned, held_out):
     errors = np.degrees(ev.value_error(truth.values, values))
     assert np.isfinite(errors).mean() >= 0.8, errors
     assert np.nanmedian(errors) < 0.5 and np.nanpercentile(errors, 95) < 2.0, errors
+
+
+def test_the_bus_refuses_whom_it_does_not_know_and_what_a_user_does_not_own(stack, learned):
+    with pytest.raises(Exception, match="connect"):  # no credentials: no session at all
+        open_session(BusSettings(connect=[stack.zenoh], connect_timeout_ms=3000))
+    forged = ModelMessage(dict(json.loads(json.dumps(learned)), version="forged"), b"")
+    got: queue.Queue = queue.Queue()
+    # the operator, who may start runs but not publish models (a second session listens: a session's own
+    # subscribers would get its puts without the router)
+    with open_session(stack.bus()) as listener, open_session(stack.bus()) as session:
+        sub = listener.declare_subscriber(topics.MODEL, lambda s: got.put(s.payload.to_bytes()))
+        session.put(topics.MODEL, codec.encode(forged))
+        session.put(topics.run_status("structure"), codec.encode(RunStatus("forged", "structure", "running", "x")))
+        with pytest.raises(queue.Empty):
+            got.get(timeout=3)
+        sub.undeclare()
+    state = _model_state(stack)
+    assert state["version"] == learned["version"] and state["state"] == "ready"
 
 
 def test_api_serves_on_without_structure_and_without_router(stack, learned, held_out):
