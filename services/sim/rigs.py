@@ -25,7 +25,8 @@ ELEVATIONS = np.deg2rad([22.0, 42.0, 30.0])
 MARGIN = 0.08  # the volume's projection stays this fraction of the half image inside each edge
 MIN_DEPTH = 0.2  # metres: no point of the volume nearer to a camera than this
 MAX_SAMPLES = 240  # configurations of the excitation sampled for the volume
-BASE_REACH = 0.5  # stationary geoms count as base within this fraction of the moving volume's diagonal
+BASE_REACH = 0.1  # stationary geoms count as base within this fraction of the moving volume's diagonal ...
+BASE_SIZE = 0.5  # ... and no larger than this fraction of it
 # Lighting added to an MJCF without lights of its own (headlight values replace MuJoCo's defaults only).
 HEADLIGHT = {"ambient": (0.35, 0.35, 0.35), "diffuse": (0.45, 0.45, 0.45), "specular": (0.0, 0.0, 0.0)}
 MUJOCO_HEADLIGHT = {"ambient": (0.1, 0.1, 0.1), "diffuse": (0.4, 0.4, 0.4), "specular": (0.5, 0.5, 0.5)}
@@ -55,18 +56,19 @@ def moving_geoms(scene: Scene) -> list[int]:
 
 def base_geoms(scene: Scene, moving: np.ndarray) -> list[int]:
     """Stationary geoms near the moving volume ``moving`` (P, 3) world points: the base, rails or frame the
-    mechanism stands on. Planes (the floor) and geoms larger or farther than ``BASE_REACH`` of the moving
-    volume's diagonal from its box (a table, a wall) are left out."""
+    mechanism stands on. Planes (the floor), geoms farther than ``BASE_REACH`` of the moving volume's diagonal
+    from its box (a leg of the frame, a wall) and geoms larger than ``BASE_SIZE`` of it (a table) are left out."""
     m = scene.model
     lo, hi = moving.min(0), moving.max(0)
-    reach = BASE_REACH * float(np.linalg.norm(hi - lo))
+    diagonal = float(np.linalg.norm(hi - lo))
+    reach = BASE_REACH * diagonal
     out = []
     for g in range(m.ngeom):
         if scene.links[m.geom_bodyid[g]] != "world" or m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE:
             continue
         corners = geom_corners(scene, [g])
         gap = np.maximum(0.0, np.maximum(lo - corners.max(0), corners.min(0) - hi))
-        if np.linalg.norm(gap) <= reach and np.linalg.norm(np.ptp(corners, 0)) <= 2 * reach + 1e-9:
+        if np.linalg.norm(gap) <= reach and np.linalg.norm(np.ptp(corners, 0)) <= BASE_SIZE * diagonal:
             out.append(g)
     return out
 
