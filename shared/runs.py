@@ -90,13 +90,16 @@ class RunBook:
         with self._lock:
             self._alive.add(name)
 
-    def service_gone(self, name: str, now: float) -> None:
-        """Service ``name`` left the bus: every unfinished run whose stage it has fails."""
+    def service_gone(self, name: str, now: float) -> list[str]:
+        """Service ``name`` left the bus: every unfinished run whose stage it has fails; returns their ids."""
+        failed = []
         with self._lock:
             self._alive.discard(name)
             for run_id, e in list(self._runs.items()):
                 if stage_owner(e.status) == name:
                     self._fail(run_id, name, "lost", f"the {name} service left the bus during the run", now)
+                    failed.append(run_id)
+        return failed
 
     def requested(self, run_id: str, now: float) -> None:
         """A run this gateway asked for: recorded as requested unless its first stage spoke already."""
@@ -130,8 +133,10 @@ class RunBook:
         for _, run_id in finished[: max(len(self._runs) - keep, 0)]:
             del self._runs[run_id]
 
-    def expire(self, now: float) -> None:
-        """Fail the runs whose stage's service has said nothing for longer than the stage's timeout."""
+    def expire(self, now: float) -> list[str]:
+        """Fail the runs whose stage's service has said nothing for longer than the stage's timeout; returns
+        their ids."""
+        failed = []
         with self._lock:
             for run_id, e in list(self._runs.items()):
                 owner = stage_owner(e.status)
@@ -139,13 +144,14 @@ class RunBook:
                 if owner is not None and limit > 0 and now - e.at > limit:
                     why = f"no word from the {owner} service for {limit:.0f} s (stage {e.status.stage})"
                     self._fail(run_id, owner, "timeout", why, now)
+                    failed.append(run_id)
+        return failed
 
     def _fail(self, run_id: str, service: str, stage: str, why: str, now: float) -> None:
         self._runs[run_id] = Entry(RunStatus(run_id, service, "failed", stage, why), now)
 
     def learning(self, now: float) -> RunStatus | None:
-        """The status of a run in progress, if any (after expiring those timed out)."""
-        self.expire(now)
+        """The status of a run in progress, if any (runs timed out are failed first: :meth:`expire`)."""
         with self._lock:
             live = [e.status for e in self._runs.values() if not run_finished(e.status)]
         return live[-1] if live else None

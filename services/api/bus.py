@@ -8,6 +8,7 @@ handler is guarded (a bad sample is logged, counted and skipped)."""
 from __future__ import annotations
 
 import logging
+import threading
 import time
 
 import zenoh
@@ -76,9 +77,16 @@ class GatewayBus:
     def _on_presence(self, sample: zenoh.Sample) -> None:
         name = topics.service_name(str(sample.key_expr))
         if sample.kind == zenoh.SampleKind.DELETE:
-            self.runs.service_gone(name, time.monotonic())
+            self._stop_runs(self.runs.service_gone(name, time.monotonic()))
         else:
             self.runs.service_up(name)
+
+    def _stop_runs(self, run_ids: list[str]) -> None:
+        """Ask the simulator to stop runs that failed here (it may still be rendering them), off the caller's
+        thread: a Zenoh callback must not block on a query."""
+        for run_id in run_ids:
+            stop = LearnRequest(run_id=run_id, action="stop")
+            threading.Thread(target=request_run, args=(self._session, stop), name=f"stop-{run_id}", daemon=True).start()
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         status = codec.decode(sample.payload.to_bytes(), RunStatus)
@@ -90,7 +98,9 @@ class GatewayBus:
 
     def learning(self) -> RunStatus | None:
         """The status of a run in progress, if any: started and not yet finished, failed or timed out."""
-        return self.runs.learning(time.monotonic())
+        now = time.monotonic()
+        self._stop_runs(self.runs.expire(now))
+        return self.runs.learning(now)
 
     def last_failure(self) -> RunStatus | None:
         return self.runs.last_failure()

@@ -104,3 +104,23 @@ def test_a_service_presence_cannot_be_faked(secured):
         assert "structure" not in alive_services(op, 1.0)
         fake.undeclare()
         real.undeclare()
+
+
+@pytest.mark.slow
+def test_the_local_stack_runs_on_a_secured_bus(tmp_path):
+    from services import stack
+
+    cfg = stack.StackConfig(run_dir=tmp_path / "run", port=free_port(), secure=True)
+    env = {
+        "API_PORT": str(free_port()),
+        "API_MODEL_DIR": str(tmp_path / "api"),
+        "STRUCTURE_MODEL_DIR": str(tmp_path / "model"),
+        "TRACKER_WORK_DIR": str(tmp_path / "runs"),
+    }
+    stack.up(cfg, env)
+    try:
+        assert all(alive for _, _, alive in stack.status(cfg))
+        with pytest.raises(Exception, match="connect"):
+            open_session(BusSettings(connect=[cfg.endpoint], connect_timeout_ms=2000))
+    finally:
+        stack.down(cfg)

@@ -33,8 +33,8 @@ def test_a_run_whose_stage_says_nothing_times_out():
     b.requested("r", 0.0)
     b.take(s("sim"), 1.0)
     b.take(s("tracker"), 2.0)
-    assert b.learning(50.0) is not None
-    assert b.learning(102.5) is None
+    assert b.expire(50.0) == [] and b.learning(50.0) is not None
+    assert b.expire(102.5) == ["r"] and b.learning(102.5) is None
     failure = b.last_failure()
     assert failure.run_id == "r" and "tracker" in failure.message and "100 s" in failure.message
 
@@ -42,7 +42,7 @@ def test_a_run_whose_stage_says_nothing_times_out():
 def test_a_request_the_simulator_never_starts_times_out():
     b = book()
     b.requested("r", 0.0)
-    assert b.learning(29.0) is not None and b.learning(31.0) is None
+    assert b.expire(29.0) == [] and b.expire(31.0) == ["r"] and b.learning(31.0) is None
     assert "sim" in b.last_failure().message
 
 
@@ -50,7 +50,7 @@ def test_a_stage_that_leaves_the_bus_fails_its_run():
     b = book()
     b.requested("r", 0.0)
     b.take(s("sim", "done"), 1.0)  # the tracker's turn: it was killed mid-run
-    b.service_gone("tracker", 2.0)
+    assert b.service_gone("tracker", 2.0) == ["r"]
     assert b.learning(2.0) is None and "tracker service left the bus" in b.last_failure().message
 
 
