@@ -211,6 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="the end-to-end demo (what the README's first command runs)")
     demo.add_argument("--out", type=Path, default=Path(".obik/demo"), help="working directory (recreated)")
     demo.add_argument("--frames", type=_positive_int, default=150)
+    demo.add_argument("--mjcf", type=Path, help="a user MJCF to run the demo on (default: the built-in UR5-class arm)")
     demo.set_defaults(func=_cmd_demo)
     return parser
 

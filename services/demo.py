@@ -1,9 +1,12 @@
-"""``obik demo``: the product end to end on the built-in scene, over a local stack of processes.
+"""``obik demo [--mjcf FILE]``: the product end to end on the built-in scene (or a user's MJCF), over a local stack
+of processes.
 
-Start the router and the four services; ask the simulator for a learning run (a static segment, then the
-excitation trajectory) and follow it on the bus as the tracker and the structure service work; take the
-published model; record a held-out sequence with another seed, estimate its joint values with the model and
-print the learned structure and the joint errors against the simulator's ground truth; stop the stack.
+Start the router and the four services (the sim service on ``FILE`` through ``SIM_MJCF``); ask the simulator for
+a learning run (a static segment, then the excitation trajectory) and follow it on the bus as the tracker and the
+structure service work; take the published model; stop the stack; record a held-out sequence with another seed,
+seen by the model's own cameras (written as ``rig.yaml`` beside it) in the scene as the learning run rendered it,
+estimate its joint values with the model and print the learned structure and the joint errors against the
+simulator's ground truth.
 """
 
 from __future__ import annotations
@@ -13,7 +16,9 @@ import json
 import shutil
 import sys
 import uuid
+from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,7 +29,36 @@ from shared.messages import LearnRequest
 from shared.net import free_local_port
 from shared.runs import RunFollower, request_run
 
+if TYPE_CHECKING:
+    from services.sim.simulator import Simulation
+
 RUN_DEADLINE_S = 20 * 60
+LEARN_SEED = 1
+HELD_OUT_SEED = 2
+HELD_OUT_FRAMES = 60
+STATIC_FRAMES = 40
+
+
+def held_out_simulation(mjcf: Path | None, rig: Path, frames: int, seed: int, look_seed: int) -> Simulation:
+    """The simulation of a held-out sequence for a model learned from a simulator run of seed ``look_seed``: the
+    trajectory of ``seed`` over ``frames`` frames, seen by the cameras of ``rig`` (the model's; where the MJCF has
+    fixed cameras of its own, the run used those, and so does this, at the rig's image size), rendered in the scene
+    as the learning run rendered it: the generated textures of an MJCF's untextured geoms are drawn from a run's
+    seed, and a model finds its keypoints again by their look. Raises the simulator's ``ValueError``s."""
+    import numpy as np
+
+    from services.sim.scene import build_scene, mjcf_cameras
+    from services.sim.simulator import SimConfig, Simulation
+    from shared.rig import load_rig
+
+    first = load_rig(rig)[0]
+    own = mjcf_cameras(build_scene(mjcf, None, texture=False, rng=np.random.default_rng(0)).model, 1, 1)
+    config = SimConfig(mjcf=mjcf, rig=None if own else rig, frames=frames, width=first.width, height=first.height)
+    motion = Simulation.prepare(replace(config, seed=seed))
+    if mjcf is None:  # the built-in scene is textured in its MJCF
+        return motion
+    look = Simulation.prepare(replace(config, seed=look_seed, frames=1))
+    return Simulation(look.scene, motion.cameras, motion.qpos, motion.config, motion.motions)
 
 
 def _follow_run(session, run_id: str, request: LearnRequest) -> None:
@@ -108,20 +142,39 @@ def _report(model_dir: Path, held_out: Path) -> str:
     return "\n".join(out)
 
 
-def run_demo(args: argparse.Namespace) -> int:
-    from services.sim.recorder import record
-    from services.sim.simulator import SimConfig, Simulation
+def _check_mjcf(mjcf: Path | None) -> Path | None:
+    """The user's MJCF as an absolute path, checked to load before any process starts (None: the built-in)."""
+    from services.sim.scene import load_spec
 
+    if mjcf is None:
+        return None
+    try:
+        load_spec(mjcf)
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    return Path(mjcf).resolve()
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    """The demo (module docstring). ``args``: ``out`` (recreated), ``frames`` (excitation frames), ``mjcf`` (a
+    user's MJCF, or None for the built-in arm). The local stack listens on a free port of 127.0.0.1."""
+    from services.sim.recorder import record
+    from services.structure.store import ModelStore
+    from shared.rig import cameras_from_dicts, save_rig
+
+    mjcf = _check_mjcf(getattr(args, "mjcf", None))
     out = Path(args.out)
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
-    cfg = stack.StackConfig(run_dir=out / "stack")
+    cfg = stack.StackConfig(run_dir=out / "stack", port=free_local_port())
     env = {
         "STRUCTURE_MODEL_DIR": str((out / "model").resolve()),
         "TRACKER_WORK_DIR": str((out / "runs").resolve()),
         "API_MODEL_DIR": str((out / "api-model").resolve()),
         "API_PORT": str(free_local_port()),
     }
+    if mjcf is not None:
+        env["SIM_MJCF"] = str(mjcf)
     print(f"starting the local stack (logs in {cfg.run_dir}) ...", file=sys.stderr)
     try:
         stack.up(cfg, env)
@@ -131,16 +184,25 @@ def run_demo(args: argparse.Namespace) -> int:
         for name, pid, alive in stack.status(cfg):
             print(f"  {name:<10} pid {pid}  {'alive' if alive else 'absent'}", file=sys.stderr)
         run_id = uuid.uuid4().hex[:8]
-        request = LearnRequest(run_id=run_id, trajectory="multisine", frames=args.frames, static_frames=40, seed=1)
+        request = LearnRequest(
+            run_id=run_id, trajectory="multisine", frames=args.frames, static_frames=STATIC_FRAMES, seed=LEARN_SEED
+        )
         print(
-            f"learning run {run_id}: {request.static_frames} static + {request.frames} multisine frames",
+            f"learning run {run_id}: {request.static_frames} static + {request.frames} multisine frames"
+            + (f" of {mjcf}" if mjcf else ""),
             file=sys.stderr,
         )
         with open_session(BusSettings(connect=[cfg.endpoint], connect_timeout_ms=5000)) as session:
             _follow_run(session, run_id, request)
     finally:
         stack.down(cfg)
-    print("recording a held-out sequence (seed 2) ...", file=sys.stderr)
-    held_out = record(Simulation.prepare(SimConfig(frames=60, seed=2)), out / "held_out")
+    print(f"recording a held-out sequence (seed {HELD_OUT_SEED}) ...", file=sys.stderr)
+    rig = out / "rig.yaml"
+    try:
+        save_rig(rig, cameras_from_dicts(ModelStore(out / "model").load().doc["cameras"]))
+        sim = held_out_simulation(mjcf, rig, HELD_OUT_FRAMES, HELD_OUT_SEED, LEARN_SEED)
+    except ValueError as exc:
+        raise CliError(f"cannot record the held-out sequence: {exc}") from exc
+    held_out = record(sim, out / "held_out")
     print(_report(out / "model", held_out))
     return 0
