@@ -8,9 +8,10 @@ median over the cameras. Each joint gets the smallest amplitude around home whos
 ``home + A`` reaches ``TARGET_PX`` (per 480 image rows), never below the trajectory's default amplitude and never
 beyond the joint's range or ``REVOLUTE_MAX`` / ``PRISMATIC_MAX`` of its half range.
 
-Trajectories keep the shapes of :mod:`services.sim.trajectories`, each joint's excursions rescaled to reach
-exactly ``home - A`` and ``home + A`` (:func:`unit_shape`); :func:`services.sim.trajectories.excursion` turns
-shape and amplitudes into joint values free of new contacts.
+Trajectories keep the shapes of :mod:`services.sim.trajectories` (:func:`unit_shape`), so a joint whose excursion
+keeps to one side of home travels about half of what its amplitude was chosen for (the report says what it
+did); :func:`services.sim.trajectories.excursion` turns shape and amplitudes into joint values free of new
+contacts.
 """
 
 from __future__ import annotations
@@ -26,11 +27,10 @@ from services.sim.scene import Scene
 from shared.geometry import world_to_pixel
 from shared.rig import Camera
 
-TARGET_PX = 40.0  # wanted travel of a joint's moved points, pixels per 480 image rows
-WARN_PX = 15.0  # below this (per 480 rows) a joint is reported as too weakly excited to learn
+TARGET_PX = 25.0  # wanted travel of a joint's moved points, pixels per 480 image rows
+WARN_PX = 12.0  # below this (per 480 rows) a joint is reported as too weakly excited to learn
 REVOLUTE_MAX = 1.2  # radians
 PRISMATIC_MAX = 0.8  # fraction of the half range
-ONE_SIDED = 0.25
 
 
 @dataclass(frozen=True)
@@ -151,19 +151,11 @@ def choose_amplitudes(scene: Scene, cameras: Sequence[Camera], per_480: float = 
 
 
 def unit_shape(scene: Scene, spec: trajectories.TrajectorySpec, frames: int, rng: np.random.Generator) -> np.ndarray:
-    """The trajectory kind's excursions (T, J) around home, made to reach exactly -1 and +1 per joint (joints it
-    holds stay 0), so that every joint sweeps its whole ``home - A .. home + A``: a joint whose excursion keeps
-    to one side of home (its smaller side under ``ONE_SIDED`` of the larger) is multiplied by ``cos(pi t)``
-    (t: 0 .. 1 over the sequence), which turns it to the other side halfway; then each side is scaled to 1.
-    Starts at 0; raises what :func:`services.sim.trajectories.generate` raises."""
+    """The trajectory kind's excursions (T, J) around home, each joint's scaled to a largest magnitude of 1 (0 for
+    joints it holds); starts at 0. Raises what :func:`services.sim.trajectories.generate` raises."""
     q = trajectories.generate(scene, spec, frames, rng) - scene.home
-    top, bottom = q.max(0), -q.min(0)
-    one_sided = np.minimum(top, bottom) < ONE_SIDED * np.maximum(top, bottom)
-    q[:, one_sided] *= np.cos(np.pi * np.linspace(0.0, 1.0, len(q)))[:, None]
-    top, bottom = q.max(0), -q.min(0)
-    up = np.divide(q, top, out=np.zeros_like(q), where=(q > 0) & (top > 1e-12))
-    down = np.divide(q, bottom, out=np.zeros_like(q), where=(q < 0) & (bottom > 1e-12))
-    return up + down
+    peak = np.abs(q).max(0)
+    return np.divide(q, peak, out=np.zeros_like(q), where=peak > 1e-12)
 
 
 def motions(scene: Scene, cameras: Sequence[Camera], qpos: np.ndarray) -> list[JointMotion]:

@@ -1,5 +1,5 @@
 """Excitation that makes every joint observable: each joint moves the bodies it moves by the target pixels in
-the rig's images (or to its limit trying), stays in range, and the record command reports it. Projection only,
+the rig's images over its sweep around home (or goes to its limit trying), stays in range, and the record command reports it. Projection only,
 but for the command's test (two tiny frames)."""
 
 import numpy as np
@@ -51,47 +51,45 @@ def test_every_joint_moves_its_bodies_by_the_target_pixels_or_to_its_limit(sims,
     sim = sims[name]
     target = excitation.TARGET_PX * H / 480
     limit = excitation.amplitude_limits(sim.scene)
-    low, high = sim.qpos.min(0), sim.qpos.max(0)
+    home = sim.scene.home
+    amplitude = np.abs(sim.qpos - home).max(0)
     for j, joint in enumerate(sim.scene.joints):
-        travel = _pixel_travel(sim, j, low[j], high[j])
-        reached_limit = min(high[j] - sim.scene.home[j], sim.scene.home[j] - low[j]) >= 0.99 * limit[j]
-        assert travel >= 0.95 * target or reached_limit, (joint.name, travel, high[j] - low[j], limit[j])
-        assert sim.motions[j].travel_px == pytest.approx(travel, rel=1e-6)
+        travel = _pixel_travel(sim, j, home[j] - amplitude[j], home[j] + amplitude[j])
+        assert travel >= 0.95 * target or amplitude[j] >= 0.99 * limit[j], (joint.name, travel, amplitude[j])
+        low, high = sim.qpos[:, j].min(), sim.qpos[:, j].max()
+        assert sim.motions[j].travel_px == pytest.approx(_pixel_travel(sim, j, low, high), rel=1e-6)
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_joints_stay_in_range_and_sweep_both_sides_of_home(sims, name):
+def test_joints_stay_in_range_and_start_at_home(sims, name):
     sim = sims[name]
     lo = np.array([j.range[0] for j in sim.scene.joints])
     hi = np.array([j.range[1] for j in sim.scene.joints])
     assert np.all(sim.qpos >= lo - 1e-12) and np.all(sim.qpos <= hi + 1e-12)
     np.testing.assert_allclose(sim.qpos[0], sim.scene.home, atol=1e-12)
-    below, above = sim.scene.home - sim.qpos.min(0), sim.qpos.max(0) - sim.scene.home
-    np.testing.assert_allclose(below, above, rtol=1e-9)
 
 
 def test_a_short_prismatic_stroke_gets_more_than_the_default_amplitude(sims):
     sim = sims["wide"]
     z = [j.name for j in sim.scene.joints].index("z")
     default = excitation.default_amplitudes(sim.scene)[z]
-    assert sim.qpos[:, z].max() - sim.scene.home[z] > 1.5 * default
+    assert np.abs(sim.qpos[:, z] - sim.scene.home[z]).max() > 1.5 * default
 
 
 def test_joints_that_already_move_far_keep_the_default_amplitude(sims):
     sim = sims["ur5"]
     lift = [j.name for j in sim.scene.joints].index("shoulder_lift")
-    amplitude = sim.qpos[:, lift].max() - sim.scene.home[lift]
+    amplitude = np.abs(sim.qpos[:, lift] - sim.scene.home[lift]).max()
     assert amplitude == pytest.approx(trajectories.REVOLUTE_AMPLITUDE)
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_unit_shapes_start_at_zero_and_reach_both_ends(seed):
+def test_unit_shapes_start_at_zero_and_reach_one(seed):
     scene = build_scene(None, None, texture=False, rng=np.random.default_rng(0))
     spec = trajectories.TrajectorySpec("multisine")
     shape = excitation.unit_shape(scene, spec, 150, np.random.default_rng(seed))
     np.testing.assert_allclose(shape[0], 0.0, atol=1e-12)
-    np.testing.assert_allclose(shape.max(0), 1.0)
-    np.testing.assert_allclose(shape.min(0), -1.0)
+    np.testing.assert_allclose(np.abs(shape).max(0), 1.0)
 
 
 def test_a_joint_far_from_the_cameras_is_reported_weak(sims):
