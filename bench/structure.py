@@ -30,8 +30,9 @@ from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
 from services.structure.learn import LearnConfig, learn
 from services.structure.model import build_model
+from services.structure.model_codec import reference_pngs
 from services.structure.observe import estimate_sequence, observe_dataset
-from services.structure.store import ModelStore, reference_pngs
+from services.structure.store import ModelStore
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset, depth_to_mm
 from shared.tracks import Tracks3D

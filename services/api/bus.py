@@ -15,7 +15,8 @@ import zenoh
 import zenoh.ext
 
 from services.api.gateway import ModelHolder
-from services.structure.store import ModelError, ModelStore, from_message
+from services.structure.model_codec import ModelError, from_message
+from services.structure.store import ModelStore
 from shared import codec, topics
 from shared.messages import JointState, LearnRequest, ModelMessage, RunStatus
 from shared.runs import RunBook, request_run

@@ -15,7 +15,7 @@ import numpy as np
 from services.api.errors import GatewayError
 from services.api.images import decode_pair, image_pairs
 from services.structure.estimator import MAX_COORDINATE_M, Estimate, estimate, spread
-from services.structure.store import Model
+from services.structure.model_codec import Model
 from services.tracker.klt import SPARSE, KltTracker, Reference, Sighting
 from services.tracker.lift import LiftConfig, sample_depth
 from shared.dataset import depth_from_mm

@@ -27,7 +27,7 @@ from services.api.errors import GatewayError, TooLarge, WrongType
 from services.api.gateway import KeypointObservation, ModelHolder, estimate_image_set, estimate_keypoints
 from services.api.schemas import EstimateResponse, KeypointsRequest, LearnBody
 from services.api.settings import ApiSettings
-from services.structure.store import Model
+from services.structure.model_codec import Model
 from shared.messages import JointState, LearnRequest, RunStatus
 
 IMAGES = "/v1/estimate"

@@ -16,9 +16,7 @@ class Strictly(BaseModel):
 
 
 class KeypointsRequest(Strictly):
-    points: list[list[Coordinate] | None] = Field(
-        description="one [x, y, z] (world metres) or null per model keypoint"
-    )
+    points: list[list[Coordinate] | None] = Field(description="one [x, y, z] (world metres) or null per model keypoint")
 
 
 class LearnBody(Strictly):

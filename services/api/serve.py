@@ -10,7 +10,8 @@ from services.api.app import create_app
 from services.api.gateway import ModelHolder
 from services.api.settings import ApiSettings
 from services.errors import CliError
-from services.structure.store import ModelError, ModelStore
+from services.structure.model_codec import ModelError
+from services.structure.store import ModelStore
 
 
 def serve(args: argparse.Namespace) -> int:

@@ -31,6 +31,7 @@ TOLERANCE = 1e-6  # radians or metres: when every frame's step is this small, th
 
 MAX_COORDINATE_M = 1000.0  # world coordinates beyond this are not observations of a mechanism
 
+
 @dataclass(frozen=True)
 class KinematicModel:
     """What estimation needs: keypoint reference coordinates ``X`` (N, 3) and body labels ``body`` (N,) (-1 for

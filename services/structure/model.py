@@ -14,7 +14,7 @@ from scipy.spatial.distance import squareform
 from services.structure.clustering import sorted_order
 from services.structure.estimator import KinematicModel
 from services.structure.learn import Learned
-from services.structure.store import FORMAT, Model, reference_pngs
+from services.structure.model_codec import FORMAT, Model, reference_pngs
 from shared.rig import Camera, camera_dicts
 from shared.tracks import Tracks3D
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from services.structure.estimator import Estimates, estimate_frames
-from services.structure.store import Model, ModelError
+from services.structure.model_codec import Model, ModelError
 from services.tracker.klt import KltTracker
 from services.tracker.lift import LiftConfig, lift_camera
 from shared.dataset import Dataset, depth_from_mm

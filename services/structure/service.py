@@ -13,8 +13,9 @@ import zenoh
 
 from services.structure.learn import LearnConfig, learn
 from services.structure.model import build_model, figures_arrays
+from services.structure.model_codec import Model, ModelError, model_message, worse_than
 from services.structure.settings import StructureSettings
-from services.structure.store import Model, ModelError, ModelStore, model_message, worse_than
+from services.structure.store import ModelStore
 from shared import codec, topics
 from shared.messages import TrackSet
 from shared.models import ModelPublisher

@@ -13,9 +13,10 @@ from services.api.bus import GatewayBus
 from services.api.gateway import ModelHolder
 from services.sim.service import SimService
 from services.sim.settings import SimSettings
+from services.structure.model_codec import encode_sidecar, model_message
 from services.structure.service import StructureService
 from services.structure.settings import StructureSettings
-from services.structure.store import ModelStore, encode_sidecar, model_message
+from services.structure.store import ModelStore
 from services.tracker.service import TrackerService
 from services.tracker.settings import TrackerSettings
 from shared import codec, topics

@@ -5,6 +5,7 @@ import json
 import struct
 import time
 import zlib
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -32,18 +33,16 @@ def png_header(width: int, height: int, bits: int = 8, colour: int = 2) -> bytes
     )
 
 
+def with_camera(model, width: int, height: int):
+    """``model`` seen by one camera ``cam0`` of ``width`` x ``height`` pixels (no reference images)."""
+    K = [50.0, 0, width / 2, 0, 50, height / 2, 0, 0, 1]
+    camera = {"id": "cam0", "width": width, "height": height, "K": K, "T_world_cam": np.eye(4).ravel().tolist()}
+    return replace(model, doc=dict(model.doc, cameras=[camera]), camera_ids=("cam0",))
+
+
 def test_a_png_bomb_is_refused_from_its_header_without_decoding(one_joint_model, monkeypatch):
     _, model = one_joint_model
-    camera = {
-        "id": "cam0",
-        "width": 64,
-        "height": 48,
-        "K": [50, 0, 32, 0, 50, 24, 0, 0, 1],
-        "T_world_cam": np.eye(4).ravel().tolist(),
-    }
-    model = type(model)(
-        dict(model.doc, cameras=[camera]), model.kinematics, model.descriptors, model.camera, model.uv, ("cam0",)
-    )
+    model = with_camera(model, 64, 48)
     decoded = []
     monkeypatch.setattr(images.cv2, "imdecode", lambda *a: decoded.append(a))
     bomb = png_header(16000, 16000)
@@ -161,16 +160,7 @@ def test_strict_bodies(two_joint_model, name, path, kwargs, status, message):
 
 def test_a_field_given_twice_is_refused(two_joint_model):
     _, model = two_joint_model
-    camera = {
-        "id": "cam0",
-        "width": 8,
-        "height": 8,
-        "K": [5, 0, 4, 0, 5, 4, 0, 0, 1],
-        "T_world_cam": np.eye(4).ravel().tolist(),
-    }
-    model = type(model)(
-        dict(model.doc, cameras=[camera]), model.kinematics, model.descriptors, model.camera, model.uv, ("cam0",)
-    )
+    model = with_camera(model, 8, 8)
     png = png_header(8, 8)
     files = [
         ("rgb_cam0", ("a.png", png, "image/png")),

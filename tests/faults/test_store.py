@@ -9,9 +9,10 @@ import pytest
 from services.api.bus import load_persisted
 from services.api.gateway import ModelHolder
 from services.structure import store as store_module
+from services.structure.model_codec import ModelError, worse_than
 from services.structure.service import StructureService
 from services.structure.settings import StructureSettings
-from services.structure.store import KEEP, ModelError, ModelStore, worse_than
+from services.structure.store import KEEP, ModelStore
 from shared.bus import BusSettings, open_session
 from shared.messages import TrackSet
 from shared.service import Stop

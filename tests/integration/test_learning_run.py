@@ -14,7 +14,8 @@ import zenoh.ext
 from services import stack
 from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
-from services.structure.store import ModelStore, from_message
+from services.structure.model_codec import from_message
+from services.structure.store import ModelStore
 from shared import codec, topics
 from shared.bus import BusSettings, open_session
 from shared.messages import LearnRequest, ModelMessage, RunStatus
