@@ -8,6 +8,7 @@ with the data and the buffers are never copied through JSON.
 
 from __future__ import annotations
 
+import math
 import struct
 from typing import Any, TypeVar
 
@@ -18,6 +19,11 @@ MAGIC = b"OBK\x01"
 _LEN = struct.Struct("<I")
 
 M = TypeVar("M", bound=msgspec.Struct)
+
+
+def json_number(x: float) -> float | None:
+    """``x`` as a JSON number: None (null) where it is not finite, which JSON cannot carry."""
+    return float(x) if math.isfinite(x) else None
 
 
 class CodecError(ValueError):

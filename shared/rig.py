@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 import yaml
 
@@ -92,17 +93,8 @@ def cameras_from_dicts(entries: Any) -> list[Camera]:
 
 
 def camera_dicts(cameras: Sequence[Camera]) -> list[dict[str, Any]]:
-    return [
-        {
-            "id": c.id,
-            "width": c.width,
-            "height": c.height,
-            "K": [float(x) for x in c.K.reshape(-1)],
-            "D": [float(x) for x in c.D],
-            "T_world_cam": [float(x) for x in c.T_world_cam.reshape(-1)],
-        }
-        for c in cameras
-    ]
+    """The cameras as ``rig.yaml`` (and a model's ``cameras``) lists them: their :meth:`Camera.to_info` as dicts."""
+    return [msgspec.structs.asdict(c.to_info()) for c in cameras]
 
 
 def load_rig(path: Path) -> list[Camera]:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import threading
 import time
 import uuid
@@ -28,6 +27,7 @@ from services.api.gateway import KeypointObservation, ModelHolder, estimate_imag
 from services.api.schemas import EstimateResponse, KeypointsRequest, LearnBody
 from services.api.settings import ApiSettings
 from services.structure.model_codec import Model
+from shared.codec import json_number
 from shared.messages import JointState, LearnRequest, RunStatus
 
 IMAGES = "/v1/estimate"
@@ -129,10 +129,6 @@ async def no_duplicate_keys(request: Request) -> None:
         json.loads(await request.body(), object_pairs_hook=_unique_keys)
 
 
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None
-
-
 Settings = Annotated[ApiSettings, Depends(settings_dep)]
 Holder = Annotated[ModelHolder, Depends(holder_dep)]
 Bus = Annotated["Runs | None", Depends(bus_dep)]
@@ -207,8 +203,8 @@ def _answer(state: JointState, measures: Metrics, bus: Runs | None) -> dict[str,
     if bus is not None:
         bus.publish(state)
     out = msgspec.structs.asdict(state)
-    out["position"] = [_finite(v) for v in state.position]
-    out["residual_mm"] = _finite(state.residual_mm)
+    out["position"] = [json_number(v) for v in state.position]
+    out["residual_mm"] = json_number(state.residual_mm)
     return out
 
 

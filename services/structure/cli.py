@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from services.structure.model import build_model, figures_arrays
 from services.structure.observe import estimate_sequence, observe_dataset
 from services.structure.store import ModelStore
 from services.tracker.pipeline import TrackConfig, track_dataset
+from shared.codec import json_number
 from shared.dataset import Dataset, depth_to_mm
 from shared.progress import Progress
 from shared.rig import Camera, cameras_from_dicts
@@ -69,10 +69,6 @@ def _summary(doc: dict) -> dict:
     }
 
 
-def _json_number(x: float) -> float | None:
-    return None if not math.isfinite(x) else float(x)
-
-
 def estimate(args: argparse.Namespace) -> int:
     if (args.dataset is None) == (args.tracks is None):
         raise CliError("give either a DATASET or --tracks TRACKS.npz")
@@ -95,8 +91,8 @@ def estimate(args: argparse.Namespace) -> int:
         "model_version": model.version,
         "joint_names": model.joint_names,
         "frames": list(frames),
-        "positions": [[_json_number(v) for v in row] for row in estimates.positions],
-        "residual_mm": [_json_number(v) for v in estimates.residual_mm],
+        "positions": [[json_number(v) for v in row] for row in estimates.positions],
+        "residual_mm": [json_number(v) for v in estimates.residual_mm],
     }
     print(json.dumps(out))
     return 0

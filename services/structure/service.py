@@ -18,7 +18,7 @@ from services.structure.settings import StructureSettings
 from services.structure.store import ModelStore
 from shared import codec, topics
 from shared.messages import TrackSet
-from shared.models import ModelPublisher
+from shared.model_channel import ModelPublisher
 from shared.rig import Camera
 from shared.runs import StatusReporter
 from shared.service import Rejections, Stop, drain, spawn

@@ -16,11 +16,13 @@ class TrackerError(ValueError):
 @dataclass(frozen=True)
 class Tracks2D:
     """``uv``: (T, N, 2) float32 pixels (NaN where unknown); ``visible``: (T, N) bool; ``descriptors``: (N, 32)
-    uint8 ORB descriptors of the queries in the reference frame."""
+    uint8 ORB descriptors of the queries in the reference frame; ``points``: (T, N, 3) world metres where the
+    backend knows them without depth (the oracle), else None (the pipeline lifts ``uv`` with the depth)."""
 
     uv: np.ndarray
     visible: np.ndarray
     descriptors: np.ndarray
+    points: np.ndarray | None = None
 
 
 class Tracker(Protocol):

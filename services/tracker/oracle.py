@@ -5,12 +5,15 @@ another point) and dropouts (visible observations reported hidden)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from services.sim.ground_truth import GroundTruth
 from services.tracker.interface import TrackerError, Tracks2D, check_frames
 from services.tracker.queries import describe, gray
+
+if TYPE_CHECKING:  # the simulator (and MuJoCo) only where the oracle is used: it is handed a GroundTruth
+    from services.sim.ground_truth import GroundTruth
 
 
 @dataclass(frozen=True)
@@ -35,7 +38,6 @@ class OracleTracker:
         self.camera_id = camera_id
         self.frames = frames
         self.config = config or OracleConfig()
-        self.points: np.ndarray | None = None  # (T, N, 3) of the last call, for 3D lifting without depth
 
     def track(self, frames: np.ndarray, queries: np.ndarray, ref_frame: int = 0) -> Tracks2D:
         frames = check_frames(frames)
@@ -61,5 +63,4 @@ class OracleTracker:
             uv = uv + rng.normal(0, c.noise_px, uv.shape).astype(np.float32)
         if c.noise_mm > 0:
             pts = pts + rng.normal(0, c.noise_mm / 1000.0, pts.shape).astype(np.float32)
-        self.points = pts
-        return Tracks2D(uv=uv, visible=vis, descriptors=describe(gray(frames[ref_frame]), queries))
+        return Tracks2D(uv=uv, visible=vis, descriptors=describe(gray(frames[ref_frame]), queries), points=pts)

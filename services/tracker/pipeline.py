@@ -59,10 +59,9 @@ def track_camera(rgb: np.ndarray, depth: np.ndarray, camera: Camera, tracker: Tr
     mask = query_mask(depth[config.ref_frame], config.lift)
     queries, _ = select_queries(rgb, config.points_per_camera, config.ref_frame, mask=mask)
     t2d = tracker.track(rgb, queries, config.ref_frame)
-    oracle_points = getattr(tracker, "points", None)
-    if oracle_points is not None:
+    if t2d.points is not None:
         return Tracks3D.create(
-            oracle_points, t2d.visible, np.zeros(len(queries)), t2d.uv, t2d.descriptors, (camera.id,)
+            t2d.points, t2d.visible, np.zeros(len(queries)), t2d.uv, t2d.descriptors, (camera.id,)
         )
     if config.completion is not None:
         t2d = complete(t2d, rgb, depth, camera.K, config.ref_frame, config.completion)

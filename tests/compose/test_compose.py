@@ -30,7 +30,7 @@ from shared import codec, topics
 from shared.bus import BusSettings, alive_services, open_session
 from shared.dataset import Dataset
 from shared.messages import ModelMessage, RunStatus
-from shared.models import fetch_latest
+from shared.model_channel import fetch_latest
 from tests.conftest import free_port, image_set_files, wait_for
 
 pytestmark = [pytest.mark.compose, pytest.mark.integration, pytest.mark.slow]

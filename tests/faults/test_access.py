@@ -12,7 +12,7 @@ from shared import codec, topics
 from shared.access import OPERATOR, password_file, setup
 from shared.bus import BusSettings, alive_services, declare_presence, open_session
 from shared.messages import LearnRequest, ModelMessage
-from shared.models import ModelPublisher, fetch_latest
+from shared.model_channel import ModelPublisher, fetch_latest
 from shared.runs import request_run
 from tests.conftest import free_port, wait_for
 

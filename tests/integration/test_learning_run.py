@@ -19,7 +19,7 @@ from services.structure.store import ModelStore
 from shared import codec, topics
 from shared.bus import BusSettings, open_session
 from shared.messages import LearnRequest, ModelMessage, RunStatus
-from shared.models import fetch_latest
+from shared.model_channel import fetch_latest
 from shared.runs import RunFollower, request_run
 from tests.conftest import free_port, keypoint_rows, post_json, wait_for
 
