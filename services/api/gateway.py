@@ -16,8 +16,9 @@ from services.api.errors import GatewayError
 from services.api.images import decode_pair, image_pairs
 from services.structure.estimator import MAX_COORDINATE_M, Estimate, estimate, spread
 from services.structure.model_codec import Model
-from services.tracker.klt import SPARSE, KltTracker, Reference, Sighting
+from services.tracker.klt import SPARSE, KltTracker
 from services.tracker.lift import LiftConfig, sample_depth
+from services.tracker.relocate import Reference, Relocator, Sighting
 from shared.dataset import depth_from_mm
 from shared.geometry import pixel_to_world, world_to_pixel
 from shared.messages import JointState
@@ -37,7 +38,7 @@ class Served:
     cameras: dict[str, Camera]  # by id
     keypoints: dict[str, np.ndarray]  # per camera, the model keypoints its image estimates use
     references: dict[str, Reference]
-    tracker: KltTracker
+    tracker: Relocator
     pool: ThreadPoolExecutor  # the cameras of one image set are worked on in parallel (OpenCV releases the GIL)
 
     @classmethod
@@ -47,7 +48,7 @@ class Served:
         pose and cost search time), and up to ``BASE_KEYPOINTS`` on the base (its pose is fixed; they tell that
         it is seen) but none on bodies no joint reaches: they cannot inform a joint value."""
         k = model.kinematics
-        tracker = KltTracker(SPARSE)
+        tracker = Relocator(KltTracker(SPARSE))
         keypoints, refs = {}, {}
         for i, cid in enumerate(model.camera_ids):
             mine = model.camera == i

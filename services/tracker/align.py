@@ -235,3 +235,12 @@ def ncc(a: np.ndarray, pa: np.ndarray, b: np.ndarray, pb: np.ndarray, size: int)
         v -= v.sum() / n
         out[k] = (u * v).sum() / (np.sqrt((u * u).sum() * (v * v).sum()) + 1e-6)
     return out
+
+
+def patch_ncc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Zero-mean normalised cross-correlation of patch stacks (N, P, P) -> (N,)."""
+    a = a - a.mean(axis=(1, 2), keepdims=True)
+    b = b - b.mean(axis=(1, 2), keepdims=True)
+    num = (a * b).sum(axis=(1, 2))
+    den = np.sqrt((a * a).sum(axis=(1, 2)) * (b * b).sum(axis=(1, 2))) + 1e-6
+    return num / den

@@ -1,13 +1,16 @@
 """The klt backend on small synthetic sequences with known answers."""
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
 
 from services.tracker import align
 from services.tracker.interface import TrackerError
-from services.tracker.klt import KltConfig, KltTracker, _Search
+from services.tracker.klt import KltConfig, KltTracker
 from services.tracker.queries import select_queries
+from services.tracker.search import LostSearch, neighbour_graph, predict
 
 
 def texture(rng, h, w, blob=3.0):
@@ -119,7 +122,7 @@ def test_a_lost_track_moves_like_the_neighbours_that_moved_like_it():
     vis = np.ones((T, 5), bool)
     vis[2:, 0] = False
     neighbours = np.array([[1, 2, 3, 4]])
-    pred = KltTracker()._predict(np.array([3]), np.array([0]), np.array([1]), uv, vis, neighbours, 0)
+    pred = predict(np.array([3]), np.array([0]), np.array([1]), uv, vis, neighbours, 0)
     np.testing.assert_allclose(pred, [[100, 100]], atol=1e-4)
 
 
@@ -139,13 +142,13 @@ def test_a_track_that_no_longer_matches_the_reference_stays_while_it_looks_as_it
     reference[:2] = 255 - seen[:2]  # tracks 0 and 1 no longer match theirs (the negative image) ...
     recent = 255 - seen
     recent[0] = seen[0]  # ... but track 0 looks as it did when it last matched
-    neighbours = tracker._neighbour_graph(pts)
-    tracker._verify(img, 1, np.arange(len(pts)), uv, vis, 0, reference, neighbours, recent)
+    neighbours = tracker.neighbour_graph(pts)
+    tracker.verify(img, 1, np.arange(len(pts)), uv, vis, 0, reference, neighbours, recent)
     assert vis[1].tolist() == [True, False, True, True, True]
     np.testing.assert_allclose(recent[2:], align.patches(img, uv[1, 2:], tracker.config.patch), atol=1e-4)
     alone = vis.copy()
     alone[1] = True
-    tracker._verify(img, 1, np.arange(len(pts)), uv, alone, 0, reference, neighbours)  # no second chance
+    tracker.verify(img, 1, np.arange(len(pts)), uv, alone, 0, reference, neighbours)  # no second chance
     assert alone[1].tolist() == [False, False, True, True, True]
 
 
@@ -197,8 +200,8 @@ def turned_face(rng, bend=None):
     views = [np.clip(img, 0, 255).astype(np.uint8) for img in views]
     vis = np.ones(uv.shape[:2], bool)
     vis[2, 40] = False
-    c = KltTracker().config
-    search = _Search(align.patches(views[0], uv[0], c.search_patch), KltTracker()._neighbour_graph(uv[0], 32))
+    c = KltConfig()
+    search = LostSearch(c, align.patches(views[0], uv[0], c.search_patch), neighbour_graph(uv[0], 32))
     return views, uv, vis, search
 
 
@@ -208,7 +211,7 @@ def test_a_lost_track_on_a_turned_face_is_found_by_its_warped_reference_patch(rn
     views, truth, vis, search = turned_face(rng)
     uv = truth.copy()
     uv[2, 40] = np.nan
-    found = KltTracker()._search(views[2], 2, np.array([40]), np.array([1]), np.array([True]), uv, vis, 0, search)
+    found = search.find(views[2], 2, np.array([40]), np.array([1]), np.array([True]), uv, vis, 0)
     assert found.tolist() == [40] and vis[2, 40]
     np.testing.assert_allclose(uv[2, 40], truth[2, 40], atol=0.3)
 
@@ -222,9 +225,9 @@ def test_a_lost_track_on_a_face_bent_beyond_its_neighbours_warp_is_found_once_th
     uv = truth.copy()
     uv[2, 40] = np.nan
     lost = np.array([40]), np.array([1]), np.array([False])
-    rigid = KltTracker(KltConfig(search_warped_ncc=1.01))
-    assert len(rigid._search(views[2], 2, *lost, uv.copy(), vis.copy(), 0, search)) == 0
-    found = KltTracker()._search(views[2], 2, *lost, uv, vis, 0, search)
+    rigid = replace(search, config=KltConfig(search_warped_ncc=1.01))
+    assert len(rigid.find(views[2], 2, *lost, uv.copy(), vis.copy(), 0)) == 0
+    found = search.find(views[2], 2, *lost, uv, vis, 0)
     assert found.tolist() == [40] and vis[2, 40]
     np.testing.assert_allclose(uv[2, 40], truth[2, 40], atol=0.1)
 
@@ -235,7 +238,7 @@ def test_a_lost_track_whose_point_is_still_covered_is_not_found_elsewhere(rng):
     views, uv, vis, search = turned_face(rng)
     x, y = np.round(uv[2, 40]).astype(int)
     views[2][y - 10 : y + 11, x - 10 : x + 11] = texture(rng, 21, 21, 1.5)
-    found = KltTracker()._search(views[2], 2, np.array([40]), np.array([1]), np.array([True]), uv, vis, 0, search)
+    found = search.find(views[2], 2, np.array([40]), np.array([1]), np.array([True]), uv, vis, 0)
     assert len(found) == 0 and not vis[2, 40]
 
 
@@ -251,11 +254,11 @@ def test_a_still_point_whose_track_was_dragged_off_is_found_where_it_was(rng):
     vis = np.ones(uv.shape[:2], bool)
     vis[2, 40] = False
     uv[2, 40] = uv[1, 40]
-    tracker = KltTracker()
-    search = _Search(align.patches(scene, uv[0], tracker.config.search_patch), tracker._neighbour_graph(uv[0], 32))
-    moving = tracker._search(scene, 2, np.array([40]), np.array([1]), np.array([False]), uv, vis, 0, search)
+    c = KltConfig()
+    search = LostSearch(c, align.patches(scene, uv[0], c.search_patch), neighbour_graph(uv[0], 32))
+    moving = search.find(scene, 2, np.array([40]), np.array([1]), np.array([False]), uv, vis, 0)
     assert len(moving) == 0 and not vis[2, 40]
-    found = tracker._search(scene, 2, np.array([40]), np.array([1]), np.array([True]), uv, vis, 0, search)
+    found = search.find(scene, 2, np.array([40]), np.array([1]), np.array([True]), uv, vis, 0)
     assert found.tolist() == [40] and vis[2, 40]
     np.testing.assert_allclose(uv[2, 40], grid[40], atol=0.05)
 
