@@ -18,7 +18,8 @@ make a pair two links apart look 1-DoF in rotation; small motions and noisy sing
 - rigid: no relative motion;
 - revolute: axis ``a`` = the first singular vector of the axis-angle vectors, angle ``theta_k = r_k . a``, the
   point ``c`` by least squares of ``(R_k - I) c = -t_k`` over all frames;
-- prismatic: axis = the first singular vector of the translations, displacement ``d_k = t_k . a``.
+- prismatic: axis = the first singular vector of the child's centroid's displacements ``R_k c + t_k - c``,
+  displacement ``d_k`` = their component along it.
 Each model predicts where m's keypoints go; its RMS residual (metres) against the observed relative motion
 scores it. A pair is ``rigid`` when no DoF is found, ``revolute`` / ``prismatic`` when the DoF test allows it and
 that model's residual is within ``fit_tolerance`` of the noise level (or below a tenth of the rigid model's:
@@ -42,6 +43,8 @@ EXPLAINED = 0.1  # a 1-DoF model leaving at most this share of the rigid model's
 MAX_UNEXPLAINED = 0.025  # ... as long as that is at most 2.5 cm
 MOST = 0.3  # a joint must explain at least 70% of a pair's motion
 RESIDUAL_FLOOR = 1e-4  # metres: no pose fit is trusted beyond a tenth of a millimetre
+SLACK = 0.001  # metres: relative motion this small is not told from correlated pose errors ...
+SLACK_TURN = 0.02  # ... nor, on a body smaller than SLACK / SLACK_TURN, a turn of this many radians at its size
 
 
 @dataclass(frozen=True)
@@ -122,9 +125,14 @@ def _fit_revolute(
 def _fit_prismatic(
     R: np.ndarray, t: np.ndarray, X: np.ndarray, use: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Axis (3,), displacements (K,) and per-frame residuals (K,) of a prismatic model fitted on ``use``."""
-    a = _orient(np.linalg.svd(t[use])[2][0])
-    d = t @ a
+    """Axis (3,), displacements (K,) and per-frame residuals (K,) of a prismatic model fitted on ``use``, from
+    the displacements of the child's keypoints' centroid ``c``, ``R_k c + t_k - c`` (equal to ``t_k`` for a pure
+    translation; unlike ``t_k``, which is the motion of the world origin, not swayed by a pose's rotation noise
+    times the child's distance from the origin)."""
+    c = X.mean(0)
+    moved = R @ c + t - c
+    a = _orient(np.linalg.svd(moved[use])[2][0])
+    d = moved @ a
     observed = X @ np.swapaxes(R, 1, 2) + t[:, None]
     return a, d, _frame_rms(observed, X[None] + d[:, None, None] * a)
 
@@ -137,15 +145,26 @@ def _robust(per_frame: np.ndarray) -> tuple[float, np.ndarray]:
 
 def _noise_levels(l: Body, m: Body, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Per-frame rotation (rad) and translation (m) noise of the relative motion, and the point-residual
-    level (m) a perfect joint model leaves."""
+    level (m) a perfect joint model leaves at m's keypoints: m's own pose noise there (its centroid's
+    translation, its rotation over its gyration radius) and l's carried to them (l's centroid's translation,
+    l's rotation over the distance from l's centroid to m's keypoints)."""
     nl, nm = max(len(l.X), 1), max(len(m.X), 1)
     rl = np.maximum(l.poses.residual[k], RESIDUAL_FLOOR)
     rm = np.maximum(m.poses.residual[k], RESIDUAL_FLOOR)
-    dth = np.sqrt((rl / (np.sqrt(nl) * max(l.gyration, 1e-3))) ** 2 + (rm / (np.sqrt(nm) * max(m.gyration, 1e-3))) ** 2)
+    dth_l = rl / (np.sqrt(nl) * max(l.gyration, 1e-3))
+    dth_m = rm / (np.sqrt(nm) * max(m.gyration, 1e-3))
+    dth = np.sqrt(dth_l**2 + dth_m**2)
     lever = np.linalg.norm(m.X.mean(0) - l.X.mean(0))
     dt = np.sqrt(rl**2 / nl + rm**2 / nm + (dth * lever) ** 2)
-    point = float(np.sqrt(np.mean(dt**2 + (dth * m.gyration) ** 2)))
-    return dth, dt, point
+    at_m = rl**2 / nl + rm**2 / nm + (dth_l**2) * (lever**2 + m.gyration**2) + (dth_m * m.gyration) ** 2
+    return dth, dt, float(np.sqrt(np.mean(at_m)))
+
+
+def slack(m: Body) -> float:
+    """Metres of relative motion of ``m``'s keypoints that no joint is claimed for beyond the noise: pose errors
+    are correlated across a body's keypoints (mostly a turn about its centroid), so the point scatter understates
+    them; ``SLACK``, or on a small body ``SLACK_TURN`` radians at its gyration radius."""
+    return min(SLACK, SLACK_TURN * m.gyration)
 
 
 def turn(l: Body, m: Body) -> float:
@@ -192,7 +211,7 @@ def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tol
     else:
         icr_spread = nan3
 
-    limit = min(fit_tolerance * noise + 0.001, MAX_UNEXPLAINED)  # a body too noisy to tell is not a joint
+    limit = min(fit_tolerance * noise + slack(m), MAX_UNEXPLAINED)  # a body too noisy to tell is not a joint
 
     def fits(model: str) -> bool:
         """Within the noise, or leaving a tenth of the motion up to a cap; and never leaving most of it."""

@@ -17,11 +17,13 @@ import numpy as np
 from services.structure import clustering as cl
 from services.structure.assign import reassign
 from services.structure.chain import Chain, build_chain, union_rigid
-from services.structure.estimator import KinematicModel, estimate_frames
+from services.structure.estimator import estimate_frames
 from services.structure.joints import Body, JointFit, analyse_pair, turn
+from services.structure.kinematics import KinematicModel
 from services.structure.noise import NoiseModel, from_jitter, from_static, from_static_frames
 from services.structure.refine import refine
-from services.structure.rigid import BodyPoses, body_coordinates, robust_poses
+from services.structure.rigid import BodyPoses
+from services.structure.segment import pose_body, split
 from services.structure.statistics import dissimilarity, pairwise_deviation
 from shared.rig import Camera
 from shared.tracks import Tracks3D
@@ -29,7 +31,6 @@ from shared.tracks import Tracks3D
 log = logging.getLogger(__name__)
 
 MIN_FRAMES = 10
-MIN_INLIER_RATE = 0.6  # share of its frames in which a keypoint must fit its body's pose
 KEPT_SHARE = 0.5  # a body whose keypoints mostly move with other bodies was a cluster of two links' points
 
 
@@ -82,37 +83,16 @@ def _check(tracks: Tracks3D, config: LearnConfig) -> None:
         raise LearnError(f"fewer than {2 * config.min_body} tracks are visible in the reference frame")
 
 
-def _body(tracks: Tracks3D, members: np.ndarray, ref: int, noise: float) -> tuple[Body, np.ndarray] | None:
-    """Poses of the body made of tracks ``members``, and the members kept: those that move with the body in
-    most of the frames they are seen in (the others were clustered in by chance: near a joint axis a point of the
-    next link moves little). None when fewer than 3 are seen in the reference frame, or posed in any frame."""
-    Y = tracks.points[:, members].astype(np.float64)
-    vis = tracks.visible[:, members]
-    at_ref = vis[ref]
-    if at_ref.sum() < 3:
-        return None
-    poses = robust_poses(Y[ref, at_ref], Y[:, at_ref], vis[:, at_ref], noise)
-    X = body_coordinates(Y, vis, poses)
-    ok = np.isfinite(X).all(1)
-    if ok.sum() < 3:  # no frame posed it (its points lie on a line)
-        return None
-    for _ in range(2):
-        poses = robust_poses(X[ok], Y[:, ok], vis[:, ok], noise)
-        seen = (vis[:, ok] & poses.valid[:, None]).sum(0)
-        rate = poses.inliers.sum(0) / np.maximum(seen, 1)
-        keep = np.flatnonzero(ok)[rate >= MIN_INLIER_RATE]
-        if len(keep) < 3 or len(keep) == ok.sum():
-            break
-        ok = np.zeros(len(members), bool)
-        ok[keep] = True
-    return Body(X[ok], poses), members[ok]
-
-
 def _stationary(world: Body, body: Body, frames: int, config: LearnConfig) -> bool:
     """A body is stationary when it does not move relative to the world: the joint analysis finds it rigid, or
-    its keypoints move, as a set, no more than twice their own scatter about its poses (far, noisy bodies)."""
+    its keypoints move, as a set, no more than twice their own scatter about its poses and it turns by less
+    than ``config.apart_min_turn`` (far, noisy bodies; a small body turning about an axis through it moves
+    its keypoints little, but it turns)."""
     fit = analyse_pair(-1, 0, world, body, frames, config.fit_tolerance)
-    return fit.type == "rigid" or fit.residuals.get("rigid", np.inf) <= 2 * float(np.median(body.poses.residual))
+    if fit.type == "rigid":
+        return True
+    still = fit.residuals.get("rigid", np.inf) <= 2 * float(np.median(body.poses.residual))
+    return still and turn(world, body) < config.apart_min_turn
 
 
 def _fixed(body: Body) -> Body:
@@ -206,14 +186,16 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     merged, joints fitted, the chain, its refinement, the keypoints reassigned, refined again, joint values."""
     ref = config.reference_frame
 
+    def joined(a: Body, b: Body) -> bool:
+        return analyse_pair(0, 1, a, b, tracks.frames, config.fit_tolerance).type == "rigid"
+
     def make_bodies(labels: np.ndarray) -> tuple[list[Body], list[np.ndarray]]:
-        bodies, members = [], []
-        for b in range(labels.max() + 1):
-            got = _body(tracks, np.flatnonzero(labels == b), ref, level)
-            if got is not None:
-                bodies.append(got[0])
-                members.append(got[1])
-        return bodies, members
+        parts = [
+            part
+            for b in range(labels.max() + 1)
+            for part in split(tracks, np.flatnonzero(labels == b), ref, level, config.min_body, joined)
+        ]
+        return [body for body, _ in parts], [mem for _, mem in parts]
 
     bodies, members = make_bodies(labels)
     if not bodies:
@@ -251,7 +233,7 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
             if len(parts) == 1:
                 got: tuple[Body, np.ndarray] | None = (bodies[parts[0]], members[parts[0]])
             else:
-                got = _body(tracks, np.sort(np.concatenate([members[b] for b in parts])), ref, level)
+                got = pose_body(tracks, np.sort(np.concatenate([members[b] for b in parts])), ref, level)
             if got is not None:
                 merged_bodies.append(got[0])
                 merged_members.append(got[1])

@@ -16,7 +16,8 @@ from shared.geometry import kabsch_from_moments
 from shared.masked import frame_median, row_median
 
 MAD_TO_SIGMA = 1.4826
-MIN_SPREAD = 0.005  # metres: the second principal spread of a frame's inliers that makes them a plane
+MIN_SPREAD = 0.005  # metres: the second principal spread of a frame's inliers that makes them a plane ...
+SPREAD_OF_NOISE = 2.0  # ... or this many times the keypoints' noise, where that is less (a small body)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -73,7 +74,8 @@ def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float
     """Poses of one body in every frame. ``X``: (n, 3) reference coordinates; ``Y``: (T, n, 3) observations;
     ``visible``: (T, n). Outliers (mismatched or drifting keypoints) are dropped by refitting on the points within
     ``max(3 * noise, 3 * robust residual scale)``. A frame needs >= 3 inliers that span a plane (their second
-    principal spread above ``MIN_SPREAD``)."""
+    principal spread above ``min(MIN_SPREAD, SPREAD_OF_NOISE * noise)``: what the noise can tell from a line).
+    ``noise``: the keypoints' per-axis standard deviation, metres."""
     X = np.ascontiguousarray(X, np.float64)
     Yf = np.ascontiguousarray(np.where(visible[..., None], Y, 0.0), np.float64)
     w = visible.astype(np.float64)
@@ -92,7 +94,7 @@ def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float
     ws, sx, _, _, sxx = moments
     c = sx / np.maximum(ws, 1e-12)[:, None]
     spread = np.linalg.eigvalsh(sxx / np.maximum(ws, 1e-12)[:, None, None] - c[:, :, None] * c[:, None, :])
-    valid = (count >= 3) & (np.sqrt(np.maximum(spread[:, 1], 0)) > MIN_SPREAD)
+    valid = (count >= 3) & (np.sqrt(np.maximum(spread[:, 1], 0)) > min(MIN_SPREAD, SPREAD_OF_NOISE * noise))
     residual = np.sqrt((np.where(inl, r, 0.0) ** 2).sum(1) / np.maximum(count, 1))
     R[~valid] = np.nan
     t[~valid] = np.nan
