@@ -177,3 +177,37 @@ def angle_between(a: ArrayLike, b: ArrayLike, *, undirected: bool = False) -> fl
     if undirected:
         c = abs(c)
     return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Cross products of (..., 3) arrays (numpy's ``cross`` is many times slower on small trailing axes)."""
+    return np.stack(
+        [
+            u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1],
+            u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2],
+            u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0],
+        ],
+        -1,
+    )
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """``[v]_x`` (..., 3, 3) of vectors (..., 3): ``[v]_x u = v x u``."""
+    out = np.zeros((*v.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    return out - np.swapaxes(out, -1, -2)
+
+
+def vee(M: np.ndarray) -> np.ndarray:
+    """The vector (..., 3) whose skew matrix is the antisymmetric part of ``M`` (..., 3, 3): ``(M - M^T) / 2``."""
+    return 0.5 * np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], -1)
+
+
+def dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Dot products (...,) of vectors (..., 3)."""
+    return np.einsum("...i,...i->...", u, v)
+
+
+def norm(v: np.ndarray) -> np.ndarray:
+    """Lengths (...,) of vectors (..., 3) (a few times faster than ``np.linalg.norm`` on a short last axis)."""
+    return np.sqrt(dot(v, v))

@@ -14,7 +14,8 @@ import dataclasses
 
 import numpy as np
 
-from services.structure.estimator import KinematicModel, norm
+from services.structure.kinematics import KinematicModel
+from shared.geometry import norm
 from shared.masked import frame_median, row_median
 
 SCATTER_OF_NOISE = 1.54  # median distance of a 3D Gaussian sample from its centre, in per-axis sigmas

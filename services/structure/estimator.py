@@ -18,11 +18,11 @@ turn more is the same configuration.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
-import numba
 import numpy as np
 
+from services.structure.kinematics import KinematicModel, body_spans, moves, point_moments, predict
+from shared.geometry import cross, dot, norm
 from shared.masked import row_median
 
 ITERATIONS = 30
@@ -30,53 +30,6 @@ TOLERANCE = 1e-6  # radians or metres: when every frame's step is this small, th
 
 
 MAX_COORDINATE_M = 1000.0  # world coordinates beyond this are not observations of a mechanism
-
-
-@dataclass(frozen=True)
-class KinematicModel:
-    """What estimation needs: keypoint reference coordinates ``X`` (N, 3) and body labels ``body`` (N,) (-1 for
-    unassigned), the base body, and joints in chain order (type, parent, child, axis (3,), point (3,) or None)."""
-
-    X: np.ndarray
-    body: np.ndarray
-    base: int
-    joint_types: list[str]
-    parents: list[int]
-    children: list[int]
-    axes: np.ndarray  # (J, 3)
-    points: np.ndarray  # (J, 3), zeros for prismatic joints
-
-    def motions(self, j: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``M_j(q)`` as rotations (..., 3, 3) and translations (..., 3) for joint values ``q`` (...,): the rotation
-        by q about the revolute axis through its point (Rodrigues), or the translation by q along the prismatic
-        axis."""
-        q = np.asarray(q, np.float64)
-        a = self.axes[j]
-        if self.joint_types[j] != "revolute":
-            return np.broadcast_to(np.eye(3), (*q.shape, 3, 3)), q[..., None] * a
-        K = _skew(a)
-        R = np.eye(3) + np.sin(q)[..., None, None] * K + (1.0 - np.cos(q))[..., None, None] * (K @ K)
-        return R, self.points[j] - R @ self.points[j]
-
-    def poses(self, q: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        """``(R, t)`` ((..., 3, 3), (..., 3)) of the base and every chain body at joint values ``q`` (..., J)."""
-        q = np.asarray(q, np.float64)
-        lead = q.shape[:-1]
-        out = {self.base: (np.broadcast_to(np.eye(3), (*lead, 3, 3)), np.zeros((*lead, 3)))}
-        for j, (p, c) in enumerate(zip(self.parents, self.children, strict=True)):
-            Rp, tp = out[p]
-            Rm, tm = self.motions(j, q[..., j])
-            out[c] = (Rp @ Rm, (Rp @ tm[..., None])[..., 0] + tp)
-        return out
-
-    @cached_property
-    def beyond(self) -> list[np.ndarray]:
-        """Per joint, the bodies (sorted) that it moves: its child and everything further down the chain."""
-        moved = {c: {c} for c in self.children}
-        for p, c in reversed(list(zip(self.parents, self.children, strict=True))):
-            if p in moved:
-                moved[p] |= moved[c]
-        return [np.array(sorted(moved[c])) for c in self.children]
 
 
 @dataclass(frozen=True)
@@ -142,7 +95,7 @@ def _closed_form(model: KinematicModel, Y: np.ndarray, seen: np.ndarray, scale: 
             u_r, v_r = u - u_ax[:, None] * a, v - v_ax[..., None] * a
             radius = norm(u_r)
             off = np.hypot(v_ax - u_ax, norm(v_r) - radius)
-            votes = np.arctan2(_cross(u_r, v_r) @ a, _dot(u_r, v_r))
+            votes = np.arctan2(cross(u_r, v_r) @ a, dot(u_r, v_r))
             weight = radius
         else:
             shift = y - model.X[on]
@@ -192,112 +145,7 @@ def _where(mask: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(mask.reshape(-1, *([1] * (a.ndim - 1))), a, b)
 
 
-def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Cross products of (..., 3) arrays (numpy's ``cross`` is many times slower on small trailing axes)."""
-    return np.stack(
-        [
-            u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1],
-            u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2],
-            u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0],
-        ],
-        -1,
-    )
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """``[v]_x`` (..., 3, 3) of vectors (..., 3): ``[v]_x u = v x u``."""
-    out = np.zeros((*v.shape[:-1], 3, 3))
-    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    return out - np.swapaxes(out, -1, -2)
-
-
-def _vee(M: np.ndarray) -> np.ndarray:
-    """The vector (..., 3) whose skew matrix is the antisymmetric part of ``M`` (..., 3, 3): ``(M - M^T) / 2``."""
-    return 0.5 * np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], -1)
-
-
-def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return np.einsum("...i,...i->...", u, v)
-
-
-def norm(v: np.ndarray) -> np.ndarray:
-    """Lengths (...,) of vectors (..., 3) (a few times faster than ``np.linalg.norm`` on a short last axis)."""
-    return np.sqrt(_dot(v, v))
-
-
-def body_spans(body: np.ndarray) -> dict[int, slice]:
-    """The keypoints of each body, from body labels ``body`` (n,) sorted by body, as slices."""
-    spans = {}
-    for b in np.unique(body):
-        on = np.flatnonzero(body == b)
-        spans[int(b)] = slice(on[0], on[-1] + 1)
-    return spans
-
-
-def predict(
-    model: KinematicModel, X: np.ndarray, spans: dict[int, slice], q: np.ndarray
-) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, np.ndarray]]]:
-    """Where the chain puts keypoints ``X`` (n, 3) (bodies' keypoints in ``spans``) at joint values ``q`` (F, J):
-    positions (F, n, 3), and the bodies' poses."""
-    poses = model.poses(q)
-    pred = np.empty((len(q), len(X), 3))
-    for b, span in spans.items():
-        R, t = poses[b]
-        pred[:, span] = X[span] @ np.swapaxes(R, -1, -2) + t[:, None]
-    return pred, poses
-
-
-def point_moments(
-    p: np.ndarray, e: np.ndarray, w: np.ndarray, spans: dict[int, slice]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per frame and body (of ``spans``, contiguous keypoints), weighted sums over its keypoints at ``p``
-    (F, n, 3) with residuals ``e`` (F, n, 3) and weights ``w`` (F, n): of w (F, B), w p (F, B, 3), w p p^T
-    (F, B, 3, 3), w e (F, B, 3) and w p x e (F, B, 3)."""
-    bounds = np.array([[s.start, s.stop] for s in spans.values()], np.int64).reshape(-1, 2)
-    return _point_moments(
-        np.ascontiguousarray(p, np.float64), np.ascontiguousarray(e, np.float64), np.asarray(w, np.float64), bounds
-    )
-
-
-@numba.njit(cache=True, nogil=True)
-def _point_moments(
-    p: np.ndarray, e: np.ndarray, w: np.ndarray, bounds: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    F, B = p.shape[0], len(bounds)
-    W, P, Q = np.zeros((F, B)), np.zeros((F, B, 3)), np.zeros((F, B, 3, 3))
-    E, G = np.zeros((F, B, 3)), np.zeros((F, B, 3))
-    for f in range(F):
-        for b in range(B):
-            for i in range(bounds[b, 0], bounds[b, 1]):
-                wi = w[f, i]
-                if wi == 0.0:
-                    continue
-                x, y, z = p[f, i, 0], p[f, i, 1], p[f, i, 2]
-                ex, ey, ez = e[f, i, 0], e[f, i, 1], e[f, i, 2]
-                W[f, b] += wi
-                P[f, b, 0] += wi * x
-                P[f, b, 1] += wi * y
-                P[f, b, 2] += wi * z
-                for a in range(3):
-                    wa = wi * p[f, i, a]
-                    Q[f, b, a, 0] += wa * x
-                    Q[f, b, a, 1] += wa * y
-                    Q[f, b, a, 2] += wa * z
-                E[f, b, 0] += wi * ex
-                E[f, b, 1] += wi * ey
-                E[f, b, 2] += wi * ez
-                G[f, b, 0] += wi * (y * ez - z * ey)
-                G[f, b, 1] += wi * (z * ex - x * ez)
-                G[f, b, 2] += wi * (x * ey - y * ex)
-    return W, P, Q, E, G
-
-
-def _moves(model: KinematicModel, spans: dict[int, slice]) -> np.ndarray:
-    """(J, B) 1.0 where joint j moves body b (of ``spans``), else 0.0."""
-    return np.array([np.isin(list(spans), bb) for bb in model.beyond], np.float64).reshape(-1, len(spans))
-
-
-def _normal_equations(
+def normal_equations(
     model: KinematicModel,
     poses: dict[int, tuple[np.ndarray, np.ndarray]],
     spans: dict[int, slice],
@@ -321,7 +169,7 @@ def _normal_equations(
     axis = np.stack([poses[p][0] @ model.axes[j] for j, p in enumerate(model.parents)], 1)  # (F, J, 3)
     centre = np.stack([poses[p][0] @ model.points[j] + poses[p][1] for j, p in enumerate(model.parents)], 1)
     revolute = np.array([t == "revolute" for t in model.joint_types])
-    g = np.where(revolute, _dot(axis, G - _cross(centre, E)), _dot(axis, E))
+    g = np.where(revolute, dot(axis, G - cross(centre, E)), dot(axis, E))
     aa = np.einsum("fji,fki->fjk", axis, axis)
     ac = np.einsum("fji,fki->fjk", axis, centre)  # a_j . c_k
     aP_j = np.einsum("fji,fjki->fjk", axis, P)
@@ -337,7 +185,7 @@ def _normal_equations(
     av_bu += W * ac * np.swapaxes(ac, 1, 2)
     both = aa * uv - av_bu
     # j revolute, k prismatic: (a_j x (p - c_j)) . a_k
-    one = _dot(_cross(axis[:, :, None], P - W[..., None] * centre[:, :, None]), axis[:, None])
+    one = dot(cross(axis[:, :, None], P - W[..., None] * centre[:, :, None]), axis[:, None])
     rj, rk = revolute[:, None], revolute[None, :]
     H = np.where(rj & rk, both, np.where(rj, one, np.where(rk, np.swapaxes(one, 1, 2), W * aa)))
     return H, g
@@ -361,7 +209,7 @@ def _refine(
     w_use = use.astype(np.float64)
     spans = body_spans(body)
     mask = free[:, :, None] & free[:, None, :]
-    moves = _moves(model, spans)
+    moved = moves(model, spans)
 
     def cost(r: np.ndarray) -> np.ndarray:
         return (w_use * (np.sqrt(1 + (r / scale) ** 2) - 1)).sum(1)
@@ -372,7 +220,7 @@ def _refine(
     damping = np.full(F, 1e-3)
     for _ in range(ITERATIONS):
         w = w_use / np.sqrt(1 + (r / scale) ** 2)  # the soft-L1 loss as reweighted least squares
-        H, g = _normal_equations(model, poses, spans, pred, Y, w, moves)
+        H, g = normal_equations(model, poses, spans, pred, Y, w, moved)
         H, g = np.where(mask, H, 0.0), np.where(free, g, 0.0)
         diag = np.einsum("faa->fa", H)
         step = np.linalg.solve(H + (damping[:, None] * diag + 1e-12)[..., None] * np.eye(J), g[..., None])[..., 0]

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.structure import clustering as cl
+from services.structure import diagnostics as dg
 from services.structure.assign import reassign
 from services.structure.chain import Chain, build_chain, union_rigid
 from services.structure.estimator import estimate_frames
@@ -70,6 +71,7 @@ class Learned:
     chain: Chain
     joint_values: np.ndarray  # (T, J) chain order
     kinematics: KinematicModel = field(repr=False)
+    diagnostics: list[dg.Diagnostic] = field(default_factory=list)  # what could not be seen (body ids as here)
 
 
 def _check(tracks: Tracks3D, config: LearnConfig) -> None:
@@ -149,12 +151,17 @@ def learn(
     built = _built(tracks, clusters.labels, config, noise, level)
     counts = np.bincount(built.kinematics.body[built.kinematics.body >= 0], minlength=len(built.bodies))
     thin = [b for b, body in enumerate(built.bodies) if counts[b] < max(config.min_body, KEPT_SHARE * len(body.X))]
+    notes = []
     if thin:  # reassignment took most of a body's tracks (they move with others): learn again without it
         log.info("bodies %s lost most of their keypoints to others: learning again without them", thin)
+        why = "a body whose keypoints mostly moved with other bodies once the chain was known"
+        notes = [dg.dropped(len(built.bodies[b].X), why) for b in thin]
         labels = np.where(np.isin(built.kinematics.body, thin), -1, built.kinematics.body)
         kept = np.unique(labels[labels >= 0])
         built = _built(tracks, np.where(labels >= 0, np.searchsorted(kept, labels), -1), config, noise, level)
     k = built.kinematics
+    notes += built.diagnostics + dg.unexplained(built.chain.unconnected, built.chain.fits)
+    notes += dg.weakly_excited(built.chain.joints)
     return Learned(
         config,
         noise,
@@ -168,6 +175,7 @@ def learn(
         built.chain,
         built.values,
         k,
+        notes,
     )
 
 
@@ -179,6 +187,7 @@ class _Built:
     chain: Chain
     values: np.ndarray
     kinematics: KinematicModel
+    diagnostics: list[dg.Diagnostic]
 
 
 def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: NoiseModel, level: float) -> _Built:
@@ -189,15 +198,16 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     def joined(a: Body, b: Body) -> bool:
         return analyse_pair(0, 1, a, b, tracks.frames, config.fit_tolerance).type == "rigid"
 
-    def make_bodies(labels: np.ndarray) -> tuple[list[Body], list[np.ndarray]]:
-        parts = [
-            part
-            for b in range(labels.max() + 1)
-            for part in split(tracks, np.flatnonzero(labels == b), ref, level, config.min_body, joined)
-        ]
-        return [body for body, _ in parts], [mem for _, mem in parts]
-
-    bodies, members = make_bodies(labels)
+    notes: list[dg.Diagnostic] = []
+    pieces: list[tuple[Body, np.ndarray]] = []
+    for b in range(labels.max() + 1):
+        found = split(tracks, np.flatnonzero(labels == b), ref, level, config.min_body, joined)
+        if not found:
+            notes.append(
+                dg.dropped(int((labels == b).sum()), "a cluster not posed (on a line, or unseen at reference)")
+            )
+        pieces += found
+    bodies, members = [body for body, _ in pieces], [mem for _, mem in pieces]
     if not bodies:
         raise LearnError("no rigid body found: no cluster has 3 tracks seen in the reference frame")
     world = _world(tracks.frames)
@@ -211,7 +221,7 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     pairs = [
         (a, b) for a in range(len(bodies)) for b in range(len(bodies)) if a < b and stationary[a] and stationary[b]
     ]
-    rigid, apart = [], []
+    rigid, apart, fits = [], [], {}
     for a in range(len(bodies)):
         for b in range(a + 1, len(bodies)):
             if stationary[a] or stationary[b]:
@@ -219,6 +229,7 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
             fit = analyse_pair(a, b, bodies[a], bodies[b], tracks.frames, config.fit_tolerance)
             if fit.type == "rigid":
                 rigid.append((fit.residual / max(fit.noise, 1e-9), a, b))
+                fits[a, b] = fit
             elif (
                 min(len(members[a]), len(members[b])) >= config.apart_min_tracks
                 and turn(bodies[a], bodies[b]) >= config.apart_min_turn
@@ -234,7 +245,14 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
                 got: tuple[Body, np.ndarray] | None = (bodies[parts[0]], members[parts[0]])
             else:
                 got = pose_body(tracks, np.sort(np.concatenate([members[b] for b in parts])), ref, level)
-            if got is not None:
+            if got is None:
+                notes.append(dg.dropped(sum(len(members[b]) for b in parts), "merged clusters not posed together"))
+            else:
+                notes += [
+                    dg.merged(len(merged_bodies), f, (len(members[a]), len(members[b])))
+                    for (a, b), f in fits.items()
+                    if group[a] == group[b] == g
+                ]
                 merged_bodies.append(got[0])
                 merged_members.append(got[1])
                 merged_stationary.append(any(stationary[b] for b in parts))
@@ -270,7 +288,7 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     start[f] = first.values
     kin = refine(kin, tracks.points, tracks.visible, start, ref, scale=3 * noise.sigma).model
     values = _joint_values(kin, tracks, pairwise)
-    return _Built(bodies, stationary, base, chain, values, kin)
+    return _Built(bodies, stationary, base, chain, values, kin, notes)
 
 
 def _joint_values(kin: KinematicModel, tracks: Tracks3D, start: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ from scipy.cluster import hierarchy
 from scipy.spatial.distance import squareform
 
 from services.structure.clustering import sorted_order
-from services.structure.estimator import KinematicModel
+from services.structure.kinematics import KinematicModel
 from services.structure.learn import Learned
 from services.structure.model_codec import FORMAT, Model, reference_pngs
 from shared.rig import Camera, camera_dicts
@@ -81,6 +81,7 @@ def build_model(
         },
         "noise": {"source": learned.noise.source, "median_sigma_mm": float(np.median(learned.noise.sigma) * 1000)},
         "unconnected_bodies": [new_id[b] for b in chain.unconnected],
+        "diagnostics": [d.doc(new_id) for d in learned.diagnostics],
         "frames": tracks.frames,
     }
     k = learned.kinematics

@@ -14,7 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from services.structure.estimator import KinematicModel
+from services.structure.kinematics import KinematicModel
 from shared.messages import InvalidName, ModelMessage, check_name
 from shared.rig import RigError, cameras_from_dicts
 

@@ -21,19 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from services.structure.estimator import (
-    KinematicModel,
-    _cross,
-    _moves,
-    _skew,
-    _vee,
-    body_spans,
-    estimate,
-    norm,
-    point_moments,
-    predict,
-    spread,
-)
+from services.structure.estimator import estimate, spread
+from services.structure.kinematics import KinematicModel, body_spans, moves, point_moments, predict
+from shared.geometry import cross, norm, skew, vee
 
 POINTS_PER_BODY = 80
 MAX_FRAMES = 100
@@ -52,9 +42,9 @@ class Refined:
 def _across(a: np.ndarray) -> np.ndarray:
     """Two unit vectors (2, 3) perpendicular to the unit vector ``a`` and to each other."""
     helper = np.eye(3)[int(np.argmin(np.abs(a)))]
-    u = _cross(a, helper)
+    u = cross(a, helper)
     u /= norm(u)
-    return np.stack([u, _cross(a, u)])
+    return np.stack([u, cross(a, u)])
 
 
 def _moved(model: KinematicModel, delta: np.ndarray) -> KinematicModel:
@@ -122,8 +112,8 @@ def _twist(before: tuple[np.ndarray, np.ndarray], after: tuple[np.ndarray, np.nd
     parameter changed by ``step``: a point p of the body moves by ``w x p + v``."""
     (R0, t0), (R1, t1) = before, after
     S = (R1 - R0) @ np.swapaxes(R0, -1, -2) / step
-    w = _vee(S)
-    return np.concatenate([w, (t1 - t0) / step - _cross(w, t0)], -1)
+    w = vee(S)
+    return np.concatenate([w, (t1 - t0) / step - cross(w, t0)], -1)
 
 
 def _moments(pred: np.ndarray, e: np.ndarray, w: np.ndarray, spans: dict[int, slice]) -> tuple[np.ndarray, np.ndarray]:
@@ -133,8 +123,8 @@ def _moments(pred: np.ndarray, e: np.ndarray, w: np.ndarray, spans: dict[int, sl
     W, S, Q, E, G = point_moments(pred, e, w, spans)
     M = np.zeros((*W.shape, 6, 6))
     M[..., :3, :3] = np.trace(Q, axis1=-2, axis2=-1)[..., None, None] * np.eye(3) - Q
-    M[..., :3, 3:] = _skew(S)
-    M[..., 3:, :3] = -_skew(S)
+    M[..., :3, 3:] = skew(S)
+    M[..., 3:, :3] = -skew(S)
     M[..., 3:, 3:] = W[..., None, None] * np.eye(3)
     g = np.concatenate([G, E], -1)
     return M, g
@@ -183,7 +173,7 @@ def refine(
     w_use = use.astype(np.float64)
     F = len(use)
     gauge = {b: (np.eye(3), np.zeros(3)) for b in spans}  # the rigid corrections of each body's keypoints
-    moves = _moves(model, spans)  # (J, B): the bodies each joint moves
+    moved = moves(model, spans)  # (J, B): the bodies each joint moves
 
     def cost(pred: np.ndarray) -> float:
         r = norm(pred - Y)
@@ -200,8 +190,8 @@ def refine(
             R, t = poses[model.parents[j]]
             a = R @ model.axes[j]
             revolute = model.joint_types[j] == "revolute"
-            twist = np.concatenate([a, -_cross(a, R @ model.points[j] + t)] if revolute else [0 * a, a], -1)
-            for k in np.flatnonzero(moves[j]):
+            twist = np.concatenate([a, -cross(a, R @ model.points[j] + t)] if revolute else [0 * a, a], -1)
+            for k in np.flatnonzero(moved[j]):
                 Z[:, k, :, j] = twist
         Z[..., :J] *= free[:, None, None, :]
         for p in range(P_joint):
@@ -217,7 +207,7 @@ def refine(
             Bw, Bs = bases[i]
             col, kw = J + P_joint + GAUGE * i, Bw.shape[1]
             Z[:, i, :3, col : col + kw] = R @ Bw
-            Z[:, i, 3:, col : col + kw] = _skew(m) @ R @ Bw
+            Z[:, i, 3:, col : col + kw] = skew(m) @ R @ Bw
             Z[:, i, 3:, col + kw : col + GAUGE] = R @ Bs
         M, g_body = _moments(pred, e, w, spans)
         Zt = np.swapaxes(Z, 2, 3)

@@ -80,7 +80,7 @@ def complete(
     z[tk, tn] = _depth_at(depth, tk, uv[tk, tn])[0]
     X = unproject(K, np.nan_to_num(uv), z).astype(np.float32)  # (T, N, 3), NaN where unseen
     seen = np.isfinite(z)
-    cand, partner = _partners(X, seen, ref_frame, c)
+    cand, partner = partners(X, seen, ref_frame, c)
     if cand.shape[1] < c.min_partners:
         return tracks
     k, i = np.nonzero(~vis & seen[ref_frame][None, :])
@@ -136,7 +136,7 @@ def _depth_at(depth: np.ndarray, k: np.ndarray, uv: np.ndarray) -> tuple[np.ndar
     )
 
 
-def _partners(X: np.ndarray, seen: np.ndarray, ref: int, c: CompletionConfig) -> tuple[np.ndarray, np.ndarray]:
+def partners(X: np.ndarray, seen: np.ndarray, ref: int, c: CompletionConfig) -> tuple[np.ndarray, np.ndarray]:
     """(N, M) each track's ``candidates`` nearest tracks in the reference frame (nearest first; tracks unseen
     there are never candidates), and (N, M) which of them are its rigid partners."""
     at_ref = np.flatnonzero(seen[ref])

@@ -110,9 +110,13 @@ def test_gantry_records_and_plays_back(tmp_path):
     np.testing.assert_allclose(
         poses[:, bridge, 0, 3] - poses[0, bridge, 0, 3], gt.qpos[:, 0] - gt.qpos[0, 0], atol=1e-9
     )
-    # a pixel on the tool: its ground-truth track moves with the spindle and is visible where it projects
-    cam = ds.cameras[0]
-    uv, _ = world_to_pixel(cam.K, cam.T_world_cam, poses[0, gt.scene.body_names.index("spindle"), :3, 3][None])
-    tracks = gt.point_tracks({cam.id: uv})[cam.id]
-    assert gt.link_names[tracks.link[0]] == "spindle"
-    assert tracks.visible[0, 0]
+    # the tool's centre: in the cameras that show it (the bridge or a rail may stand in front of it in one), its
+    # ground-truth track is on the spindle and visible where it projects
+    showing = []
+    for cam in ds.cameras:
+        uv, _ = world_to_pixel(cam.K, cam.T_world_cam, poses[0, gt.scene.body_names.index("spindle"), :3, 3][None])
+        tracks = gt.point_tracks({cam.id: uv})[cam.id]
+        if gt.link_names[tracks.link[0]] == "spindle":
+            assert tracks.visible[0, 0]
+            showing.append(cam.id)
+    assert len(showing) >= 2, showing

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from services.structure.estimator import KinematicModel
+from services.structure.kinematics import KinematicModel
 from shared.tracks import Tracks3D
 
 

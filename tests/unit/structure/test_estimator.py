@@ -6,7 +6,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from services.structure.estimator import KinematicModel, _moves, _normal_equations, estimate, estimate_frames
+from services.structure.estimator import estimate, estimate_frames, normal_equations
+from services.structure.kinematics import KinematicModel, moves
 from tests.unit.structure.synthetic import Joint, chain, true_model
 
 JOINTS = [
@@ -38,7 +39,7 @@ def test_normal_equations_match_a_numerical_jacobian(rng):
     pred = _predict(model, q)
     Y = pred + rng.normal(0, 0.01, pred.shape)
     w = rng.random(pred.shape[:2])
-    H, g = _normal_equations(model, model.poses(q), spans, pred, Y, w, _moves(model, spans))
+    H, g = normal_equations(model, model.poses(q), spans, pred, Y, w, moves(model, spans))
     jac = np.empty((*pred.shape, 3))
     for j in range(3):
         dq = np.zeros(3)

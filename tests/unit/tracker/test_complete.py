@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from services.tracker.complete import CompletionConfig, _partners, complete
+from services.tracker.complete import CompletionConfig, complete, partners
 from services.tracker.interface import Tracks2D
 from shared.geometry import project
 
@@ -163,7 +163,7 @@ def test_rigid_partners_are_the_tracks_that_keep_their_distance():
     X = (X + rng.normal(0.0, 0.001, X.shape)).astype(np.float32)
     seen = rng.random(X.shape[:2]) < 0.9
     seen[0] = True
-    cand, partner = _partners(X, seen, 0, CompletionConfig(candidates=40))
+    cand, partner = partners(X, seen, 0, CompletionConfig(candidates=40))
     body = np.arange(60) >= 30
     same = body[cand] == body[:, None]
     # a distance may stay nearly constant by chance (a point moving about on a sphere around another): rare, and
