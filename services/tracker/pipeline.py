@@ -60,9 +60,7 @@ def track_camera(rgb: np.ndarray, depth: np.ndarray, camera: Camera, tracker: Tr
     queries, _ = select_queries(rgb, config.points_per_camera, config.ref_frame, mask=mask)
     t2d = tracker.track(rgb, queries, config.ref_frame)
     if t2d.points is not None:
-        return Tracks3D.create(
-            t2d.points, t2d.visible, np.zeros(len(queries)), t2d.uv, t2d.descriptors, (camera.id,)
-        )
+        return Tracks3D.create(t2d.points, t2d.visible, np.zeros(len(queries)), t2d.uv, t2d.descriptors, (camera.id,))
     if config.completion is not None:
         t2d = complete(t2d, rgb, depth, camera.K, config.ref_frame, config.completion)
     return lift_camera(camera, t2d.uv, t2d.visible, depth, t2d.descriptors, config.lift, config.ref_frame)
