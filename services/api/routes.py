@@ -23,9 +23,10 @@ from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, G
 from starlette.concurrency import run_in_threadpool
 
 from services.api.errors import GatewayError, TooLarge, WrongType
-from services.api.gateway import KeypointObservation, ModelHolder, estimate_image_set, estimate_keypoints
+from services.api.gateway import KeypointObservation, ModelHolder, estimate_images
 from services.api.schemas import EstimateResponse, KeypointsRequest, LearnBody
 from services.api.settings import ApiSettings
+from services.estimation.image_sets import estimate_keypoints
 from services.structure.model_codec import Model
 from shared.codec import json_number
 from shared.messages import JointState, LearnRequest, RunStatus
@@ -236,7 +237,7 @@ async def estimate_from_images(
         try:  # decoding and estimating run in worker threads: health endpoints answer meanwhile
             last = holder.last(served.model.version)
             state, sightings = await run_in_threadpool(
-                estimate_image_set, served, files, settings.max_file_bytes, last, started
+                estimate_images, served, files, settings.max_file_bytes, last, started
             )
         except TooLarge as exc:
             raise HTTPException(413, str(exc)) from exc
@@ -251,7 +252,8 @@ async def estimate_from_images(
 @v1.post("/estimate/keypoints", response_model=EstimateResponse, dependencies=[Depends(no_duplicate_keys)])
 def estimate(body: KeypointsRequest, model: Served, measures: Measures, bus: Bus) -> dict[str, Any]:
     try:
-        state = estimate_keypoints(model, KeypointObservation.parse(body.points, model))
+        obs = KeypointObservation.parse(body.points, model)
+        state = estimate_keypoints(model, obs.points, obs.seen)
     except GatewayError as exc:
         raise HTTPException(422, str(exc)) from exc
     return _answer(state, measures, bus)

@@ -1,0 +1,173 @@
+"""Joint values from images, with a learned model: following the model's keypoints through a stream of image sets
+(:class:`Prepared`, :class:`Last`, :func:`estimate_image_set`: the gateway's, one set at a time), and 3D keypoints
+to a ``JointState`` (:func:`estimate_keypoints`). No HTTP here: the gateway decodes and checks what clients send.
+
+Pixels are OpenCV's (x right, y down), depth in millimetres (0 invalid), points in world metres; joint values in
+radians or metres relative to the model's reference frame.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import TypeVar
+
+import numpy as np
+
+from services.structure.estimator import Estimate, estimate, spread
+from services.structure.model_codec import Model
+from services.tracker.klt import SPARSE, KltTracker
+from services.tracker.lift import LiftConfig, sample_depth
+from services.tracker.relocate import Reference, Relocator, Sighting
+from shared.dataset import depth_from_mm
+from shared.geometry import pixel_to_world, world_to_pixel
+from shared.messages import JointState
+from shared.rig import Camera, cameras_from_dicts
+
+BASE_KEYPOINTS = 30  # per camera
+BODY_KEYPOINTS = 40  # per camera and moving body
+P = TypeVar("P")
+
+
+class EstimationError(ValueError):
+    """An image set the model cannot estimate from; the message names the problem."""
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A model with what estimating from images needs: each camera's reference frame, prepared for relocating
+    the camera's model keypoints, by camera id, and a pool that works on one image set's cameras in parallel."""
+
+    model: Model
+    cameras: dict[str, Camera]  # by id
+    keypoints: dict[str, np.ndarray]  # per camera, the model keypoints its image estimates use
+    references: dict[str, Reference]
+    tracker: Relocator
+    pool: ThreadPoolExecutor  # the cameras of one image set are worked on in parallel (OpenCV releases the GIL)
+
+    @classmethod
+    def create(cls, model: Model, pool: ThreadPoolExecutor) -> Prepared:
+        """Each camera's keypoints are found in image sets from the model's reference frame. Image estimates use up to
+        ``BODY_KEYPOINTS`` of each camera's keypoints on each body the joints move (more add little to a body's
+        pose and cost search time), and up to ``BASE_KEYPOINTS`` on the base (its pose is fixed; they tell that
+        it is seen) but none on bodies no joint reaches: they cannot inform a joint value."""
+        k = model.kinematics
+        tracker = Relocator(KltTracker(SPARSE))
+        keypoints, refs = {}, {}
+        for i, cid in enumerate(model.camera_ids):
+            mine = model.camera == i
+            bodies = [spread(np.flatnonzero(mine & (k.body == b)), BODY_KEYPOINTS) for b in k.children]
+            base = spread(np.flatnonzero(mine & (k.body == k.base)), BASE_KEYPOINTS)
+            keypoints[cid] = sel = np.sort(np.concatenate([*bodies, base]))
+            image = model.reference_rgb(cid) if len(sel) else None
+            if image is not None:
+                refs[cid] = tracker.reference(image, model.uv[sel])
+        cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])} if model.doc["cameras"] else {}
+        return cls(model, cameras, keypoints, refs, tracker, pool)
+
+
+@dataclass(frozen=True)
+class Last:
+    """Where the last estimate of a model left off: its joint values (None until all were seen) and where each
+    camera last saw the model's keypoints. One stream of image sets is followed."""
+
+    positions: np.ndarray | None
+    sightings: dict[str, Sighting]
+    arrival: int  # of the image set they came from (a number that grows with the image sets' arrival)
+
+
+def joint_state(model: Model, est: Estimate, started: float) -> JointState:
+    """The JointState answer of an estimate that began at ``started`` (``time.perf_counter()``)."""
+    return JointState(
+        model_version=model.version,
+        name=model.joint_names,
+        position=[float(v) for v in est.positions],
+        type=model.joint_types,
+        residual_mm=est.residual_mm,
+        latency_ms=(time.perf_counter() - started) * 1000,
+        bodies_seen=est.bodies_seen,
+        bodies_missing=est.bodies_missing,
+    )
+
+
+def estimate_keypoints(model: Model, points: np.ndarray, seen: np.ndarray) -> JointState:
+    """Joint values from 3D keypoints of the model's N keypoints: ``points`` (N, 3) world metres, ``seen`` (N,)."""
+    t = time.perf_counter()
+    return joint_state(model, estimate(model.kinematics, points, seen), t)
+
+
+def guess(model: Model, camera: Camera, sel: np.ndarray, q0: np.ndarray | None) -> np.ndarray:
+    """Where the model puts its keypoints ``sel`` in ``camera`` at joint values ``q0`` (reference pixels without)."""
+    uv = model.uv[sel].astype(np.float64)
+    if q0 is None:
+        return uv
+    k = model.kinematics
+    poses = k.poses(q0)
+    bodies, at = np.unique(k.body[sel], return_inverse=True)
+    R = np.stack([poses[b][0] for b in bodies])[at]
+    t = np.stack([poses[b][1] for b in bodies])[at]
+    proj, _ = world_to_pixel(camera.K, camera.T_world_cam, np.einsum("nij,nj->ni", R, k.X[sel]) + t)
+    return np.where(np.isfinite(proj), proj, uv)
+
+
+def camera_points(
+    prepared: Prepared,
+    camera: Camera,
+    sel: np.ndarray,
+    image: np.ndarray,
+    depth_mm: np.ndarray,
+    last: Last | None,
+) -> tuple[np.ndarray, Sighting]:
+    """World points (len(sel), 3) of the model keypoints ``sel`` seen by ``camera`` in one image pair (NaN where
+    not found or without valid depth), and where they were found."""
+    q0 = None if last is None else last.positions
+    start = guess(prepared.model, camera, sel, q0)
+    seen = prepared.tracker.relocate(
+        prepared.references[camera.id], image, start, None if last is None else last.sightings.get(camera.id)
+    )
+    depth = depth_from_mm(depth_mm)
+    d = sample_depth(depth, seen.uv, LiftConfig())
+    ok = seen.visible & np.isfinite(d)
+    points = np.full((len(sel), 3), np.nan)
+    points[ok] = pixel_to_world(camera.K, camera.T_world_cam, seen.uv[ok], d[ok])
+    return points, seen
+
+
+def estimate_image_set(
+    prepared: Prepared,
+    pairs: Mapping[str, P],
+    decode: Callable[[Camera, P], tuple[np.ndarray, np.ndarray]],
+    last: Last | None,
+    started: float | None = None,
+) -> tuple[JointState, dict[str, Sighting]]:
+    """Joint values from one image set: ``pairs`` by camera id, each turned by ``decode`` into the camera's image
+    (H, W) uint8 grey and depth (H, W) uint16 mm (checked against the camera there). Each camera's model keypoints
+    are followed from where the ``last`` image set showed them, or found from the model's reference frame starting
+    where the model puts them at the last estimate, then lifted with the depth: one task per camera, in parallel.
+    The joints are estimated from all cameras together. Also returns this set's sightings, the start of the next.
+    The latency counts from ``started`` (``time.perf_counter()``; default: now). Raises :class:`EstimationError`
+    for a camera the model cannot follow, and whatever ``decode`` raises."""
+    t = time.perf_counter() if started is None else started
+    model = prepared.model
+    for cid in pairs:
+        if cid not in prepared.cameras:
+            raise EstimationError(f"unknown camera {cid!r}; the model has {sorted(prepared.cameras)}")
+        if len(prepared.keypoints[cid]) and cid not in prepared.references:
+            raise EstimationError(f"the model has no reference image of camera {cid!r}: it cannot estimate from images")
+
+    def camera(cid: str) -> tuple[np.ndarray, Sighting] | None:
+        image, depth = decode(prepared.cameras[cid], pairs[cid])
+        sel = prepared.keypoints[cid]
+        if len(sel) == 0:
+            return None  # the camera sees none of the keypoints that tell joint values
+        return camera_points(prepared, prepared.cameras[cid], sel, image, depth, last)
+
+    points = np.full((len(model.kinematics.X), 3), np.nan)
+    sightings = {}
+    for cid, found in zip(pairs, prepared.pool.map(camera, pairs), strict=True):
+        if found is not None:
+            points[prepared.keypoints[cid]], sightings[cid] = found
+    est = estimate(model.kinematics, points, np.isfinite(points).all(1), None if last is None else last.positions)
+    return joint_state(model, est, t), sightings
