@@ -6,6 +6,8 @@ x-bus: &bus
   OBIK_ZENOH_CONNECT: '["tcp/127.0.0.1:${OBIK_TEST_ZENOH_PORT:-17447}"]'
 
 services:
+  bus-setup:
+    network_mode: host
   router:
     image: ${OBIK_IMAGE:-obik:latest}
     command: ["python", "-m", "shared.router"]
