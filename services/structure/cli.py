@@ -62,10 +62,13 @@ def learn(args: argparse.Namespace) -> int:
 
 
 def _summary(doc: dict) -> dict:
+    """What ``obik learn`` prints: the structure, and what the learn could not see (``diagnostics``)."""
     return {k: doc[k] for k in ("version", "bodies", "chain", "clustering")} | {
         "joints": [
             {k: j[k] for k in ("name", "type", "parent", "child", "axis", "point", "range")} for j in doc["joints"]
-        ]
+        ],
+        "unconnected_bodies": doc.get("unconnected_bodies", []),
+        "diagnostics": doc.get("diagnostics", []),
     }
 
 

@@ -76,6 +76,7 @@ class JointFit:
     rot_dof: int
     trans_dof: int
     icr_spread: np.ndarray  # (3,) PCA singular values of the instantaneous centres (NaN if too few)
+    limit: float = float("inf")  # metres: the rigid model's residual up to which the pair is rigid
 
     @property
     def cost(self) -> float:
@@ -248,4 +249,5 @@ def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tol
         rot_dof,
         trans_dof,
         icr_spread,
+        limit,
     )

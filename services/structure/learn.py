@@ -238,7 +238,9 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     pairs += [(a, b) for _, a, b in sorted(rigid)]
     group = union_rigid(len(bodies), pairs, apart)
     if group.max() + 1 < len(bodies):  # pose again only the groups that merged
-        merged_bodies, merged_members, merged_stationary = [], [], []
+        merged_bodies: list[Body] = []
+        merged_members: list[np.ndarray] = []
+        merged_stationary: list[bool] = []
         for g in range(group.max() + 1):
             parts = np.flatnonzero(group == g)
             if len(parts) == 1:

@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 from services.sim.ground_truth import GroundTruth, ground_truth_doc
-from services.sim.scene import Scene, build_scene, zoo_mjcf, zoo_names
+from services.sim.scene import Scene, build_scene, builtin_mjcf, zoo_mjcf, zoo_names
 from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
 from services.structure.learn import Learned, learn
+from services.structure.model import build_model
 from shared.tracks import Tracks3D
 
 STATIC_FRAMES = 20
@@ -70,11 +71,12 @@ def _surface_points(scene: Scene, rng: np.random.Generator) -> tuple[np.ndarray,
 
 
 def zoo_tracks(name: str, seed: int = 0) -> ZooTracks:
-    """Ground-truth tracks (module docstring) of zoo mechanism ``name`` over the multisine excitation that
-    ``obik sim record --mjcf`` plays (its default rig's amplitudes)."""
+    """Ground-truth tracks (module docstring) of zoo mechanism ``name`` (``"ur5"``: the built-in arm) over the
+    multisine excitation that ``obik sim record --mjcf`` plays (its default rig's amplitudes)."""
     rng = np.random.default_rng(seed)
-    scene = build_scene(zoo_mjcf(name), None, texture=False, rng=rng)
-    config = SimConfig(mjcf=zoo_mjcf(name), frames=MOVING_FRAMES, seed=seed)
+    mjcf = builtin_mjcf() if name == "ur5" else zoo_mjcf(name)
+    scene = build_scene(mjcf, None, texture=False, rng=rng)
+    config = SimConfig(mjcf=mjcf, frames=MOVING_FRAMES, seed=seed)
     moving = Simulation.prepare(config).qpos
     qpos = np.concatenate([np.repeat(scene.home[None], STATIC_FRAMES, 0), moving])
     X, body = _surface_points(scene, rng)
@@ -135,19 +137,18 @@ def verdict(z: ZooTracks, learned: Learned) -> Verdict:
 
 
 KNOWN_FAILURES = {
-    "scara": "the quill (a 12 mm rod on the tool's axis) clusters with the tool: its points' distances to the "
-    "tool's change by about the noise as the tool turns, and the merged body moves 2-DoF against the outer arm",
-    "tree": "the forearm (a 28 mm capsule on the wrist-roll axis), the palm and the 8 mm fingers cluster impurely; "
-    "bodies are posed and the chain chosen before reassignment cleans the clusters, so the fingers share a body",
-    "tiny": "absolute thresholds (the 0.5 mm noise floor, the joints' 1 mm fit slack) exceed what centimetre "
-    "links move: every body is found stationary",
+    "tree": "the forearm (a 28 mm capsule on the wrist-roll axis), the palm and the 8 mm fingers cluster impurely, "
+    "and the two-motion split does not separate all of them: seeds 0-2 give 6, 7, 6 bodies for 7 links, one "
+    "finger unconnected or hung on the other (reported as no_single_joint, see the diagnostics test)",
+    "tiny": "the structure is right on seeds 0-2 (4 bodies, 3 revolute joints, the right parents), but the 3 cm "
+    "probe link's axis (pitch2) is 3.7 deg off on seed 0 (0.4 and 1.1 deg on seeds 1 and 2): 1 deg is asked",
 }
-SLOW = {"arm7"}  # about 7 s: 8 bodies, 460 tracks
+SLOW = {"arm7", "ur5"}  # about 7 s and 25 s on the shared 2-core machine
 
 
 def _cases() -> list:
     cases = []
-    for name in zoo_names():
+    for name in [*zoo_names(), "ur5"]:
         marks = [pytest.mark.slow] if name in SLOW else []
         if name in KNOWN_FAILURES:
             marks.append(pytest.mark.xfail(strict=True, reason=KNOWN_FAILURES[name]))
@@ -167,3 +168,23 @@ def test_zoo_mechanism_is_learned_exactly_from_ground_truth_tracks(name):
         assert row["parent_ok"], f"joint {truth.name}: hangs from the wrong body"
         assert row["axis_error_deg"] < AXIS_LIMIT_DEG[truth.type], (truth.name, row["axis_error_deg"])
     assert v.exactly_right
+
+
+def test_a_body_no_single_joint_reaches_is_reported_with_its_evidence():
+    """The tree (seed 0) leaves a finger unconnected: the model says which body, against which, and why, in
+    ``model.json``'s diagnostics (bodies numbered as the model numbers them)."""
+    z = zoo_tracks("tree")
+    learned = learn(z.tracks, static_frames=STATIC_FRAMES)
+    assert learned.chain.unconnected, "the tree's fingers are learned exactly now: drop its xfail and this test"
+    doc = build_model(learned, z.tracks, []).doc
+    reported = [d for d in doc["diagnostics"] if d["kind"] == "no_single_joint"]
+    assert sorted(d["bodies"][0] for d in reported) == sorted(doc["unconnected_bodies"])
+    mapping, _ = ev.body_links(learned.labels, z.link, z.scene.link_names)
+    for d in reported:
+        e = d["evidence"]
+        assert e["parent"] in doc["chain"], "the best fit is against a chain body"
+        best = min(e["revolute_residual_mm"], e["prismatic_residual_mm"])
+        assert best > e["limit_mm"] or best > 0.3 * e["rigid_residual_mm"], "a joint model fits"
+        assert "no single joint fits" in d["message"]
+    unconnected_links = {mapping[b] for b in learned.chain.unconnected}
+    assert unconnected_links <= {"finger_left", "finger_right", "palm", "forearm"}, unconnected_links

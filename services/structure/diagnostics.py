@@ -1,0 +1,127 @@
+"""What a learn could not see, said with its evidence (``model.json``'s ``diagnostics``, ``obik learn``'s summary).
+
+- ``no_single_joint``: a body that moves against the chain but that no revolute or prismatic joint attaches (it
+  moves with more than one degree of freedom against every chain body: two links learned as one, or a link
+  whose own body was not found); its best fit, the degrees of freedom and the residuals of every model.
+- ``weakly_excited``: a joint whose child moves against its parent by less than ``WEAK`` times what the joint
+  test tells from noise: found, but its axis and values rest on little motion.
+- ``merged``: clusters that moved and were joined as one rigid body, with their relative motion and the limit
+  it stayed within (a joint that barely moved would be merged this way).
+- ``dropped``: clusters that could not be posed (too few keypoints seen in the reference frame, or on a line),
+  or bodies whose keypoints mostly moved with other bodies once the chain was known.
+Body ids are the learner's (:class:`services.structure.learn.Learned`'s); the model renumbers them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.structure.joints import JointFit
+
+WEAK = 3.0  # a joint's child moving less than this many times the rigid limit is weakly excited
+
+
+@dataclass(frozen=True)
+class Diagnostic:
+    kind: str  # no_single_joint | weakly_excited | merged | dropped
+    bodies: tuple[int, ...]  # learner body ids (for ``merged``: the merged body; ``dropped``: none)
+    message: str
+    evidence: dict[str, float | int | None] = field(default_factory=dict)  # millimetres where a length
+
+    def doc(self, body_id: dict[int, int]) -> dict:
+        """The JSON form, bodies renumbered by ``body_id`` (learner id -> model id)."""
+        return {
+            "kind": self.kind,
+            "bodies": [body_id.get(b, b) for b in self.bodies],
+            "message": self.message,
+            "evidence": self.evidence
+            | ({"parent": body_id.get(p, p)} if isinstance(p := self.evidence.get("parent"), int) else {}),
+        }
+
+
+def _mm(x: float) -> float | None:
+    """Metres as millimetres (3 decimals); None where not finite (JSON has no NaN)."""
+    return round(float(x) * 1000, 3) if np.isfinite(x) else None
+
+
+def _shown(x: float | None) -> str:
+    return "?" if x is None else f"{x:.2f}"
+
+
+def _evidence(fit: JointFit) -> dict[str, float | int | None]:
+    return {
+        "parent": fit.parent,
+        "rigid_residual_mm": _mm(fit.residuals.get("rigid", np.nan)),
+        "revolute_residual_mm": _mm(fit.residuals.get("revolute", np.nan)),
+        "prismatic_residual_mm": _mm(fit.residuals.get("prismatic", np.nan)),
+        "noise_mm": _mm(fit.noise),
+        "limit_mm": _mm(fit.limit),
+        "rotation_dof": fit.rot_dof,
+        "translation_dof": fit.trans_dof,
+    }
+
+
+def unexplained(unconnected: list[int], fits: dict[tuple[int, int], JointFit]) -> list[Diagnostic]:
+    """A ``no_single_joint`` diagnostic for each of the ``unconnected`` bodies, from the chain's ``fits``
+    (parent, child) -> fit: the fit that leaves the least of the body's motion unexplained."""
+    out = []
+    for b in unconnected:
+        tried = [f for (_, child), f in fits.items() if child == b and np.isfinite(f.residual)]
+        if not tried:
+            out.append(Diagnostic("no_single_joint", (b,), f"body {b} is seen in too few frames with any chain body"))
+            continue
+        best = min(tried, key=lambda f: f.cost)
+        model = "revolute" if best.residuals["revolute"] <= best.residuals["prismatic"] else "prismatic"
+        out.append(
+            Diagnostic(
+                "no_single_joint",
+                (b, best.parent),
+                f"body {b} moves against body {best.parent} with {best.rot_dof} rotational and "
+                f"{best.trans_dof} translational degrees of freedom; no single joint fits: the best, {model}, "
+                f"leaves {_shown(_mm(best.residuals[model]))} mm of {_shown(_mm(best.residuals['rigid']))} mm "
+                f"(noise {_shown(_mm(best.noise))} mm): two links moving as one body, or a link not found between them",
+                _evidence(best),
+            )
+        )
+    return out
+
+
+def weakly_excited(joints: list[JointFit]) -> list[Diagnostic]:
+    """A ``weakly_excited`` diagnostic for each chain joint whose child's motion (the rigid model's residual)
+    is below ``WEAK`` times its rigid limit."""
+    out = []
+    for fit in joints:
+        motion, limit = fit.residuals.get("rigid", np.inf), fit.limit
+        if motion < WEAK * limit:
+            out.append(
+                Diagnostic(
+                    "weakly_excited",
+                    (fit.child, fit.parent),
+                    f"the {fit.type} joint of body {fit.child} on body {fit.parent} moves it by "
+                    f"{_shown(_mm(motion))} mm (RMS), less than {WEAK:g} times the {_shown(_mm(limit))} mm that "
+                    "tells motion from noise: excite it more for a surer axis",
+                    _evidence(fit),
+                )
+            )
+    return out
+
+
+def merged(body: int, fit: JointFit, sizes: tuple[int, int]) -> Diagnostic:
+    """A ``merged`` diagnostic: two moving clusters of ``sizes`` keypoints joined as ``body``, ``fit`` their
+    relative motion (within its rigid limit)."""
+    limit = fit.limit
+    return Diagnostic(
+        "merged",
+        (body,),
+        f"two moving clusters ({sizes[0]} and {sizes[1]} keypoints) were joined as body {body}: they moved "
+        f"{_shown(_mm(fit.residuals.get('rigid', np.nan)))} mm (RMS) against each other, within the "
+        f"{_shown(_mm(limit))} mm rigid limit",
+        _evidence(fit),
+    )
+
+
+def dropped(keypoints: int, why: str) -> Diagnostic:
+    """A ``dropped`` diagnostic: ``keypoints`` tracks of a cluster or body left out of the model, and why."""
+    return Diagnostic("dropped", (), f"{keypoints} keypoints left out: {why}", {"keypoints": keypoints})
