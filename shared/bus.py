@@ -43,7 +43,8 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
     conf = zenoh.Config.from_file(str(settings.config)) if settings.config else zenoh.Config()
     if settings.user:
         password = settings.password_file.read_text().strip() if settings.password_file else ""
-        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": settings.user, "password": password}))
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(settings.user))  # keeps a dictionary_file
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
     conf.insert_json5("mode", json.dumps(settings.mode))
     if settings.connect:
         conf.insert_json5("connect/endpoints", json.dumps(settings.connect))

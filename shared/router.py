@@ -20,6 +20,8 @@ def router_settings(listen: list[str] | None = None) -> BusSettings:
         listen=listen or base.listen or [DEFAULT_ROUTER],
         multicast=base.multicast,
         config=base.config,
+        user=None,  # the router authenticates with its configuration file; OBIK_ZENOH_USER is its healthcheck's
+        password_file=None,
     )
 
 

@@ -124,3 +124,34 @@ def test_the_local_stack_runs_on_a_secured_bus(tmp_path):
             open_session(BusSettings(connect=[cfg.endpoint], connect_timeout_ms=2000))
     finally:
         stack.down(cfg)
+
+
+def test_the_router_process_serves_its_users_with_a_healthcheck_user_in_its_environment(tmp_path):
+    """As compose runs it: OBIK_ZENOH_USER and OBIK_ZENOH_PASSWORD_FILE are set in the router's container for its
+    healthcheck (``obik ping router``) and must not replace the router's own authentication (its user dictionary)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    config = setup(tmp_path / "bus")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    env = {
+        **os.environ,
+        "OBIK_ZENOH_LISTEN": json.dumps([endpoint]),
+        "OBIK_ZENOH_CONNECT": json.dumps([endpoint]),
+        "OBIK_ZENOH_CONFIG": str(config),
+        "OBIK_ZENOH_USER": OPERATOR,
+        "OBIK_ZENOH_PASSWORD_FILE": str(password_file(tmp_path / "bus", OPERATOR)),
+    }
+    router = subprocess.Popen(
+        [sys.executable, "-m", "shared.router"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    try:
+        ping = [sys.executable, "-m", "services.cli", "ping", "router", "--timeout", "5"]
+        assert wait_for(lambda: subprocess.run(ping, env=env, capture_output=True).returncode == 0, 20)
+        with as_user(endpoint, tmp_path / "bus", "structure") as s:
+            assert "router" in alive_services(s, 2.0)
+    finally:
+        router.terminate()
+        router.wait(10)
