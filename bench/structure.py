@@ -24,6 +24,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 
 from bench.report import emit
+from services.estimation.sequence import estimate_sequence, observe_dataset
 from services.sim.ground_truth import GroundTruth
 from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
@@ -31,7 +32,6 @@ from services.structure import evaluate as ev
 from services.structure.learn import LearnConfig, learn
 from services.structure.model import build_model
 from services.structure.model_codec import reference_pngs
-from services.structure.observe import estimate_sequence, observe_dataset
 from services.structure.store import ModelStore
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset, depth_to_mm

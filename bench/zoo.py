@@ -30,6 +30,7 @@ import numpy as np
 from bench.zoo_verdict import axis_errors as joint_axis_errors
 from bench.zoo_verdict import body_links, markdown_table, mechanism_row, problems, true_joints, value_errors
 from services.demo import held_out_simulation
+from services.estimation.sequence import estimate_sequence, observe_dataset
 from services.sim.ground_truth import GroundTruth
 from services.sim.recorder import record
 from services.sim.scene import zoo_mjcf, zoo_names
@@ -37,7 +38,6 @@ from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
 from services.structure.learn import LearnConfig, learn
 from services.structure.model import build_model
-from services.structure.observe import estimate_sequence, observe_dataset
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset, depth_to_mm
 from shared.tracks import Tracks3D

@@ -82,8 +82,8 @@ def _table(rows: list[list[str]], header: list[str]) -> str:
 
 
 def _report(model_dir: Path, held_out: Path) -> str:
+    from services.estimation.sequence import estimate_sequence, observe_dataset
     from services.structure import evaluate as ev
-    from services.structure.observe import estimate_sequence, observe_dataset
     from services.structure.store import ModelStore
     from shared.dataset import Dataset
 

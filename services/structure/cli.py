@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from services.errors import CliError
+from services.estimation.sequence import estimate_sequence, observe_dataset
 from services.structure.learn import LearnConfig
 from services.structure.learn import learn as learn_tracks
 from services.structure.model import build_model, figures_arrays
-from services.structure.observe import estimate_sequence, observe_dataset
 from services.structure.store import ModelStore
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.codec import json_number
