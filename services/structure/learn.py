@@ -50,11 +50,10 @@ class LearnConfig:
     reference_frame: int = 0
     fit_tolerance: float = 3.0
     # Two clusters of at least apart_min_tracks tracks each that are not rigid and turn against each other by at
-    # least apart_min_turn are never merged: a small cluster near a joint's axis fits rigid against both sides of
-    # the joint. (Same-body clusters can fit spurious joints: in bench.structure's paper scene, complete linkage,
-    # two clusters of 52 and 44 tracks of one link turned 2.5 deg; forearm and wrist 1 in the demo, 35 deg.)
+    # least apart_min_turn are never merged: a small cluster near a joint's axis fits rigid against both sides.
     apart_min_tracks: int = 30
     apart_min_turn: float = 0.175  # radians, 10 deg
+    split_clusters: bool = False  # split a cluster that moves as two rigid parts (services.structure.segment)
 
 
 @dataclass(frozen=True)
@@ -201,7 +200,7 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     notes: list[dg.Diagnostic] = []
     pieces: list[tuple[Body, np.ndarray]] = []
     for b in range(labels.max() + 1):
-        found = split(tracks, np.flatnonzero(labels == b), ref, level, config.min_body, joined)
+        found = split(tracks, np.flatnonzero(labels == b), ref, level, config.min_body, joined, config.split_clusters)
         if not found:
             notes.append(
                 dg.dropped(int((labels == b).sum()), "a cluster not posed (on a line, or unseen at reference)")

@@ -75,15 +75,16 @@ def split(
     noise: float,
     min_body: int,
     rigid: Callable[[Body, Body], bool],
+    divide: bool = True,
 ) -> list[tuple[Body, np.ndarray]]:
     """The rigid parts (each posed, with its kept members) of the cluster of tracks ``members``, as the module
-    docstring says: one part when it does not split; none when it cannot be posed. ``rigid(a, b)``: whether
-    part b's motion relative to part a is no joint."""
+    docstring says: one part when it does not split (or not ``divide``); none when it cannot be posed.
+    ``rigid(a, b)``: whether part b's motion relative to part a is no joint."""
     whole = pose_body(tracks, members, ref, noise)
     if whole is None:
         return []
     body, kept = whole
-    if len(kept) < 2 * min_body:
+    if not divide or len(kept) < 2 * min_body:
         return [whole]
     worst = misfit(tracks, kept, body)
     along = (body.X - body.X.mean(0)) @ np.linalg.svd(body.X - body.X.mean(0), full_matrices=False)[2][0]

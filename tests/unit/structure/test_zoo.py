@@ -15,7 +15,7 @@ from services.sim.ground_truth import GroundTruth, ground_truth_doc
 from services.sim.scene import Scene, build_scene, builtin_mjcf, zoo_mjcf, zoo_names
 from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
-from services.structure.learn import Learned, learn
+from services.structure.learn import LearnConfig, Learned, learn
 from services.structure.model import build_model
 from shared.tracks import Tracks3D
 
@@ -156,10 +156,15 @@ def _cases() -> list:
     return cases
 
 
+# Clean tracks: clusters that move as two rigid parts are split (the arm7's and the scara's need it); the default
+# leaves it off, because on klt tracks of the UR5 it split rigid links.
+CLEAN = LearnConfig(split_clusters=True)
+
+
 @pytest.mark.parametrize("name", _cases())
 def test_zoo_mechanism_is_learned_exactly_from_ground_truth_tracks(name):
     z = zoo_tracks(name)
-    learned = learn(z.tracks, static_frames=STATIC_FRAMES)
+    learned = learn(z.tracks, CLEAN, static_frames=STATIC_FRAMES)
     v = verdict(z, learned)
     assert v.bodies == v.links, f"{v.bodies} bodies for {v.links} links"
     for truth, row in zip(z.truths, v.joints, strict=True):
@@ -174,7 +179,7 @@ def test_a_body_no_single_joint_reaches_is_reported_with_its_evidence():
     """The tree (seed 0) leaves a finger unconnected: the model says which body, against which, and why, in
     ``model.json``'s diagnostics (bodies numbered as the model numbers them)."""
     z = zoo_tracks("tree")
-    learned = learn(z.tracks, static_frames=STATIC_FRAMES)
+    learned = learn(z.tracks, CLEAN, static_frames=STATIC_FRAMES)
     assert learned.chain.unconnected, "the tree's fingers are learned exactly now: drop its xfail and this test"
     doc = build_model(learned, z.tracks, []).doc
     reported = [d for d in doc["diagnostics"] if d["kind"] == "no_single_joint"]
