@@ -3,6 +3,7 @@ recorder (``obik sim record``) and by the sim service (frames on the bus)."""
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +19,14 @@ from shared.rig import Camera, load_rig
 FPS = 30.0
 ENVELOPE_SEEDS = 4  # multisines whose excursions the default rig holds, beside a sequential sweep
 PLAN_ROUNDS = 3
+
+
+def texture_rng(mjcf: Path | None) -> np.random.Generator:
+    """The generator of a scene's generated textures, seeded by the MJCF's bytes (not the run's seed): every
+    recording of a mechanism shows it with the same look, as a real one has, so a model learned from one
+    recording follows its keypoints in another."""
+    data = Path(mjcf).read_bytes() if mjcf is not None else b""
+    return np.random.default_rng(int.from_bytes(hashlib.sha256(data).digest()[:8], "little"))
 
 
 @dataclass(frozen=True)
@@ -95,7 +104,7 @@ class Simulation:
         if config.frames <= 0:
             raise trajectories.TrajectoryError(f"frames must be > 0, got {config.frames}")
         texture = config.texture and config.mjcf is not None
-        scene = build_scene(config.mjcf, None, texture=texture, rng=np.random.default_rng(config.seed))
+        scene = build_scene(config.mjcf, None, texture=texture, rng=texture_rng(config.mjcf))
         if not scene.joints:
             raise SceneError("the MJCF has no hinge or slide joints: nothing can move")
         spec = trajectories.TrajectorySpec.parse(config.trajectory, [j.name for j in scene.joints])
@@ -113,7 +122,7 @@ class Simulation:
         qpos = trajectories.excursion(scene, shape, amplitudes, in_view)
         motions = excitation.motions(scene, cameras, qpos)
         rendered = build_scene(
-            config.mjcf, None if own_cameras else cameras, texture=texture, rng=np.random.default_rng(config.seed)
+            config.mjcf, None if own_cameras else cameras, texture=texture, rng=texture_rng(config.mjcf)
         )
         if rigs.add_lights(rendered.spec):
             rendered = Scene(rendered.spec)
