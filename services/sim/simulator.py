@@ -25,7 +25,10 @@ def texture_rng(mjcf: Path | None) -> np.random.Generator:
     """The generator of a scene's generated textures, seeded by the MJCF's bytes (not the run's seed): every
     recording of a mechanism shows it with the same look, as a real one has, so a model learned from one
     recording follows its keypoints in another."""
-    data = Path(mjcf).read_bytes() if mjcf is not None else b""
+    try:
+        data = Path(mjcf).read_bytes() if mjcf is not None else b""
+    except OSError:  # loading the scene says what is wrong with the file
+        data = str(mjcf).encode()
     return np.random.default_rng(int.from_bytes(hashlib.sha256(data).digest()[:8], "little"))
 
 
