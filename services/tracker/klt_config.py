@@ -29,16 +29,13 @@ class KltConfig:
     backward: bool = True
     # A lost track is searched for in each of the first ``search_all`` frames it is missed in, then in every
     # ``search_every``-th (staggered over the tracks). In a video the gap filling recovers the frames between,
-    # and the depth-aided completion what no search finds: searching more often cost CPU time and gained nothing
-    # (bench.tracker, 8 and 3 against 2 and 6: OA 95.29 both, off by > 4 px 1.90% against 1.72%).
+    # and the depth-aided completion what no search finds.
     search_all: int = 2
     search_every: int = 6
 
 
 # For images that come with gaps (the gateway's, as clients send them): a point may move far between two, so one
 # pyramid level more and a wider search, and a larger patch to tell it from others when it is searched for from
-# the reference frame alone. With the video settings, 12 held-out image sets over a whole shoulder sweep (the
-# compose test) lost the upper arm in 2 and were 10 deg off in another.
-# Each image there is all a client sends, with no gap filling or completion behind it, so lost points are
-# searched for more often.
+# the reference frame alone. Each image there is all a client sends, with no gap filling or completion behind it,
+# so lost points are searched for more often.
 SPARSE = KltConfig(levels=3, patch=11, reid_shift=25.0, search_all=8, search_every=3)
