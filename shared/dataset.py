@@ -15,6 +15,7 @@ import numpy as np
 from shared.rig import Camera, RigError, load_rig
 
 DEPTH_SCALE = 1000.0  # PNG units per metre
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"  # the first 8 bytes of every PNG file
 
 
 class DatasetError(ValueError):

@@ -140,8 +140,10 @@ class RunBook:
         with self._lock:
             for run_id, e in list(self._runs.items()):
                 owner = stage_owner(e.status)
-                limit = self.timeouts_s.get(REQUESTER if e.status.service == REQUESTER else owner or "", 0.0)
-                if owner is not None and limit > 0 and now - e.at > limit:
+                if owner is None:
+                    continue
+                limit = self.timeouts_s.get(REQUESTER if e.status.service == REQUESTER else owner, 0.0)
+                if limit > 0 and now - e.at > limit:
                     why = f"no word from the {owner} service for {limit:.0f} s (stage {e.status.stage})"
                     self._fail(run_id, owner, "timeout", why, now)
                     failed.append(run_id)
@@ -150,8 +152,8 @@ class RunBook:
     def _fail(self, run_id: str, service: str, stage: str, why: str, now: float) -> None:
         self._runs[run_id] = Entry(RunStatus(run_id, service, "failed", stage, why), now)
 
-    def learning(self, now: float) -> RunStatus | None:
-        """The status of a run in progress, if any (runs timed out are failed first: :meth:`expire`)."""
+    def learning(self) -> RunStatus | None:
+        """The status of a run in progress, if any (call :meth:`expire` first to fail those timed out)."""
         with self._lock:
             live = [e.status for e in self._runs.values() if not run_finished(e.status)]
         return live[-1] if live else None

@@ -101,7 +101,7 @@ class GatewayBus:
         """The status of a run in progress, if any: started and not yet finished, failed or timed out."""
         now = time.monotonic()
         self._stop_runs(self.runs.expire(now))
-        return self.runs.learning(now)
+        return self.runs.learning()
 
     def last_failure(self) -> RunStatus | None:
         return self.runs.last_failure()

@@ -14,10 +14,10 @@ import cv2
 import numpy as np
 
 from services.api.errors import GatewayError, TooLarge, WrongType
+from shared.dataset import PNG_SIGNATURE
 from shared.rig import Camera
 
 IMAGE_TYPES = {"rgb": ("image/png", "image/jpeg"), "depth": ("image/png",)}
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_COLOURS = {0: "grey", 2: "RGB", 3: "palette", 4: "grey-alpha", 6: "RGBA"}  # IHDR colour types
 JPEG_FRAMES = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}  # SOF markers
 

@@ -15,12 +15,12 @@ import cv2
 import numpy as np
 
 from services.structure.kinematics import KinematicModel
+from shared.dataset import PNG_SIGNATURE
 from shared.messages import InvalidName, ModelMessage, check_name
 from shared.rig import RigError, cameras_from_dicts
 
 FORMAT = "obik.model/1"
 JOINT_TYPES = ("revolute", "prismatic")
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 class ModelError(ValueError):

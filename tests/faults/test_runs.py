@@ -33,8 +33,8 @@ def test_a_run_whose_stage_says_nothing_times_out():
     b.requested("r", 0.0)
     b.take(s("sim"), 1.0)
     b.take(s("tracker"), 2.0)
-    assert b.expire(50.0) == [] and b.learning(50.0) is not None
-    assert b.expire(102.5) == ["r"] and b.learning(102.5) is None
+    assert b.expire(50.0) == [] and b.learning() is not None
+    assert b.expire(102.5) == ["r"] and b.learning() is None
     failure = b.last_failure()
     assert failure.run_id == "r" and "tracker" in failure.message and "100 s" in failure.message
 
@@ -42,7 +42,7 @@ def test_a_run_whose_stage_says_nothing_times_out():
 def test_a_request_the_simulator_never_starts_times_out():
     b = book()
     b.requested("r", 0.0)
-    assert b.expire(29.0) == [] and b.expire(31.0) == ["r"] and b.learning(31.0) is None
+    assert b.expire(29.0) == [] and b.expire(31.0) == ["r"] and b.learning() is None
     assert "sim" in b.last_failure().message
 
 
@@ -51,14 +51,14 @@ def test_a_stage_that_leaves_the_bus_fails_its_run():
     b.requested("r", 0.0)
     b.take(s("sim", "done"), 1.0)  # the tracker's turn: it was killed mid-run
     assert b.service_gone("tracker", 2.0) == ["r"]
-    assert b.learning(2.0) is None and "tracker service left the bus" in b.last_failure().message
+    assert b.learning() is None and "tracker service left the bus" in b.last_failure().message
 
 
 def test_a_failure_before_the_simulators_reply_is_not_overwritten():
     b = book()
     b.take(s("sim", "failed"), 0.0)  # the sim failed the run before request_run returned
     b.requested("r", 0.1)
-    assert b.learning(0.2) is None and b.last_failure().service == "sim"
+    assert b.learning() is None and b.last_failure().service == "sim"
 
 
 def test_statuses_only_from_stages_that_are_on_the_bus():
@@ -66,14 +66,14 @@ def test_statuses_only_from_stages_that_are_on_the_bus():
     b.requested("r", 0.0)
     assert "not a stage" in b.take(s("evil"), 1.0)
     assert "not on the bus" in b.take(s("structure", "done"), 1.0)  # no structure service: no such word
-    assert b.learning(1.0) is not None
+    assert b.learning() is not None
 
 
 def test_a_finished_run_cannot_be_revived():
     b = book()
     b.take(s("structure", "done"), 0.0)
     assert "over" in b.take(s("structure", "running"), 1.0)
-    assert b.learning(1.0) is None
+    assert b.learning() is None
 
 
 @pytest.mark.integration
