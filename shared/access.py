@@ -43,7 +43,7 @@ OWNED: dict[str, tuple[str, ...]] = {
 # key expressions -> the users that may query them
 QUERIED: dict[str, tuple[str, ...]] = {topics.SIM_CONTROL: ("api", OPERATOR)}
 
-OWNER_MESSAGES = ["put", "delete", "declare_queryable", "liveliness_token"]
+OWNER_MESSAGES = ["put", "delete", "declare_queryable", "reply", "liveliness_token"]
 
 
 def access_control() -> dict[str, Any]:
