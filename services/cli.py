@@ -5,9 +5,10 @@ exit code 2."""
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from services.errors import CliError
@@ -38,40 +39,15 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _cmd_sim_record(args: argparse.Namespace) -> int:
-    from services.sim.cli import record
+def _later(module: str, name: str) -> Callable[[argparse.Namespace], int]:
+    """The command ``module.name``, imported when it runs: ``obik --help`` and the light commands start without
+    MuJoCo, OpenCV or FastAPI."""
 
-    return record(args)
+    def run(args: argparse.Namespace) -> int:
+        command: Callable[[argparse.Namespace], int] = getattr(importlib.import_module(module), name)
+        return command(args)
 
-
-def _cmd_track(args: argparse.Namespace) -> int:
-    from services.tracker.cli import track
-
-    return track(args)
-
-
-def _cmd_learn(args: argparse.Namespace) -> int:
-    from services.structure.cli import learn
-
-    return learn(args)
-
-
-def _cmd_estimate(args: argparse.Namespace) -> int:
-    from services.structure.cli import estimate
-
-    return estimate(args)
-
-
-def _cmd_demo(args: argparse.Namespace) -> int:
-    from services.demo import run_demo
-
-    return run_demo(args)
-
-
-def _cmd_serve(args: argparse.Namespace) -> int:
-    from services.api.serve import serve
-
-    return serve(args)
+    return run
 
 
 def _cmd_ping(args: argparse.Namespace) -> int:
@@ -153,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--rgb-noise", type=float, default=0.0, help="std of Gaussian RGB noise, 8-bit levels")
     rec.add_argument("--shadows", action="store_true")
     rec.add_argument("--no-texture", action="store_true", help="do not texture untextured geoms of a user MJCF")
-    rec.set_defaults(func=_cmd_sim_record)
+    rec.set_defaults(func=_later("services.sim.cli", "record"))
 
     trk = sub.add_parser("track", help="track keypoints of a dataset into a tracks file")
     trk.add_argument("dataset", type=Path)
@@ -161,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     trk.add_argument("--tracker", choices=("klt", "oracle", "cotracker3"), default="klt")
     trk.add_argument("--frames", type=_frames_range)
     trk.add_argument("--points", type=_positive_int, default=600, help="query points per camera")
-    trk.set_defaults(func=_cmd_track)
+    trk.set_defaults(func=_later("services.tracker.cli", "track"))
 
     lrn = sub.add_parser("learn", help="learn a kinematic model")
     lrn.add_argument("dataset", type=Path, nargs="?")
@@ -172,20 +148,20 @@ def build_parser() -> argparse.ArgumentParser:
     lrn.add_argument("--clustering", choices=("quasi-clique", "complete"), default="quasi-clique")
     lrn.add_argument("--gamma", type=float, default=0.7)
     lrn.add_argument("--frames", type=_frames_range)
-    lrn.set_defaults(func=_cmd_learn)
+    lrn.set_defaults(func=_later("services.structure.cli", "learn"))
 
     est = sub.add_parser("estimate", help="joint values of a dataset or tracks file with a learned model")
     est.add_argument("dataset", type=Path, nargs="?")
     est.add_argument("--model", required=True, type=Path)
     est.add_argument("--tracks", type=Path)
     est.add_argument("--frames", type=_frames_range)
-    est.set_defaults(func=_cmd_estimate)
+    est.set_defaults(func=_later("services.structure.cli", "estimate"))
 
     srv = sub.add_parser("serve", help="the HTTP gateway alone, model from disk")
     srv.add_argument("--model", required=True, type=Path)
     srv.add_argument("--host", default="127.0.0.1")
     srv.add_argument("--port", type=int, default=8000)
-    srv.set_defaults(func=_cmd_serve)
+    srv.set_defaults(func=_later("services.api.serve", "serve"))
 
     stk = sub.add_parser("stack", help="the services as local processes on a local router")
     stk.add_argument("action", choices=("up", "down", "status"))
@@ -212,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", type=Path, default=Path(".obik/demo"), help="working directory (recreated)")
     demo.add_argument("--frames", type=_positive_int, default=150)
     demo.add_argument("--mjcf", type=Path, help="a user MJCF to run the demo on (default: the built-in UR5-class arm)")
-    demo.set_defaults(func=_cmd_demo)
+    demo.set_defaults(func=_later("services.demo", "run_demo"))
     return parser
 
 

@@ -16,18 +16,21 @@ from typing import TypeVar
 
 import numpy as np
 
+from services.estimation.predict import guess, predicted_warps
+from services.estimation.search import View, place_unseen
 from services.structure.estimator import Estimate, estimate, spread
 from services.structure.model_codec import Model
 from services.tracker.klt import SPARSE, KltTracker
 from services.tracker.lift import LiftConfig, sample_depth
 from services.tracker.relocate import Reference, Relocator, Sighting
 from shared.dataset import depth_from_mm
-from shared.geometry import pixel_to_world, world_to_pixel
+from shared.geometry import pixel_to_world
 from shared.messages import JointState
 from shared.rig import Camera, cameras_from_dicts
 
 BASE_KEYPOINTS = 30  # per camera
 BODY_KEYPOINTS = 40  # per camera and moving body
+SECOND_LOOK_PX = 8.0  # a lost keypoint the first estimate moves this far (pixels) is searched for once more
 P = TypeVar("P")
 
 
@@ -98,41 +101,61 @@ def estimate_keypoints(model: Model, points: np.ndarray, seen: np.ndarray) -> Jo
     return joint_state(model, estimate(model.kinematics, points, seen), t)
 
 
-def guess(model: Model, camera: Camera, sel: np.ndarray, q0: np.ndarray | None) -> np.ndarray:
-    """Where the model puts its keypoints ``sel`` in ``camera`` at joint values ``q0`` (reference pixels without)."""
-    uv = model.uv[sel].astype(np.float64)
-    if q0 is None:
-        return uv
-    k = model.kinematics
-    poses = k.poses(q0)
-    bodies, at = np.unique(k.body[sel], return_inverse=True)
-    R = np.stack([poses[b][0] for b in bodies])[at]
-    t = np.stack([poses[b][1] for b in bodies])[at]
-    proj, _ = world_to_pixel(camera.K, camera.T_world_cam, np.einsum("nij,nj->ni", R, k.X[sel]) + t)
-    return np.where(np.isfinite(proj), proj, uv)
+def lift(camera: Camera, seen: Sighting, depth_mm: np.ndarray) -> np.ndarray:
+    """World points (N, 3) of the points ``seen`` found (NaN where not found or without valid depth)."""
+    d = sample_depth(depth_from_mm(depth_mm), seen.uv, LiftConfig())
+    ok = seen.visible & np.isfinite(d)
+    points = np.full((len(seen.uv), 3), np.nan)
+    points[ok] = pixel_to_world(camera.K, camera.T_world_cam, seen.uv[ok], d[ok])
+    return points
 
 
-def camera_points(
-    prepared: Prepared,
-    camera: Camera,
-    sel: np.ndarray,
-    image: np.ndarray,
-    depth_mm: np.ndarray,
-    last: Last | None,
-) -> tuple[np.ndarray, Sighting]:
-    """World points (len(sel), 3) of the model keypoints ``sel`` seen by ``camera`` in one image pair (NaN where
-    not found or without valid depth), and where they were found."""
-    q0 = None if last is None else last.positions
-    start = guess(prepared.model, camera, sel, q0)
+@dataclass(frozen=True)
+class Look:
+    """One camera's model keypoints ``sel`` in one image pair: where they were searched for from (``start``),
+    where they were found, and the depth that lifts them."""
+
+    camera: Camera
+    sel: np.ndarray
+    start: np.ndarray  # (len(sel), 2) pixels
+    seen: Sighting
+    depth_mm: np.ndarray
+
+    def points(self) -> np.ndarray:
+        return lift(self.camera, self.seen, self.depth_mm)
+
+
+def first_look(
+    prepared: Prepared, camera: Camera, sel: np.ndarray, image: np.ndarray, depth_mm: np.ndarray, last: Last | None
+) -> Look:
+    """The model keypoints ``sel`` found by ``camera`` in one image pair, followed from the ``last`` image set."""
+    start = guess(prepared.model, camera, sel, None if last is None else last.positions)
     seen = prepared.tracker.relocate(
         prepared.references[camera.id], image, start, None if last is None else last.sightings.get(camera.id)
     )
-    depth = depth_from_mm(depth_mm)
-    d = sample_depth(depth, seen.uv, LiftConfig())
-    ok = seen.visible & np.isfinite(d)
-    points = np.full((len(sel), 3), np.nan)
-    points[ok] = pixel_to_world(camera.K, camera.T_world_cam, seen.uv[ok], d[ok])
-    return points, seen
+    return Look(camera, sel, start, seen, depth_mm)
+
+
+def second_look(prepared: Prepared, look: Look, positions: np.ndarray) -> Look | None:
+    """The points ``look`` lost searched for again where the model puts them at ``positions`` (a first estimate),
+    those it puts over ``SECOND_LOOK_PX`` from where the first search started (None where none). After a
+    large motion the first search starts far from where the points went; this one starts near, and checks what it
+    finds against the reference patches turned as the model predicts."""
+    start = guess(prepared.model, look.camera, look.sel, positions)
+    todo = ~look.seen.visible & (np.linalg.norm(start - look.start, axis=1) > SECOND_LOOK_PX)
+    if not todo.any():
+        return None
+    warps = predicted_warps(prepared.model, look.camera, look.sel, positions)
+    seen = prepared.tracker.recover(prepared.references[look.camera.id], look.seen, start, warps, todo)
+    return Look(look.camera, look.sel, start, seen, look.depth_mm)
+
+
+def estimate_looks(model: Model, looks: list[Look], q0: np.ndarray | None) -> Estimate:
+    """Joint values from the keypoints all cameras' ``looks`` found, starting at ``q0``."""
+    points = np.full((len(model.kinematics.X), 3), np.nan)
+    for look in looks:
+        points[look.sel] = look.points()
+    return estimate(model.kinematics, points, np.isfinite(points).all(1), q0)
 
 
 def estimate_image_set(
@@ -157,17 +180,23 @@ def estimate_image_set(
         if len(prepared.keypoints[cid]) and cid not in prepared.references:
             raise EstimationError(f"the model has no reference image of camera {cid!r}: it cannot estimate from images")
 
-    def camera(cid: str) -> tuple[np.ndarray, Sighting] | None:
+    def camera(cid: str) -> Look | None:
         image, depth = decode(prepared.cameras[cid], pairs[cid])
         sel = prepared.keypoints[cid]
         if len(sel) == 0:
             return None  # the camera sees none of the keypoints that tell joint values
-        return camera_points(prepared, prepared.cameras[cid], sel, image, depth, last)
+        return first_look(prepared, prepared.cameras[cid], sel, image, depth, last)
 
-    points = np.full((len(model.kinematics.X), 3), np.nan)
-    sightings = {}
-    for cid, found in zip(pairs, prepared.pool.map(camera, pairs), strict=True):
-        if found is not None:
-            points[prepared.keypoints[cid]], sightings[cid] = found
-    est = estimate(model.kinematics, points, np.isfinite(points).all(1), None if last is None else last.positions)
+    looks = [look for look in prepared.pool.map(camera, pairs) if look is not None]
+    est = estimate_looks(model, looks, None if last is None else last.positions)
+    q = est.positions
+    if not np.isfinite(q).all():
+        views = [View(x.camera, x.sel, prepared.references[x.camera.id], x.seen.gray) for x in looks]
+        q = place_unseen(model, views, q, prepared.tracker.tracker.config.search_patch)
+    if np.isfinite(q).any():
+        again = list(prepared.pool.map(lambda look: second_look(prepared, look, q), looks))
+        if any(x is not None for x in again):
+            looks = [look if x is None else x for look, x in zip(looks, again, strict=True)]
+            est = estimate_looks(model, looks, q)
+    sightings = {look.camera.id: look.seen for look in looks}
     return joint_state(model, est, t), sightings

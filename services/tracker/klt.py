@@ -232,13 +232,16 @@ class KltTracker:
         reference: np.ndarray,
         neighbours: np.ndarray,
         recent: np.ndarray | None = None,
+        warps: np.ndarray | None = None,
     ) -> None:
         """Appearance check against the reference frame and drift removal for tracks ``idx`` in frame k. With
         ``recent`` (N, P, P), each track's patch in the last frame its reference check passed (updated here), a
-        track that fails the reference check but still looks as it did then (NCC >= ``recent_ncc``) stays."""
+        track that fails the reference check but still looks as it did then (NCC >= ``recent_ncc``) stays. The
+        reference patches are warped by the motion of each track's neighbours, or by ``warps`` (len(idx), 2, 2)
+        where given (the image motion a model predicts)."""
         if len(idx) == 0:
             return
-        A = self._local_affine(k, idx, uv, vis, ref, neighbours)
+        A = self._local_affine(k, idx, uv, vis, ref, neighbours) if warps is None else warps
         uv[k, idx], score = self._anchor(img, uv[k, idx], A, reference[idx])
         passed = score >= self.config.reference_ncc_min
         if recent is not None:

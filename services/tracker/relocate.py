@@ -5,12 +5,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from services.tracker import align
 from services.tracker.klt import KltTracker
 from services.tracker.queries import gray
 from services.tracker.search import due
+
+RECOVER_RADIUS_PX = 32  # how far from where a model puts a lost point it is searched for (a first estimate's error)
+RECOVER_NCC = 0.75  # the NCC a warped reference patch must reach there ...
+RECOVER_MARGIN = 0.1  # ... and by how much it must beat its best look-alike in the window
 
 
 @dataclass(frozen=True)
@@ -78,3 +83,74 @@ class Relocator:
         uv[1, idx], vis[1, idx] = pts, True
         self.tracker.verify(g, 1, np.flatnonzero(vis[1]), uv, vis, 0, ref.patches, ref.neighbours, recent)
         return Sighting(g, uv[1], vis[1], np.where(vis[1], 0, missed + 1), count, recent)
+
+    def recover(
+        self, ref: Reference, seen: Sighting, guess: np.ndarray, warps: np.ndarray, which: np.ndarray
+    ) -> Sighting:
+        """Search once more, in the image ``seen`` was found in, for the points ``which`` (N,) bool among those
+        it lost, where a model now puts them (``guess`` (N, 2)) and as it predicts the image around each moved
+        (``warps`` (N, 2, 2)): each point's reference patch, so warped, is matched within ``RECOVER_RADIUS_PX``
+        of its guess (:func:`match_warped`), then checked and refined as every found point is. A second look
+        after a large motion: the first search started far from where the points went, LK moves a patch unwarped
+        (a turned face no longer looks like it), and a point's neighbours, lost with it, could not tell how it
+        turned."""
+        lost = np.flatnonzero(which & ~seen.visible)
+        if len(lost) == 0:
+            return seen
+        c = self.tracker.config
+        uv = np.stack([ref.queries, seen.uv]).astype(np.float32)
+        vis = np.stack([np.ones(len(ref.queries), bool), seen.visible])
+        pos, ok = match_warped(ref.gray, ref.queries[lost], seen.gray, guess[lost], warps[lost], c.search_patch)
+        idx = lost[ok]
+        uv[1, idx], vis[1, idx] = pos[ok], True
+        recent = seen.recent.copy()
+        self.tracker.verify(seen.gray, 1, idx, uv, vis, 0, ref.patches, ref.neighbours, recent, warps[idx])
+        return Sighting(seen.gray, uv[1], vis[1], np.where(vis[1], 0, seen.missed), seen.count, recent)
+
+
+def match_warped(
+    reference: np.ndarray,
+    queries: np.ndarray,
+    image: np.ndarray,
+    guess: np.ndarray,
+    warps: np.ndarray,
+    patch: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where each of the ``reference`` image's points ``queries`` (L, 2) is in ``image``: its ``patch``-wide
+    patch, warped by ``warps`` (L, 2, 2), matched (NCC) at every pixel within ``RECOVER_RADIUS_PX`` of its
+    ``guess`` (L, 2). Returns the best positions (L, 2) and whether each is a match (L,): NCC at least
+    ``RECOVER_NCC`` and ``RECOVER_MARGIN`` above the best elsewhere in the window, farther than a patch's
+    half-width from it (a repeating texture has look-alikes within reach)."""
+    r, half = RECOVER_RADIUS_PX, patch // 2
+    pos = np.asarray(guess, np.float32).reshape(-1, 2).copy()
+    ok = np.zeros(len(pos), bool)
+    templates, usable = warped_patches(reference, queries, warps, patch)
+    H, W = image.shape
+    for i in np.flatnonzero(usable & np.isfinite(pos).all(1)):
+        gx, gy = np.rint(pos[i]).astype(int)
+        x0, y0 = max(gx - r - half, 0), max(gy - r - half, 0)
+        x1, y1 = min(gx + r + half + 1, W), min(gy + r + half + 1, H)
+        if x1 - x0 < patch + 2 or y1 - y0 < patch + 2:
+            continue
+        score = cv2.matchTemplate(image[y0:y1, x0:x1], templates[i], cv2.TM_CCOEFF_NORMED)
+        _, best, _, (bx, by) = cv2.minMaxLoc(score)
+        score[max(by - half, 0) : by + half + 1, max(bx - half, 0) : bx + half + 1] = -1.0
+        ok[i] = best >= RECOVER_NCC and best - cv2.minMaxLoc(score)[1] >= RECOVER_MARGIN
+        pos[i] = (x0 + bx + half, y0 + by + half)
+    return pos, ok
+
+
+def warped_patches(
+    reference: np.ndarray, queries: np.ndarray, warps: np.ndarray, patch: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ``patch``-wide patches (L, patch, patch) uint8 of the ``reference`` image around ``queries`` (L, 2),
+    as they look after the local image motions ``warps`` (L, 2, 2) (sampled at ``q + inv(A) u`` for offsets
+    ``u``), and which are usable (L,): the warp invertible and the patch textured."""
+    L, half = len(queries), patch // 2
+    usable = np.abs(np.linalg.det(warps)) > 1e-3
+    A_inv = np.linalg.inv(np.where(usable[:, None, None], warps, np.eye(2)))
+    u = np.stack(np.meshgrid(np.arange(patch) - half, np.arange(patch) - half), -1).reshape(-1, 2)  # (P*P, 2) x, y
+    at = (np.asarray(queries, np.float64)[:, None] + np.einsum("lij,pj->lpi", A_inv, u)).astype(np.float32)
+    flat = cv2.remap(reference, at[..., 0], at[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    templates = flat.reshape(L, patch, patch)
+    return templates, usable & (templates.reshape(L, -1).std(1) >= 1.0)

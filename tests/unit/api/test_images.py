@@ -61,6 +61,48 @@ def test_image_sets_give_the_joint_values(served):
     assert abs(sign * r.json()["position"][i] - truth.values[2]) < np.deg2rad(0.5)
 
 
+def test_image_sets_far_apart_give_the_joint_values(served):
+    """A client posting every 8th frame: the arm turns up to 17 deg between image sets, too far for most keypoints
+    to be followed from the last set; those lost are searched for again where the first estimate puts them, or,
+    where it could not place the joint, over the joint's range."""
+    ds, model, doc = served
+    c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
+    truths = [t for t in ev.truth_from_ground_truth(doc) if t.name == "shoulder_lift"]
+    ((i, truth),) = ev.match_by_geometry(model.doc["joints"], truths).items()
+    sign = 1.0 if np.dot(model.doc["joints"][i]["axis"], truth.axis) >= 0 else -1.0
+    frames = range(0, ds.frames, 8)
+    steps = np.degrees(np.abs(np.diff(truth.values[list(frames)])))
+    assert steps.max() > 12, steps  # the motion this test is about
+    errors = []
+    for k in frames:
+        r = c.post("/v1/estimate", files=image_set_files(ds, k))
+        assert r.status_code == 200, r.text
+        value = r.json()["position"][i]
+        errors.append(np.inf if value is None else abs(sign * value - truth.values[k]))
+    errors = np.degrees(errors)
+    assert np.isfinite(errors).all() and np.max(errors) < 1.0, errors
+
+
+def test_a_first_image_set_far_from_the_reference_gives_the_joint_values(served):
+    """A client's first image set, with the arm far from the model's reference configuration: no earlier set to
+    follow, and from the reference pixels too few keypoints are found to fix the joint."""
+    ds, model, doc = served
+    truths = [t for t in ev.truth_from_ground_truth(doc) if t.name == "shoulder_lift"]
+    ((i, truth),) = ev.match_by_geometry(model.doc["joints"], truths).items()
+    sign = 1.0 if np.dot(model.doc["joints"][i]["axis"], truth.axis) >= 0 else -1.0
+    far = np.flatnonzero(np.abs(truth.values) > np.deg2rad(20))
+    assert len(far) >= 3, np.degrees(truth.values)  # the case this test is about
+    errors = []
+    for k in far[np.linspace(0, len(far) - 1, 3).astype(int)]:
+        c = TestClient(create_app(ApiSettings(), ModelHolder(model)))  # a new gateway: nothing to follow
+        r = c.post("/v1/estimate", files=image_set_files(ds, int(k)))
+        assert r.status_code == 200, r.text
+        value = r.json()["position"][i]
+        errors.append(np.inf if value is None else abs(sign * value - truth.values[k]))
+    errors = np.degrees(errors)
+    assert np.isfinite(errors).all() and np.max(errors) < 0.5, errors
+
+
 def _png(img):
     return cv2.imencode(".png", img)[1].tobytes()
 

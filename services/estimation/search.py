@@ -1,0 +1,109 @@
+"""Placing joints that an image set's first look could not fix: where a joint's child body was not found (it moved
+too far from where the search started, a client's first image set far from the reference configuration), its
+value is searched for over the joint's learned range, widened: at each candidate value the model predicts where
+the child's keypoints are in each camera and how the image around each moved, and the candidate whose warped
+reference patches match best (:func:`~services.tracker.relocate.match_warped`) places the joint. Joints are placed
+in chain order, each from its parent's placed pose, so a chain is placed one joint at a time.
+
+Joint values are the model's (radians or metres, relative to its reference frame); pixels are OpenCV's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from services.estimation.predict import guess, predicted_warps
+from services.structure.estimator import spread
+from services.structure.model_codec import Model
+from services.tracker.relocate import RECOVER_RADIUS_PX, Reference, match_warped
+from shared.rig import Camera
+
+SEARCH_STEP_PX = float(RECOVER_RADIUS_PX)  # the most the child's keypoints move between two candidate values
+SEARCH_KEYPOINTS = 12  # per camera, of the child's keypoints, matched at each candidate
+SEARCH_WIDEN = 0.25  # the learned range is widened by this share of its span on each side
+SEARCH_MAX_CANDIDATES = 90
+SEARCH_MIN_FOUND = 6  # keypoints, over all cameras, a candidate must match to place a joint
+
+
+@dataclass(frozen=True)
+class View:
+    """One camera's part of an image set: its model keypoints ``sel``, its reference frame prepared for them and
+    the new image (H, W) grey."""
+
+    camera: Camera
+    sel: np.ndarray
+    reference: Reference
+    image: np.ndarray
+
+    def subset(self, m: np.ndarray) -> View:
+        ref = self.reference
+        return View(self.camera, self.sel[m], replace(ref, queries=ref.queries[m], patches=ref.patches[m]), self.image)
+
+
+def candidates(model: Model, j: int, pixels: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """Candidate values of joint ``j``: its learned range widened by ``SEARCH_WIDEN``, sampled so that the
+    child's keypoints (``pixels(values)``: their predicted pixels (S, M, 2) at S values) move at most ``SEARCH_STEP_PX``
+    between neighbours (at most ``SEARCH_MAX_CANDIDATES``)."""
+    lo, hi = model.doc["joints"][j]["range"]
+    span = max(hi - lo, 1e-6)
+    lo, hi = lo - SEARCH_WIDEN * span, hi + SEARCH_WIDEN * span
+    if model.joint_types[j] == "revolute" and hi - lo > 2 * np.pi:
+        lo, hi = -np.pi, np.pi
+    fine = np.linspace(lo, hi, 4 * SEARCH_MAX_CANDIDATES + 1)
+    uv = pixels(fine)  # (S, M, 2)
+    path = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(uv, axis=0), axis=-1).max(axis=1))])
+    if not path[-1] > 0:
+        return fine[[len(fine) // 2]]
+    n = int(np.clip(np.ceil(path[-1] / SEARCH_STEP_PX), 1, SEARCH_MAX_CANDIDATES - 1)) + 1
+    return np.interp(np.linspace(0.0, path[-1], n), path, fine)
+
+
+def matches(model: Model, views: Sequence[View], q: np.ndarray, patch: int) -> int:
+    """How many of the model's keypoints of ``views`` match, over all cameras, where the model puts them at
+    joint values ``q`` (their reference patches warped as it predicts)."""
+    n = 0
+    for v in views:
+        uv, W = guess(model, v.camera, v.sel, q), predicted_warps(model, v.camera, v.sel, q)
+        n += int(match_warped(v.reference.gray, v.reference.queries, v.image, uv, W, patch)[1].sum())
+    return n
+
+
+def place_unseen(model: Model, views: Sequence[View], q: np.ndarray, patch: int) -> np.ndarray:
+    """``q`` (J,) with its NaN joints placed where the ``views`` show their child bodies: each at the candidate
+    value (:func:`candidates`) that matches the most keypoints of its child, at least ``SEARCH_MIN_FOUND``
+    (still NaN where none does, or an earlier joint of the chain is NaN). Keypoints are matched with ``patch``
+    wide patches."""
+    k = model.kinematics
+    q = np.array(q, np.float64)
+    placed = {k.base}
+    for j, (parent, child) in enumerate(zip(k.parents, k.children, strict=True)):
+        if np.isfinite(q[j]):
+            placed.add(child)
+            continue
+        if parent not in placed:
+            continue
+        mine = [
+            v.subset(spread(m, SEARCH_KEYPOINTS)) for v in views if len(m := np.flatnonzero(k.body[v.sel] == child))
+        ]
+        if not mine:
+            continue
+
+        def at(value: float, j: int = j) -> np.ndarray:
+            qv = np.nan_to_num(q)
+            qv[j] = value
+            return qv
+
+        def pixels(values: np.ndarray, mine: list[View] = mine, j: int = j) -> np.ndarray:
+            Q = np.repeat(np.nan_to_num(q)[None], len(values), 0)
+            Q[:, j] = values
+            return np.concatenate([guess(model, v.camera, v.sel, Q) for v in mine], axis=1)
+
+        values = candidates(model, j, pixels)
+        counts = np.array([matches(model, mine, at(v), patch) for v in values])
+        if counts.max() >= SEARCH_MIN_FOUND:
+            q[j] = values[int(np.argmax(counts))]
+            placed.add(child)
+    return q
