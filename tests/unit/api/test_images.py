@@ -39,22 +39,36 @@ def served(tmp_path_factory):
     return ds, model, json.loads((root / "ground_truth.json").read_text())
 
 
-def test_image_sets_give_the_joint_values(served):
-    ds, model, doc = served
-    c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
-    truths = [t for t in ev.truth_from_ground_truth(doc) if t.name == "shoulder_lift"]  # the joint that moves
+def _moving_joint(model, doc):
+    """The model's joint that stands for shoulder_lift (the one that moves), its truth and the sign between them."""
+    truths = [t for t in ev.truth_from_ground_truth(doc) if t.name == "shoulder_lift"]
     ((i, truth),) = ev.match_by_geometry(model.doc["joints"], truths).items()
-    sign = 1.0 if np.dot(model.doc["joints"][i]["axis"], truth.axis) >= 0 else -1.0
+    return i, truth, 1.0 if np.dot(model.doc["joints"][i]["axis"], truth.axis) >= 0 else -1.0
+
+
+def _errors_deg(ds, model, doc, frames, fresh=False):
+    """The joint errors (deg, inf where null) of the image sets of ``frames`` posted in order to one gateway, or
+    each to a new one (``fresh``: nothing to follow)."""
+    i, truth, sign = _moving_joint(model, doc)
+    c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
     errors = []
-    for k in range(1, ds.frames):  # a controller posting its frames in sequence, over the whole motion
-        r = c.post("/v1/estimate", files=image_set_files(ds, k))
+    for k in frames:
+        if fresh:
+            c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
+        r = c.post("/v1/estimate", files=image_set_files(ds, int(k)))
         assert r.status_code == 200, r.text
         value = r.json()["position"][i]
         errors.append(np.inf if value is None else abs(sign * value - truth.values[k]))
-    errors = np.degrees(errors)
+    return np.degrees(errors)
+
+
+def test_image_sets_give_the_joint_values(served):
+    ds, model, doc = served
+    errors = _errors_deg(ds, model, doc, range(1, ds.frames))  # a controller posting its frames, the whole motion
     assert np.isfinite(errors).all(), errors
     assert np.median(errors) < 0.5 and np.percentile(errors, 95) < 2.0, errors
     # a subset of the cameras still answers
+    i, truth, sign = _moving_joint(model, doc)
     c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
     r = c.post("/v1/estimate", files=image_set_files(ds, 2, ds.cameras[:2]))
     assert r.status_code == 200
@@ -66,20 +80,11 @@ def test_image_sets_far_apart_give_the_joint_values(served):
     to be followed from the last set; those lost are searched for again where the first estimate puts them, or,
     where it could not place the joint, over the joint's range."""
     ds, model, doc = served
-    c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
-    truths = [t for t in ev.truth_from_ground_truth(doc) if t.name == "shoulder_lift"]
-    ((i, truth),) = ev.match_by_geometry(model.doc["joints"], truths).items()
-    sign = 1.0 if np.dot(model.doc["joints"][i]["axis"], truth.axis) >= 0 else -1.0
+    _, truth, _ = _moving_joint(model, doc)
     frames = range(0, ds.frames, 8)
     steps = np.degrees(np.abs(np.diff(truth.values[list(frames)])))
     assert steps.max() > 12, steps  # the motion this test is about
-    errors = []
-    for k in frames:
-        r = c.post("/v1/estimate", files=image_set_files(ds, k))
-        assert r.status_code == 200, r.text
-        value = r.json()["position"][i]
-        errors.append(np.inf if value is None else abs(sign * value - truth.values[k]))
-    errors = np.degrees(errors)
+    errors = _errors_deg(ds, model, doc, frames)
     assert np.isfinite(errors).all() and np.max(errors) < 1.0, errors
 
 
@@ -87,19 +92,10 @@ def test_a_first_image_set_far_from_the_reference_gives_the_joint_values(served)
     """A client's first image set, with the arm far from the model's reference configuration: no earlier set to
     follow, and from the reference pixels too few keypoints are found to fix the joint."""
     ds, model, doc = served
-    truths = [t for t in ev.truth_from_ground_truth(doc) if t.name == "shoulder_lift"]
-    ((i, truth),) = ev.match_by_geometry(model.doc["joints"], truths).items()
-    sign = 1.0 if np.dot(model.doc["joints"][i]["axis"], truth.axis) >= 0 else -1.0
+    _, truth, _ = _moving_joint(model, doc)
     far = np.flatnonzero(np.abs(truth.values) > np.deg2rad(20))
     assert len(far) >= 3, np.degrees(truth.values)  # the case this test is about
-    errors = []
-    for k in far[np.linspace(0, len(far) - 1, 3).astype(int)]:
-        c = TestClient(create_app(ApiSettings(), ModelHolder(model)))  # a new gateway: nothing to follow
-        r = c.post("/v1/estimate", files=image_set_files(ds, int(k)))
-        assert r.status_code == 200, r.text
-        value = r.json()["position"][i]
-        errors.append(np.inf if value is None else abs(sign * value - truth.values[k]))
-    errors = np.degrees(errors)
+    errors = _errors_deg(ds, model, doc, far[np.linspace(0, len(far) - 1, 3).astype(int)], fresh=True)
     assert np.isfinite(errors).all() and np.max(errors) < 0.5, errors
 
 
