@@ -46,8 +46,7 @@ def smooth_depth_mask(depth: np.ndarray, config: LiftConfig) -> np.ndarray:
 def query_mask(depth: np.ndarray, config: LiftConfig) -> np.ndarray:
     """(H, W) bool: where a query point may be selected: the smooth depth mask, shrunk by ``query_margin`` so that
     the patch around a query lies on one surface. A patch that straddles a silhouette holds the background,
-    which moves differently: such tracks drift or are cut soon (``bench.tracker``, UR5 multisine: with this
-    margin AJ 74 -> 84, <delta_avg> 87 -> 92, visible observations off by > 4 px 6.5% -> 2.1%)."""
+    which moves differently: such tracks drift or are cut soon (``bench.tracker`` measures the margin's effect)."""
     smooth = smooth_depth_mask(depth, config).astype(np.uint8)
     box = np.ones((config.query_margin, config.query_margin), np.uint8)
     return cv2.erode(smooth, box, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)

@@ -10,9 +10,9 @@ forward-backward and appearance checks. Where both fail (LK moves the patch unwa
 the reference frame no longer looks like it), the affine motion of a wider neighbourhood that moved like the track
 places it and warps its larger reference patch, which is aligned there (``search_*``), and failing that, aligned
 with its warp refined too (a face turns unevenly, and the neighbours' warp is a rough one); a track of the still
-world is also looked for at its reference position. (ORB descriptors were measured to separate the same point from
-other points poorly on these textures under rotation, so re-identification matches patches, which the sub-pixel LK
-refinement needs anyway; the reference descriptors are still returned for the model.)
+world is also looked for at its reference position. Re-identification matches patches, not ORB descriptors: on
+these textures under rotation the descriptors tell the same point from others poorly, and the sub-pixel LK
+refinement needs the patches anyway (the reference descriptors are still returned for the model).
 
 Arrays are time-major like the tracker's: ``uv`` (T, N, 2) float32 pixels, ``vis`` (T, N) bool, frame ``ref`` the
 reference frame; indices ``idx`` (L,) pick tracks, ``since`` (L,) the frames they were last seen in.
@@ -133,9 +133,8 @@ class LostSearch:
           only roughly follows a face that turned unevenly;
         - failing that, for the tracks ``still`` (seen mostly at their reference position), there, unwarped:
           the cameras are stationary, and a point of the world hidden for a while is there again, even where
-          its track had been dragged off by the occluder before it was cut. (Tried for every track, this found
-          points of moving links at their reference positions on look-alike texture; a model learned from
-          such tracks had keypoints the gateway found a metre off.)
+          its track had been dragged off by the occluder before it was cut. (Not for every track: a moving
+          link's point looked for at its reference position finds look-alike texture there.)
         Marks the tracks found, and returns their indices."""
         moved = idx[:0]
         js = self.neighbours[idx]  # (L, K)

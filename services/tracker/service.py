@@ -161,7 +161,7 @@ class TrackerService:
             dataset = Dataset.open(rec.root)
             # The reference frame, where the joints' zero is, is the last static frame: the pose the motion starts
             # from. The first motion frame shows that pose too, but frames arrive with drop-on-congestion, and had
-            # it been lost, the next one would have moved every zero (a compose run's model was 5.5 deg out so).
+            # it been lost, the next one would have moved every zero by that frame's motion.
             k = max(rec.static_frames - 1, 0)
             config = TrackConfig(
                 backend=self.settings.backend, points_per_camera=self.settings.points_per_camera, ref_frame=k
