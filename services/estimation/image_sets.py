@@ -11,13 +11,13 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TypeVar
 
 import numpy as np
 
 from services.estimation.predict import guess, predicted_warps
-from services.estimation.search import View, place_unseen
+from services.estimation.search import View, place_unseen, unsupported
 from services.structure.estimator import Estimate, estimate, spread
 from services.structure.model_codec import Model
 from services.tracker.klt import SPARSE, KltTracker
@@ -30,6 +30,8 @@ from shared.rig import Camera, cameras_from_dicts
 
 BASE_KEYPOINTS = 30  # per camera
 BODY_KEYPOINTS = 40  # per camera and moving body
+JUMP_KEYPOINTS = 10  # a body seen with this many keypoints ...
+JUMP_SHARE = 0.25  # ... and then with under this share of them has jumped
 SECOND_LOOK_PX = 8.0  # a lost keypoint the first estimate moves this far (pixels) is searched for once more
 P = TypeVar("P")
 
@@ -150,6 +152,21 @@ def second_look(prepared: Prepared, look: Look, positions: np.ndarray) -> Look |
     return Look(look.camera, look.sel, start, seen, look.depth_mm)
 
 
+def jumped(model: Model, looks: list[Look], last: Last) -> np.ndarray:
+    """(J,) bool: the joints whose child body the ``last`` image set showed (``JUMP_KEYPOINTS`` of its keypoints
+    or more, in the cameras of ``looks``) and of which this set's first look found under ``JUMP_SHARE``: a motion
+    since the last set too large to follow. A body not seen then either is hidden (or was searched for in vain)
+    and is left to the keypoints' regular search from the reference frame; one with a few keypoints flickers."""
+    k = model.kinematics
+    before, now = np.zeros(len(k.children), int), np.zeros(len(k.children), int)
+    for look in looks:
+        if (seen := last.sightings.get(look.camera.id)) is not None:
+            body = k.body[look.sel]
+            before += [int((body[seen.visible] == c).sum()) for c in k.children]
+            now += [int((body[look.seen.visible] == c).sum()) for c in k.children]
+    return (before >= JUMP_KEYPOINTS) & (now < JUMP_SHARE * before)
+
+
 def estimate_looks(model: Model, looks: list[Look], q0: np.ndarray | None) -> Estimate:
     """Joint values from the keypoints all cameras' ``looks`` found, starting at ``q0``."""
     points = np.full((len(model.kinematics.X), 3), np.nan)
@@ -190,13 +207,20 @@ def estimate_image_set(
     looks = [look for look in prepared.pool.map(camera, pairs) if look is not None]
     est = estimate_looks(model, looks, None if last is None else last.positions)
     q = est.positions
-    if not np.isfinite(q).all():
-        views = [View(x.camera, x.sel, prepared.references[x.camera.id], x.seen.gray) for x in looks]
-        q = place_unseen(model, views, q, prepared.tracker.tracker.config.search_patch)
-    if np.isfinite(q).any():
+    views = [View(x.camera, x.sel, prepared.references[x.camera.id], x.seen.gray) for x in looks]
+    patch = prepared.tracker.tracker.config.search_patch
+    cold = last is None  # nothing was followed: what the first look found from the reference pixels is checked
+    lost = np.ones(len(q), bool) if last is None else jumped(model, looks, last)
+    if cold:
+        q = np.where(unsupported(model, views, q, patch), np.nan, q)
+    if lost.any() and not np.isfinite(q).all():
+        q = place_unseen(model, views, q, patch, lost)
+    if lost.any() and np.isfinite(q).any():
         again = list(prepared.pool.map(lambda look: second_look(prepared, look, q), looks))
         if any(x is not None for x in again):
             looks = [look if x is None else x for look, x in zip(looks, again, strict=True)]
             est = estimate_looks(model, looks, q)
+    if cold:  # a value the images do not bear out is not given
+        est = replace(est, positions=np.where(unsupported(model, views, est.positions, patch), np.nan, est.positions))
     sightings = {look.camera.id: look.seen for look in looks}
     return joint_state(model, est, t), sightings

@@ -26,6 +26,7 @@ SEARCH_KEYPOINTS = 12  # per camera, of the child's keypoints, matched at each c
 SEARCH_WIDEN = 0.25  # the learned range is widened by this share of its span on each side
 SEARCH_MAX_CANDIDATES = 90
 SEARCH_MIN_FOUND = 6  # keypoints, over all cameras, a candidate must match to place a joint
+SUPPORT_PX = 3.0  # a joint value is borne out by keypoints matched this close to where it puts them
 
 
 @dataclass(frozen=True)
@@ -61,29 +62,49 @@ def candidates(model: Model, j: int, pixels: Callable[[np.ndarray], np.ndarray])
     return np.interp(np.linspace(0.0, path[-1], n), path, fine)
 
 
-def matches(model: Model, views: Sequence[View], q: np.ndarray, patch: int) -> int:
-    """How many of the model's keypoints of ``views`` match, over all cameras, where the model puts them at
-    joint values ``q`` (their reference patches warped as it predicts)."""
+def matches(model: Model, views: Sequence[View], q: np.ndarray, patch: int, within: float = np.inf) -> int:
+    """How many of the model's keypoints of ``views`` match, over all cameras, near where the model puts them at
+    joint values ``q`` (their reference patches warped as it predicts): found within ``RECOVER_RADIUS_PX``, and
+    within ``within`` pixels of the prediction."""
     n = 0
     for v in views:
         uv, W = guess(model, v.camera, v.sel, q), predicted_warps(model, v.camera, v.sel, q)
-        n += int(match_warped(v.reference.gray, v.reference.queries, v.image, uv, W, patch)[1].sum())
+        pos, ok = match_warped(v.reference.gray, v.reference.queries, v.image, uv, W, patch)
+        n += int((ok & (np.linalg.norm(pos - uv, axis=1) <= within)).sum())
     return n
 
 
-def place_unseen(model: Model, views: Sequence[View], q: np.ndarray, patch: int) -> np.ndarray:
-    """``q`` (J,) with its NaN joints placed where the ``views`` show their child bodies: each at the candidate
-    value (:func:`candidates`) that matches the most keypoints of its child, at least ``SEARCH_MIN_FOUND``
-    (still NaN where none does, or an earlier joint of the chain is NaN). Keypoints are matched with ``patch``
-    wide patches."""
+def unsupported(model: Model, views: Sequence[View], q: np.ndarray, patch: int) -> np.ndarray:
+    """(J,) bool: the joints with a value in ``q`` whose child's keypoints match (:func:`matches`) fewer than
+    ``SEARCH_MIN_FOUND`` times within ``SUPPORT_PX`` of where the model puts them at ``q``: a value the images
+    do not bear out."""
+    k = model.kinematics
+    out = np.zeros(len(k.children), bool)
+    for j, child in enumerate(k.children):
+        if np.isfinite(q[j]):
+            mine = [
+                v.subset(spread(m, SEARCH_KEYPOINTS)) for v in views if len(m := np.flatnonzero(k.body[v.sel] == child))
+            ]
+            out[j] = matches(model, mine, np.nan_to_num(q), patch, SUPPORT_PX) < SEARCH_MIN_FOUND
+    return out
+
+
+def place_unseen(
+    model: Model, views: Sequence[View], q: np.ndarray, patch: int, which: np.ndarray | None = None
+) -> np.ndarray:
+    """``q`` (J,) with its NaN joints (of ``which`` (J,) bool, default all) placed where the ``views`` show their
+    child bodies: each at the candidate value (:func:`candidates`) that matches the most keypoints of its child,
+    at least ``SEARCH_MIN_FOUND`` (still NaN where none does, or an earlier joint of the chain is NaN). Keypoints
+    are matched with ``patch`` wide patches."""
     k = model.kinematics
     q = np.array(q, np.float64)
+    which = np.ones(len(q), bool) if which is None else which
     placed = {k.base}
     for j, (parent, child) in enumerate(zip(k.parents, k.children, strict=True)):
         if np.isfinite(q[j]):
             placed.add(child)
             continue
-        if parent not in placed:
+        if parent not in placed or not which[j]:
             continue
         mine = [
             v.subset(spread(m, SEARCH_KEYPOINTS)) for v in views if len(m := np.flatnonzero(k.body[v.sel] == child))

@@ -1,6 +1,7 @@
 """`POST /v1/estimate` with rendered image sets (slow: renders, tracks and learns a small scene once)."""
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
@@ -10,12 +11,15 @@ from fastapi.testclient import TestClient
 from services.api.app import create_app
 from services.api.gateway import ModelHolder
 from services.api.settings import ApiSettings
+from services.estimation.image_sets import Prepared
+from services.estimation.search import View, unsupported
 from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
 from services.structure.learn import learn
 from services.structure.model import build_model
 from services.structure.store import ModelStore
+from services.tracker.klt_config import SPARSE
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset, depth_to_mm
 from tests.conftest import image_set_files
@@ -97,6 +101,34 @@ def test_a_first_image_set_far_from_the_reference_gives_the_joint_values(served)
     assert len(far) >= 3, np.degrees(truth.values)  # the case this test is about
     errors = _errors_deg(ds, model, doc, far[np.linspace(0, len(far) - 1, 3).astype(int)], fresh=True)
     assert np.isfinite(errors).all() and np.max(errors) < 0.5, errors
+
+
+def test_the_images_bear_out_a_joint_value_only_where_it_is(served):
+    """The check that keeps a first image set from answering with what a few look-alike keypoints suggest: over
+    the frames 20 deg or more from the reference, at the true joint value the child's warped reference patches
+    match where the model puts them (in most: the quarter-size images show little of a turned face), 8 deg off
+    in none."""
+    ds, model, doc = served
+    i, truth, sign = _moving_joint(model, doc)
+    with ThreadPoolExecutor(1) as pool:
+        prepared = Prepared.create(model, pool)
+    right, off = [], []
+    for k in np.flatnonzero(np.abs(truth.values) > np.deg2rad(20)):
+        views = [
+            View(
+                c,
+                prepared.keypoints[c.id],
+                prepared.references[c.id],
+                cv2.cvtColor(ds.rgb(c.id, k), cv2.COLOR_RGB2GRAY),
+            )
+            for c in ds.cameras
+        ]
+        q = np.zeros(len(model.doc["joints"]))
+        q[i] = sign * truth.values[k]
+        right.append(not unsupported(model, views, q, SPARSE.search_patch)[i])
+        q[i] += np.deg2rad(8)
+        off.append(not unsupported(model, views, q, SPARSE.search_patch)[i])
+    assert np.mean(right) >= 0.8 and not any(off), (right, off)
 
 
 def _png(img):
