@@ -37,6 +37,7 @@ bench: setup
 	$(BIN)/python -m bench.tracker
 	$(BIN)/python -m bench.structure
 	$(BIN)/python -m bench.api
+	$(BIN)/python -m bench.jumps
 
 clean:
 	rm -rf $(VENV) .obik .pytest_cache .mypy_cache .ruff_cache
