@@ -7,6 +7,7 @@ from __future__ import annotations
 import itertools
 import math
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -23,14 +24,25 @@ from shared.messages import JointState
 CAMERA_WORKERS = 4
 
 
-class ModelHolder:
-    """The model served. A swap is atomic; a request keeps the snapshot it started with. It also remembers the
-    last estimate of each model, where estimating the next image set starts."""
+DEFAULT_STREAM = "default"  # the stream of requests that name none
 
-    def __init__(self, model: Model | None = None) -> None:
+
+class StreamsFull(GatewayError):
+    """A new stream while as many as allowed are live."""
+
+
+class ModelHolder:
+    """The model served. A swap is atomic; a request keeps the snapshot it started with. It also remembers, per
+    stream of image sets (each client's own, by name), where the last estimate of the model left off: where
+    estimating the stream's next image set starts. A stream idle for ``stream_idle_s`` is forgotten; at most
+    ``max_streams`` are kept."""
+
+    def __init__(self, model: Model | None = None, max_streams: int = 64, stream_idle_s: float = 300.0) -> None:
         self._pool = ThreadPoolExecutor(max_workers=CAMERA_WORKERS, thread_name_prefix="camera")
         self._served = None if model is None else Prepared.create(model, self._pool)
-        self._last: dict[str, Last] = {}
+        self._last: dict[tuple[str, str], Last] = {}  # by (model version, stream)
+        self._used: dict[str, float] = {}  # by stream: when it was last given an image set (time.monotonic)
+        self._max_streams, self._idle_s = max_streams, stream_idle_s
         self._arrivals = itertools.count()
         self._lock = threading.Lock()
 
@@ -47,29 +59,53 @@ class ModelHolder:
         with self._lock:
             self._served = served
 
-    def last(self, version: str) -> Last | None:
+    def admit(self, stream: str, now: float | None = None) -> None:
+        """Note an image set of ``stream``; forget the streams idle too long; raise :class:`StreamsFull` for a new
+        stream while ``max_streams`` are live."""
+        now = time.monotonic() if now is None else now
         with self._lock:
-            return self._last.get(version)
+            for name in [n for n, t in self._used.items() if now - t > self._idle_s]:
+                del self._used[name]
+                self._last = {key: last for key, last in self._last.items() if key[1] != name}
+            if stream not in self._used and len(self._used) >= self._max_streams:
+                raise StreamsFull(
+                    f"{len(self._used)} streams are live, the most this gateway keeps; one is forgotten after "
+                    f"{self._idle_s:.0f} s without an image set"
+                )
+            self._used[stream] = now
+
+    def last(self, version: str, stream: str = DEFAULT_STREAM) -> Last | None:
+        with self._lock:
+            return self._last.get((version, stream))
 
     def arrival(self) -> int:
         """A number for an image set as it arrives, larger than any before: what :meth:`remember` orders by."""
         return next(self._arrivals)
 
     def remember(
-        self, version: str, positions: np.ndarray, sightings: dict[str, Sighting] | None, arrival: int
+        self,
+        version: str,
+        positions: np.ndarray,
+        sightings: dict[str, Sighting] | None,
+        arrival: int,
+        stream: str = DEFAULT_STREAM,
     ) -> None:
         """Keep ``positions`` (joints it could not see keep their last value) and the cameras' ``sightings`` as
-        the start of the next estimate of model ``version``, unless an image set that arrived later than this
-        one (``arrival``) was remembered already: with several estimates in flight, the next starts from the
-        newest, not from whichever finished last."""
+        the start of the next estimate of model ``version`` in ``stream``, unless an image set of the stream that
+        arrived later than this one (``arrival``) was remembered already: with several estimates in flight, the
+        next starts from the newest, not from whichever finished last. Other versions' states are dropped."""
         with self._lock:
-            previous = self._last.get(version)
+            previous = self._last.get((version, stream))
             if previous is not None and arrival < previous.arrival:
                 return
             if previous is not None and previous.positions is not None:
                 positions = np.where(np.isfinite(positions), positions, previous.positions)
             seen = {**(previous.sightings if previous is not None else {}), **(sightings or {})}
-            self._last = {version: Last(positions if np.isfinite(positions).all() else None, seen, arrival)}
+            kept = {key: last for key, last in self._last.items() if key[0] == version}
+            self._last = {
+                **kept,
+                (version, stream): Last(positions if np.isfinite(positions).all() else None, seen, arrival),
+            }
 
 
 @dataclass(frozen=True)

@@ -66,7 +66,7 @@ def _serve(server: uvicorn.Server) -> threading.Thread:
 def main() -> int:
     settings = ApiSettings()
     configure_logging(settings.log_level)
-    holder = ModelHolder()
+    holder = ModelHolder(max_streams=settings.max_streams, stream_idle_s=settings.stream_idle_s)
     store = ModelStore(settings.model_dir)
     load_persisted(store, holder)
     slot = BusSlot()

@@ -17,19 +17,19 @@ from typing import Annotated, Any, Protocol
 
 import msgspec
 import numpy as np
-from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi import APIRouter, Depends, Header, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from starlette.concurrency import run_in_threadpool
 
 from services.api.errors import GatewayError, TooLarge, WrongType
-from services.api.gateway import KeypointObservation, ModelHolder, estimate_images
+from services.api.gateway import DEFAULT_STREAM, KeypointObservation, ModelHolder, StreamsFull, estimate_images
 from services.api.schemas import EstimateResponse, KeypointsRequest, LearnBody
 from services.api.settings import ApiSettings
 from services.estimation.image_sets import estimate_keypoints
 from services.structure.model_codec import Model
 from shared.codec import json_number
-from shared.messages import JointState, LearnRequest, RunStatus
+from shared.messages import InvalidName, JointState, LearnRequest, RunStatus, check_name
 
 IMAGES = "/v1/estimate"
 KEYPOINTS = "/v1/estimate/keypoints"
@@ -223,19 +223,32 @@ async def _files(request: Request) -> dict[str, tuple[bytes, str | None]]:
 
 @v1.post("/estimate", response_model=EstimateResponse)
 async def estimate_from_images(
-    request: Request, holder: Holder, settings: Settings, measures: Measures, bus: Bus
+    request: Request,
+    holder: Holder,
+    settings: Settings,
+    measures: Measures,
+    bus: Bus,
+    x_obik_stream: Annotated[str | None, Header(description="the client's stream of image sets")] = None,
 ) -> dict[str, Any]:
     """Multipart ``rgb_<camera_id>`` (PNG or JPEG) and ``depth_<camera_id>`` (16-bit PNG, mm) for some or all of
-    the model's cameras."""
+    the model's cameras. Each stream of image sets (header ``X-Obik-Stream``, a name; without it, the default
+    stream) is followed on its own, from where its last image set left off."""
     started = time.perf_counter()
     arrival = holder.arrival()
     served = holder.served()
     if served is None:
         raise HTTPException(503, "no model yet: learn one first", headers={"Retry-After": "5"})
+    try:
+        stream = DEFAULT_STREAM if x_obik_stream is None else check_name("stream", x_obik_stream)
+        holder.admit(stream)
+    except InvalidName as exc:
+        raise HTTPException(422, str(exc)) from exc
+    except StreamsFull as exc:
+        raise HTTPException(429, str(exc), headers={"Retry-After": str(round(settings.stream_idle_s))}) from exc
     files = await _files(request)
     with _state(request, "in_flight").slot():
         try:  # decoding and estimating run in worker threads: health endpoints answer meanwhile
-            last = holder.last(served.model.version)
+            last = holder.last(served.model.version, stream)
             state, sightings = await run_in_threadpool(
                 estimate_images, served, files, settings.max_file_bytes, last, started
             )
@@ -245,7 +258,7 @@ async def estimate_from_images(
             raise HTTPException(415, str(exc)) from exc
         except GatewayError as exc:
             raise HTTPException(422, str(exc)) from exc
-    holder.remember(served.model.version, np.array(state.position, float), sightings, arrival)
+    holder.remember(served.model.version, np.array(state.position, float), sightings, arrival, stream)
     return _answer(state, measures, bus)
 
 

@@ -21,7 +21,7 @@ def serve(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from exc
     settings = ApiSettings(host=args.host, port=args.port)
     uvicorn.run(
-        create_app(settings, ModelHolder(model)),
+        create_app(settings, ModelHolder(model, settings.max_streams, settings.stream_idle_s)),
         host=settings.host,
         port=settings.port,
         log_level="warning",

@@ -103,6 +103,30 @@ def test_a_first_image_set_far_from_the_reference_gives_the_joint_values(served)
     assert np.isfinite(errors).all() and np.max(errors) < 0.5, errors
 
 
+def test_two_clients_on_two_streams_each_get_their_own_joint_values(served):
+    """Two controllers posting interleaved, one through the motion forwards, one backwards: each on its own stream
+    is followed from its own last image set, and is as accurate as alone."""
+    ds, model, doc = served
+    i, truth, sign = _moving_joint(model, doc)
+    holder = ModelHolder(model)
+    c = TestClient(create_app(ApiSettings(), holder))
+    frames = {"forward": list(range(1, ds.frames, 2)), "backward": list(range(ds.frames - 1, 0, -2))}
+    errors: dict[str, list[float]] = {name: [] for name in frames}
+    for pair in zip(*frames.values(), strict=True):
+        for name, k in zip(frames, pair, strict=True):
+            r = c.post("/v1/estimate", files=image_set_files(ds, k), headers={"X-Obik-Stream": name})
+            assert r.status_code == 200, r.text
+            value = r.json()["position"][i]
+            errors[name].append(np.inf if value is None else abs(sign * value - truth.values[k]))
+    for name, e in errors.items():
+        e = np.degrees(e)
+        assert np.isfinite(e).all() and np.median(e) < 0.5 and np.percentile(e, 95) < 2.0, (name, e)
+        # each stream's next image set starts where its own last one left off
+        last = holder.last(model.version, name)
+        assert abs(sign * last.positions[i] - truth.values[frames[name][-1]]) < np.deg2rad(0.5), name
+    assert holder.last(model.version) is None  # nothing was posted without a stream
+
+
 def test_the_images_bear_out_a_joint_value_only_where_it_is(served):
     """The check that keeps a first image set from answering with what a few look-alike keypoints suggest: over
     the frames 20 deg or more from the reference, at the true joint value the child's warped reference patches

@@ -8,7 +8,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from services.api.app import create_app
-from services.api.gateway import ModelHolder
+from services.api.gateway import ModelHolder, StreamsFull
 from services.api.settings import ApiSettings
 from services.structure.learn import learn
 from services.structure.model import build_model
@@ -197,6 +197,34 @@ def test_the_newest_image_set_is_where_the_next_estimate_starts(mechanism):
     np.testing.assert_allclose(holder.last(model.version).positions, [0.2, 0.3])
     holder.remember(model.version, np.array([0.4, np.nan]), {}, holder.arrival())
     np.testing.assert_allclose(holder.last(model.version).positions, [0.4, 0.3])
+
+
+def test_streams_are_followed_apart_and_bounded(mechanism):
+    """Each stream keeps its own start; a bad stream name is a 422, a new stream beyond the bound a 429 until one
+    has been idle long enough to be forgotten."""
+    _, _, model = mechanism
+    holder = ModelHolder(model, max_streams=2, stream_idle_s=10)
+    holder.admit("a", now=0.0)
+    holder.admit("b", now=1.0)
+    holder.remember(model.version, np.array([0.2, 0.3]), {}, holder.arrival(), "a")
+    holder.remember(model.version, np.array([-0.1, 0.5]), {}, holder.arrival(), "b")
+    np.testing.assert_allclose(holder.last(model.version, "a").positions, [0.2, 0.3])
+    np.testing.assert_allclose(holder.last(model.version, "b").positions, [-0.1, 0.5])
+    assert holder.last(model.version) is None  # the default stream has seen nothing
+    with pytest.raises(StreamsFull, match="2 streams are live"):
+        holder.admit("c", now=5.0)
+    holder.admit("b", now=9.0)
+    holder.admit("c", now=10.5)  # "a" was idle for over 10 s: forgotten, with its start
+    assert holder.last(model.version, "a") is None
+    np.testing.assert_allclose(holder.last(model.version, "b").positions, [-0.1, 0.5])
+
+    c = TestClient(create_app(ApiSettings(), ModelHolder(model, max_streams=1)))
+    r = c.post("/v1/estimate", headers={"X-Obik-Stream": "../x"}, files={"rgb_cam0": ("a.png", b"", "image/png")})
+    assert r.status_code == 422 and "invalid stream" in r.json()["detail"]
+    r = c.post("/v1/estimate", headers={"X-Obik-Stream": "arm-1"}, files={"x": ("a.png", b"", "image/png")})
+    assert r.status_code == 422  # admitted; the images are what is wrong
+    r = c.post("/v1/estimate", headers={"X-Obik-Stream": "arm-2"}, files={"x": ("a.png", b"", "image/png")})
+    assert r.status_code == 429 and "streams are live" in r.json()["detail"] and "Retry-After" in r.headers
 
 
 def test_a_chunked_body_over_the_limit_is_refused(mechanism):
