@@ -207,7 +207,8 @@ def estimate_image_set(
     looks = [look for look in prepared.pool.map(camera, pairs) if look is not None]
     est = estimate_looks(model, looks, None if last is None else last.positions)
     q = est.positions
-    views = [View(x.camera, x.sel, prepared.references[x.camera.id], x.seen.gray) for x in looks]
+    refs = prepared.references
+    views = [View(x.camera, x.sel, refs[x.camera.id].gray, refs[x.camera.id].queries, x.seen.gray) for x in looks]
     patch = prepared.tracker.tracker.config.search_patch
     cold = last is None  # nothing was followed: what the first look found from the reference pixels is checked
     lost = np.ones(len(q), bool) if last is None else jumped(model, looks, last)

@@ -11,14 +11,14 @@ Joint values are the model's (radians or metres, relative to its reference frame
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from services.estimation.predict import guess, predicted_warps
 from services.structure.estimator import spread
 from services.structure.model_codec import Model
-from services.tracker.relocate import RECOVER_RADIUS_PX, Reference, match_warped
+from services.tracker.relocate import RECOVER_RADIUS_PX, match_warped
 from shared.rig import Camera
 
 SEARCH_STEP_PX = float(RECOVER_RADIUS_PX)  # the most the child's keypoints move between two candidate values
@@ -31,17 +31,17 @@ SUPPORT_PX = 3.0  # a joint value is borne out by keypoints matched this close t
 
 @dataclass(frozen=True)
 class View:
-    """One camera's part of an image set: its model keypoints ``sel``, its reference frame prepared for them and
-    the new image (H, W) grey."""
+    """One camera's part of an image set: its model keypoints ``sel``, the reference frame (H, W) grey and
+    where they are in it (``queries`` (len(sel), 2) pixels), and the new image (H, W) grey."""
 
     camera: Camera
     sel: np.ndarray
-    reference: Reference
+    reference: np.ndarray
+    queries: np.ndarray
     image: np.ndarray
 
     def subset(self, m: np.ndarray) -> View:
-        ref = self.reference
-        return View(self.camera, self.sel[m], replace(ref, queries=ref.queries[m], patches=ref.patches[m]), self.image)
+        return View(self.camera, self.sel[m], self.reference, self.queries[m], self.image)
 
 
 def candidates(model: Model, j: int, pixels: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
@@ -69,7 +69,7 @@ def matches(model: Model, views: Sequence[View], q: np.ndarray, patch: int, with
     n = 0
     for v in views:
         uv, W = guess(model, v.camera, v.sel, q), predicted_warps(model, v.camera, v.sel, q)
-        pos, ok = match_warped(v.reference.gray, v.reference.queries, v.image, uv, W, patch)
+        pos, ok = match_warped(v.reference, v.queries, v.image, uv, W, patch)
         n += int((ok & (np.linalg.norm(pos - uv, axis=1) <= within)).sum())
     return n
 

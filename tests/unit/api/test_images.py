@@ -142,7 +142,8 @@ def test_the_images_bear_out_a_joint_value_only_where_it_is(served):
             View(
                 c,
                 prepared.keypoints[c.id],
-                prepared.references[c.id],
+                prepared.references[c.id].gray,
+                prepared.references[c.id].queries,
                 cv2.cvtColor(ds.rgb(c.id, k), cv2.COLOR_RGB2GRAY),
             )
             for c in ds.cameras
