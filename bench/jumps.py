@@ -22,6 +22,7 @@ import numpy as np
 from fastapi.testclient import TestClient
 
 from bench.report import emit
+from bench.zoo import learning_simulation
 from services.api.app import create_app
 from services.api.gateway import ModelHolder
 from services.api.settings import ApiSettings
@@ -41,9 +42,7 @@ STATIC = 12
 
 
 def learned_model(work: Path) -> Model:
-    sim = Simulation.prepare(SimConfig(trajectory=TRAJECTORY, frames=60, seed=0))
-    qpos = np.concatenate([np.repeat(sim.qpos[:1], STATIC, 0), sim.qpos])
-    ds = Dataset.open(record(Simulation(sim.scene, sim.cameras, qpos, sim.config, sim.motions), work / "learn"))
+    ds = Dataset.open(record(learning_simulation(None, 0, 60, STATIC, 640, 480, TRAJECTORY), work / "learn"))
     ref = STATIC - 1
     tracks = track_dataset(ds, TrackConfig(ref_frame=ref))
     learned = learn(tracks, LearnConfig(), cameras=list(ds.cameras), static_frames=ref)

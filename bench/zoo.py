@@ -51,9 +51,12 @@ def mechanisms() -> list[str]:
     return [*zoo_names(), UR5]
 
 
-def learning_simulation(mjcf: Path | None, seed: int, frames: int, static: int, width: int, height: int) -> Simulation:
+def learning_simulation(
+    mjcf: Path | None, seed: int, frames: int, static: int, width: int, height: int, trajectory: str = "multisine"
+) -> Simulation:
     """The simulation of a learning run: ``static`` frames at home, then the ``frames`` of the excitation."""
-    sim = Simulation.prepare(SimConfig(mjcf=mjcf, seed=seed, frames=frames, width=width, height=height))
+    config = SimConfig(mjcf=mjcf, trajectory=trajectory, seed=seed, frames=frames, width=width, height=height)
+    sim = Simulation.prepare(config)
     qpos = np.concatenate([np.repeat(sim.qpos[:1], static, 0), sim.qpos])
     return Simulation(sim.scene, sim.cameras, qpos, sim.config, sim.motions)
 

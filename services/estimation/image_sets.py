@@ -103,9 +103,10 @@ def estimate_keypoints(model: Model, points: np.ndarray, seen: np.ndarray) -> Jo
     return joint_state(model, estimate(model.kinematics, points, seen), t)
 
 
-def lift(camera: Camera, seen: Sighting, depth_mm: np.ndarray) -> np.ndarray:
-    """World points (N, 3) of the points ``seen`` found (NaN where not found or without valid depth)."""
-    d = sample_depth(depth_from_mm(depth_mm), seen.uv, LiftConfig())
+def lift(camera: Camera, seen: Sighting, depth: np.ndarray) -> np.ndarray:
+    """World points (N, 3) of the points ``seen`` found, with ``depth`` (H, W) metres (NaN where not found or
+    without valid depth)."""
+    d = sample_depth(depth, seen.uv, LiftConfig())
     ok = seen.visible & np.isfinite(d)
     points = np.full((len(seen.uv), 3), np.nan)
     points[ok] = pixel_to_world(camera.K, camera.T_world_cam, seen.uv[ok], d[ok])
@@ -121,10 +122,10 @@ class Look:
     sel: np.ndarray
     start: np.ndarray  # (len(sel), 2) pixels
     seen: Sighting
-    depth_mm: np.ndarray
+    depth: np.ndarray  # (H, W) metres, NaN invalid
 
     def points(self) -> np.ndarray:
-        return lift(self.camera, self.seen, self.depth_mm)
+        return lift(self.camera, self.seen, self.depth)
 
 
 def first_look(
@@ -135,7 +136,7 @@ def first_look(
     seen = prepared.tracker.relocate(
         prepared.references[camera.id], image, start, None if last is None else last.sightings.get(camera.id)
     )
-    return Look(camera, sel, start, seen, depth_mm)
+    return Look(camera, sel, start, seen, depth_from_mm(depth_mm))
 
 
 def second_look(prepared: Prepared, look: Look, positions: np.ndarray) -> Look | None:
@@ -149,7 +150,7 @@ def second_look(prepared: Prepared, look: Look, positions: np.ndarray) -> Look |
         return None
     warps = predicted_warps(prepared.model, look.camera, look.sel, positions)
     seen = prepared.tracker.recover(prepared.references[look.camera.id], look.seen, start, warps, todo)
-    return Look(look.camera, look.sel, start, seen, look.depth_mm)
+    return Look(look.camera, look.sel, start, seen, look.depth)
 
 
 def jumped(model: Model, looks: list[Look], last: Last) -> np.ndarray:

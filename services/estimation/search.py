@@ -74,6 +74,19 @@ def matches(model: Model, views: Sequence[View], q: np.ndarray, patch: int, with
     return n
 
 
+def child_views(model: Model, views: Sequence[View], child: int) -> list[View]:
+    """The ``views`` cut to up to ``SEARCH_KEYPOINTS`` of body ``child``'s keypoints each (none: left out)."""
+    body = model.kinematics.body
+    return [v.subset(spread(m, SEARCH_KEYPOINTS)) for v in views if len(m := np.flatnonzero(body[v.sel] == child))]
+
+
+def with_joint(q: np.ndarray, j: int, values: np.ndarray) -> np.ndarray:
+    """(S, J): ``q`` (J,) (NaN as 0) with joint ``j`` at each of ``values`` (S,)."""
+    Q = np.repeat(np.nan_to_num(q)[None], len(values), 0)
+    Q[:, j] = values
+    return Q
+
+
 def unsupported(model: Model, views: Sequence[View], q: np.ndarray, patch: int) -> np.ndarray:
     """(J,) bool: the joints with a value in ``q`` whose child's keypoints match (:func:`matches`) fewer than
     ``SEARCH_MIN_FOUND`` times within ``SUPPORT_PX`` of where the model puts them at ``q``: a value the images
@@ -82,10 +95,9 @@ def unsupported(model: Model, views: Sequence[View], q: np.ndarray, patch: int) 
     out = np.zeros(len(k.children), bool)
     for j, child in enumerate(k.children):
         if np.isfinite(q[j]):
-            mine = [
-                v.subset(spread(m, SEARCH_KEYPOINTS)) for v in views if len(m := np.flatnonzero(k.body[v.sel] == child))
-            ]
-            out[j] = matches(model, mine, np.nan_to_num(q), patch, SUPPORT_PX) < SEARCH_MIN_FOUND
+            out[j] = (
+                matches(model, child_views(model, views, child), np.nan_to_num(q), patch, SUPPORT_PX) < SEARCH_MIN_FOUND
+            )
     return out
 
 
@@ -106,24 +118,16 @@ def place_unseen(
             continue
         if parent not in placed or not which[j]:
             continue
-        mine = [
-            v.subset(spread(m, SEARCH_KEYPOINTS)) for v in views if len(m := np.flatnonzero(k.body[v.sel] == child))
-        ]
+        mine = child_views(model, views, child)
         if not mine:
             continue
 
-        def at(value: float, j: int = j) -> np.ndarray:
-            qv = np.nan_to_num(q)
-            qv[j] = value
-            return qv
-
         def pixels(values: np.ndarray, mine: list[View] = mine, j: int = j) -> np.ndarray:
-            Q = np.repeat(np.nan_to_num(q)[None], len(values), 0)
-            Q[:, j] = values
+            Q = with_joint(q, j, values)
             return np.concatenate([guess(model, v.camera, v.sel, Q) for v in mine], axis=1)
 
         values = candidates(model, j, pixels)
-        counts = np.array([matches(model, mine, at(v), patch) for v in values])
+        counts = np.array([matches(model, mine, qv, patch) for qv in with_joint(q, j, values)])
         if counts.max() >= SEARCH_MIN_FOUND:
             q[j] = values[int(np.argmax(counts))]
             placed.add(child)
