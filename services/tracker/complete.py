@@ -19,7 +19,15 @@ the points around them; with depth this is geometry:
    median of 3 x 3 pixels, or at a depth edge, where the sensor drops most pixels, the nearest valid one) is the
    predicted depth within ``z_tol``, the point is in view there. Something nearer covers it; farther away, the
    prediction is off the surface.
-5. The position is refined by aligning the track's reference patch (``patch`` px), warped by the partners'
+5. Before any of this, observations the tracker calls visible are checked the same way: where a track's
+   *robust partners* (as in 2, with the distance kept within ``partner_std`` of its median in 70 % of the
+   frames both were seen in, so that the frames in which a track went wrong do not cost it its partners) fix a good fit and the observation lies
+   farther than ``max(verify_abs, verify_rms x fit RMS)`` from where they put it, the tracker followed something
+   else (an occluder sliding over the point drags its patch along): the observation is dropped, and the
+   completion of steps 3-4 (with the partners of step 2 found again without it) places it again where the point
+   is in view. A whole neighbourhood dragged alike is not caught this way; its depth usually is (the lift's
+   jump test).
+6. The position is refined by aligning the track's reference patch (``patch`` px), warped by the partners'
    affine image motion, where the aligned patch matches (NCC >= ``refine_ncc``, moved < ``refine_shift`` px);
    elsewhere it is the prediction.
 
@@ -45,6 +53,7 @@ MIN_SPREAD = 0.003  # m: the partners' second principal spread; below it they li
 ALIGN_ITERATIONS = 8
 DEPTH_WINDOW = 3  # px: the side of the window depth is read in (:func:`_depth_at`)
 MIN_NEAREST = 2  # valid pixels there, at least, for the nearest surface
+ROBUST_QUANTILE = 0.7  # a robust partner keeps its distance (within partner_std) in this share of the frames
 
 
 @dataclass(frozen=True)
@@ -60,6 +69,8 @@ class CompletionConfig:
     refine_ncc: float = 0.6
     refine_shift: float = 3.0  # px
     patch: int = 11  # px
+    verify_abs: float = 0.01  # m
+    verify_rms: float = 5.0
 
 
 def complete(
@@ -80,34 +91,61 @@ def complete(
     z[tk, tn] = _depth_at(depth, tk, uv[tk, tn])[0]
     X = unproject(K, np.nan_to_num(uv), z).astype(np.float32)  # (T, N, 3), NaN where unseen
     seen = np.isfinite(z)
-    cand, partner = partners(X, seen, ref_frame, c)
+    cand, _, robust = partners(X, seen, ref_frame, c)
     if cand.shape[1] < c.min_partners:
         return tracks
+    k, i = np.nonzero(vis & seen[ref_frame][None, :])
+    keep = k != ref_frame
+    R, t, good, _, _, rms = _partner_fits(X, seen, ref_frame, k[keep], i[keep], cand, robust, c)
+    k, i = k[keep][good], i[keep][good]
+    off = np.linalg.norm(X[k, i] - np.einsum("lij,lj->li", R[good], X[ref_frame, i]) - t[good], axis=1)
+    wrong = off > np.maximum(c.verify_abs, c.verify_rms * rms[good])
+    vis[k[wrong], i[wrong]] = False
+    seen[k[wrong], i[wrong]] = False
+    cand, partner, _ = partners(X, seen, ref_frame, c)  # from what is left
     k, i = np.nonzero(~vis & seen[ref_frame][None, :])
-    usable = partner[i] & seen[k[:, None], cand[i]]  # (L, M), nearest first
-    keep = (k != ref_frame) & (usable.sum(1) >= c.min_partners)
-    k, i, usable = k[keep], i[keep], usable[keep]
-    first = np.argsort(~usable, axis=1, kind="stable")[:, : c.partners]  # the nearest usable ones ...
-    js = np.take_along_axis(cand[i], first, axis=1)  # (L, P)
-    sel = np.take_along_axis(usable, first, axis=1)  # ... where there are that many
-    A = np.nan_to_num(X[ref_frame][js])
-    B = np.nan_to_num(X[k[:, None], js])
-    R, t, sel = _trimmed_fit(A, B, sel, c.trim_abs)
-    r = np.linalg.norm(np.einsum("lij,lmj->lmi", R, A) + t[:, None] - B, axis=-1)
-    rms = np.sqrt((r**2 * sel).sum(1) / np.maximum(sel.sum(1), 1))
-    good = (sel.sum(1) >= c.min_partners) & (rms < c.max_residual) & (_spread(A, sel) >= MIN_SPREAD)
+    keep = k != ref_frame
+    k, i = k[keep], i[keep]
+    R, t, good, js, sel, _ = _partner_fits(X, seen, ref_frame, k, i, cand, partner, c)
+    k, i, R, t, js, sel = k[good], i[good], R[good], t[good], js[good], sel[good]
     p, zp = project(K, np.einsum("lij,lj->li", R, X[ref_frame, i]) + t)
     H, W = depth.shape[1:]
     m = c.patch / 2 + 1
     inside = (p[:, 0] >= m) & (p[:, 1] >= m) & (p[:, 0] < W - m) & (p[:, 1] < H - m)
     median, nearest = _depth_at(depth, k, p)
     zo = np.where(np.isfinite(median), median, nearest)
-    ok = good & inside & (np.abs(zo - zp) < c.z_tol)
+    ok = inside & (np.abs(zo - zp) < c.z_tol)
     k, i, p, js, sel = k[ok], i[ok], p[ok], js[ok], sel[ok]
     if len(k):
         uv[k, i] = _refined(frames, uv, ref_frame, k, i, p, js, sel, c)
         vis[k, i] = True
     return replace(tracks, uv=uv, visible=vis)
+
+
+def _partner_fits(
+    X: np.ndarray,
+    seen: np.ndarray,
+    ref: int,
+    k: np.ndarray,
+    i: np.ndarray,
+    cand: np.ndarray,
+    partner: np.ndarray,
+    c: CompletionConfig,
+) -> tuple[np.ndarray, ...]:
+    """The rigid motion from the reference frame to frames ``k`` (L,) of tracks ``i`` (L,) fixed by their nearest
+    ``partner`` tracks seen there (step 3): R (L, 3, 3), t (L, 3), whether the fit is good (L,), the partners used
+    (L, P), which of them it kept (L, P) and the fit's RMS residual over them (L,), metres."""
+    usable = partner[i] & seen[k[:, None], cand[i]]  # (L, M), nearest first
+    first = np.argsort(~usable, axis=1, kind="stable")[:, : c.partners]  # the nearest usable ones ...
+    js = np.take_along_axis(cand[i], first, axis=1)  # (L, P)
+    sel = np.take_along_axis(usable, first, axis=1)  # ... where there are that many
+    A = np.nan_to_num(X[ref][js])
+    B = np.nan_to_num(X[k[:, None], js])
+    R, t, sel = _trimmed_fit(A, B, sel, c.trim_abs)
+    r = np.linalg.norm(np.einsum("lij,lmj->lmi", R, A) + t[:, None] - B, axis=-1)
+    rms = np.sqrt((r**2 * sel).sum(1) / np.maximum(sel.sum(1), 1))
+    good = (sel.sum(1) >= c.min_partners) & (rms < c.max_residual) & (_spread(A, sel) >= MIN_SPREAD)
+    return R, t, good, js, sel, rms
 
 
 def _depth_at(depth: np.ndarray, k: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -136,46 +174,53 @@ def _depth_at(depth: np.ndarray, k: np.ndarray, uv: np.ndarray) -> tuple[np.ndar
     )
 
 
-def partners(X: np.ndarray, seen: np.ndarray, ref: int, c: CompletionConfig) -> tuple[np.ndarray, np.ndarray]:
+def partners(
+    X: np.ndarray, seen: np.ndarray, ref: int, c: CompletionConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(N, M) each track's ``candidates`` nearest tracks in the reference frame (nearest first; tracks unseen
-    there are never candidates), and (N, M) which of them are its rigid partners."""
+    there are never candidates), (N, M) which of them are its rigid partners, and (N, M) its robust partners
+    (the spread of their distance by a quantile of its deviations, :data:`ROBUST_QUANTILE`)."""
     at_ref = np.flatnonzero(seen[ref])
     M = min(c.candidates, len(at_ref) - 1)
     if M < 1:
-        return np.zeros((len(seen[0]), 0), int), np.zeros((len(seen[0]), 0), bool)
+        none = np.zeros((len(seen[0]), 0), bool)
+        return np.zeros((len(seen[0]), 0), int), none, none
     Xr = np.nan_to_num(X[ref], nan=np.inf)
     d = np.linalg.norm(Xr[:, None] - X[ref, at_ref][None], axis=-1)
     d[at_ref, np.arange(len(at_ref))] = np.inf  # not its own partner
     d = np.nan_to_num(d, nan=np.inf)
     cand = at_ref[np.argsort(d, axis=1)[:, :M]]  # (N, M)
-    n, var = _distance_spread(X, seen, cand)
-    return cand, (n >= c.partner_frames) & (var < c.partner_std**2)
+    n, var, spread = _distance_spread(X, seen, cand)
+    enough = n >= c.partner_frames
+    return cand, enough & (var < c.partner_std**2), enough & (spread < c.partner_std)
 
 
 @numba.njit(cache=True, nogil=True)
-def _distance_spread(X: np.ndarray, seen: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _distance_spread(X: np.ndarray, seen: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each track i and candidate ``cand[i, m]``: the frames (N, M) both were ``seen`` (T, N) in, and the
-    variance (N, M) of their distance there (points ``X`` (T, N, 3))."""
+    variance (N, M) of their distance there (points ``X`` (T, N, 3)) and its deviation from the median that
+    ``ROBUST_QUANTILE`` of those frames keep within (N, M)."""
     T, N, M = len(X), cand.shape[0], cand.shape[1]
     count = np.zeros((N, M), np.int64)
     var = np.zeros((N, M))
+    spread = np.zeros((N, M))
+    dist = np.empty(T)
     for i in range(N):
         for m in range(M):
             j = cand[i, m]
-            s = s2 = 0.0
             n = 0
             for t in range(T):
                 if seen[t, i] and seen[t, j]:
-                    d = np.sqrt(
+                    dist[n] = np.sqrt(
                         (X[t, i, 0] - X[t, j, 0]) ** 2 + (X[t, i, 1] - X[t, j, 1]) ** 2 + (X[t, i, 2] - X[t, j, 2]) ** 2
                     )
-                    s += d
-                    s2 += d * d
                     n += 1
             count[i, m] = n
             if n:
-                var[i, m] = s2 / n - (s / n) ** 2
-    return count, var
+                d = dist[:n]
+                var[i, m] = d.var()
+                spread[i, m] = np.quantile(np.abs(d - np.median(d)), ROBUST_QUANTILE)
+    return count, var, spread
 
 
 def _trimmed_fit(

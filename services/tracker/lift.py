@@ -1,7 +1,10 @@
 """Lifting 2D tracks to 3D world points with depth and calibration (the paper's Sec. V).
 
-Depth is looked up bilinearly where the 2x2 cell around the sub-pixel position is valid and smooth, and the
-observation is rejected
+Depth is read where the 2x2 cell around the sub-pixel position is valid and smooth: a plane fitted (least squares,
+refitted without outliers) to the pixels of the window around the cell that lie on the cell's surface (within
+``plane_band_abs + plane_band_rel * d`` of its bilinear depth), evaluated at the position. A sensor's per-pixel
+depth noise then averages over the window's pixels instead of the cell's four (a sixth of it for 36 pixels of
+independent noise, less where the sensor's noise is correlated). The observation is rejected
 - at a depth discontinuity: the depth range over a ``edge_window`` window exceeds
   ``edge_abs + edge_rel * d`` (silhouette points, whose depth jumps to the background), or the window holds
   invalid depth;
@@ -32,6 +35,8 @@ class LiftConfig:
     jump_abs: float = 0.05
     jump_per_frame: float = 0.04
     query_margin: int = 9  # px: the window around a query that must lie on one surface (about the tracker patch)
+    plane_band_abs: float = 0.005  # metres: window pixels this near the cell's depth (plus plane_band_rel of it) ...
+    plane_band_rel: float = 0.01  # ... are on its surface and fit its plane
 
 
 def smooth_depth_mask(depth: np.ndarray, config: LiftConfig) -> np.ndarray:
@@ -53,8 +58,9 @@ def query_mask(depth: np.ndarray, config: LiftConfig) -> np.ndarray:
 
 
 def sample_depth(depth: np.ndarray, uv: np.ndarray, config: LiftConfig) -> np.ndarray:
-    """Depth (N,) metres at sub-pixel ``uv`` (N, 2), bilinear; NaN where a pixel of the 2x2 cell is not in
-    :func:`smooth_depth_mask`, which is evaluated in the windows around the cells alone, not over the image."""
+    """Depth (N,) metres at sub-pixel ``uv`` (N, 2), from the plane of the surface around it (module docstring);
+    NaN where a pixel of the 2x2 cell is not in :func:`smooth_depth_mask`, which is evaluated in the windows
+    around the cells alone, not over the image."""
     h, w = depth.shape
     out = np.full(len(uv), np.nan, np.float32)
     finite = np.isfinite(uv).all(1)
@@ -86,8 +92,47 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, config: LiftConfig) -> np.nd
         + corners[:, 1, 0] * (1 - fu) * fv
         + corners[:, 1, 1] * fu * fv
     )
-    out[np.flatnonzero(inside)] = np.where(ok, d, np.nan)
+    ok &= np.isfinite(d)
+    d = np.where(ok, d, np.nan)
+    d[ok] = _plane_depth(win[ok], valid[ok], span, fu[ok], fv[ok], d[ok], config)
+    out[np.flatnonzero(inside)] = d
     return out
+
+
+PLANE_MIN_PIXELS = 6
+PLANE_MIN_CUT = 0.001  # metres: pixels this near the plane always stay on it (the 1 mm depth quantisation)
+MAD_TO_SIGMA = 1.4826
+
+
+def _plane_depth(
+    win: np.ndarray,
+    valid: np.ndarray,
+    span: np.ndarray,
+    fu: np.ndarray,
+    fv: np.ndarray,
+    d: np.ndarray,
+    config: LiftConfig,
+) -> np.ndarray:
+    """Depth (M,) at offsets ``fu``, ``fv`` from the windows' cell corner: the plane of the pixels of ``win``
+    (M, S, S) (``valid``, at offsets ``span`` (S,) in both axes) within the band around the bilinear depth ``d``
+    (M,), fitted by least squares, then again without the pixels off it by more than three robust sigmas; ``d``
+    where fewer than ``PLANE_MIN_PIXELS`` pixels are on it."""
+    x = np.broadcast_to(span[None, None, :] - fu[:, None, None], win.shape).reshape(len(d), -1)
+    y = np.broadcast_to(span[None, :, None] - fv[:, None, None], win.shape).reshape(len(d), -1)
+    z = np.where(valid, win, 0.0).reshape(len(d), -1).astype(np.float64)
+    A = np.stack([np.ones_like(x), x, y], -1)  # (M, S*S, 3): the plane's value at the position is its first term
+    band = config.plane_band_abs + config.plane_band_rel * d
+    w = (valid.reshape(len(d), -1) & (np.abs(z - d[:, None]) <= band[:, None])).astype(np.float64)
+    for _ in range(2):
+        enough = w.sum(1) >= PLANE_MIN_PIXELS
+        AtA = np.einsum("mki,mk,mkj->mij", A, w, A)
+        AtA[~enough] = np.eye(3)
+        coef = np.linalg.solve(AtA, np.einsum("mki,mk,mk->mi", A, w, z)[..., None])[..., 0]
+        r = np.abs(z - np.einsum("mki,mi->mk", A, coef))
+        with np.errstate(all="ignore"):
+            mad = np.nan_to_num(np.nanmedian(np.where(w > 0, r, np.nan), 1))
+        w = w * (r <= np.maximum(3 * MAD_TO_SIGMA * mad, PLANE_MIN_CUT)[:, None])
+    return np.where(enough, coef[:, 0], d)
 
 
 def reject_jumps(points: np.ndarray, visible: np.ndarray, ref_frame: int, config: LiftConfig) -> np.ndarray:

@@ -163,10 +163,27 @@ def test_rigid_partners_are_the_tracks_that_keep_their_distance():
     X = (X + rng.normal(0.0, 0.001, X.shape)).astype(np.float32)
     seen = rng.random(X.shape[:2]) < 0.9
     seen[0] = True
-    cand, partner = partners(X, seen, 0, CompletionConfig(candidates=40))
+    cand, partner, _ = partners(X, seen, 0, CompletionConfig(candidates=40))
     body = np.arange(60) >= 30
     same = body[cand] == body[:, None]
     # a distance may stay nearly constant by chance (a point moving about on a sphere around another): rare, and
     # the trimmed fit drops such a partner where it does not move with the rest
     assert partner[~same].mean() < 0.01
     assert partner[same].mean() > 0.95
+
+
+def test_an_observation_dragged_off_its_point_is_dropped_and_placed_again_where_the_point_is(scene):
+    # three board tracks slide 15 px down the board in frames 4-11 (as a patch on a texture without corners
+    # slides when an occluder's edge passes over it); their depth stays the board's, so only their partners tell
+    dragged = np.array([4 * 9 + 1, 4 * 9 + 4, 4 * 9 + 7])  # the middle column of the board's grid, not lost
+    assert scene.on_board[dragged].all() and not scene.lost[:, dragged].any()
+    frames = np.arange(4, 12)
+    uv = scene.tracked.uv.copy()
+    uv[frames[:, None], dragged] += np.float32([0.0, 15.0])
+    out = complete(replace(scene.tracked, uv=uv), scene.rgb, scene.depth, K)
+    assert out.visible[frames[:, None], dragged].all()
+    err = np.linalg.norm(out.uv[frames[:, None], dragged] - scene.uv[frames[:, None], dragged], axis=-1)
+    assert err.max() < 1.0
+    kept = np.ones(scene.visible.shape, bool)
+    kept[frames[:, None], dragged] = False
+    assert np.array_equal(out.visible[kept & ~scene.lost], scene.tracked.visible[kept & ~scene.lost])

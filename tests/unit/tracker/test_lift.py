@@ -84,8 +84,40 @@ def test_depth_sampling_checks_smoothness_as_the_image_mask_does(rng):
         + depth[vc + 1, uc] * (1 - fu) * fv
         + depth[vc + 1, uc + 1] * fu * fv
     )
-    np.testing.assert_allclose(got[inside][cell_smooth], bilinear[cell_smooth], rtol=1e-6)
+    # the surface's plane, not its cell's four pixels: within the 2 cm of texture noise of the bilinear value
+    assert np.abs(got[inside][cell_smooth] - bilinear[cell_smooth]).max() < 0.02
     assert 0.2 < cell_smooth.mean() < 0.95  # both kinds are there
+
+
+def test_depth_is_the_surface_plane_averaged_over_the_window(rng):
+    """Per-pixel sensor noise (5 mm, quantised to 1 mm) on a tilted plane: the fitted plane is several times
+    nearer the truth than the bilinear value of the cell, and exact without noise."""
+    v, u = np.mgrid[0:60, 0:80].astype(np.float64)
+    truth = 2.0 + 0.004 * u - 0.002 * v
+    noisy = (np.round((truth + rng.normal(0, 0.005, truth.shape)) * 1000) / 1000).astype(np.float32)
+    uv = np.c_[rng.uniform(5, 74, 500), rng.uniform(5, 54, 500)]
+    exact = 2.0 + 0.004 * uv[:, 0] - 0.002 * uv[:, 1]
+    np.testing.assert_allclose(sample_depth(truth.astype(np.float32), uv, LiftConfig()), exact, atol=1e-5)
+    got = sample_depth(noisy, uv, LiftConfig())
+    u0, v0 = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+    fu, fv = uv[:, 0] - u0, uv[:, 1] - v0
+    bilinear = (
+        noisy[v0, u0] * (1 - fu) * (1 - fv)
+        + noisy[v0, u0 + 1] * fu * (1 - fv)
+        + noisy[v0 + 1, u0] * (1 - fu) * fv
+        + noisy[v0 + 1, u0 + 1] * fu * fv
+    )
+    plane_rms = np.sqrt(np.mean((got - exact) ** 2))
+    assert plane_rms < 0.0015 and plane_rms < np.sqrt(np.mean((bilinear - exact) ** 2)) / 2.5
+
+
+def test_depth_plane_keeps_to_the_cells_surface():
+    """A step of 3 cm, under the silhouette threshold, beside the cell: the other surface's pixels in the
+    window are left out of the plane."""
+    depth = np.full((30, 40), 0.30, np.float32)
+    depth[:, 22:] = 0.27
+    d = sample_depth(depth, np.array([[19.5, 15.0], [24.5, 15.0]]), LiftConfig())
+    np.testing.assert_allclose(d, [0.30, 0.27], atol=1e-6)
 
 
 def test_rgb_and_depth_of_different_sizes_are_refused():
