@@ -3,9 +3,8 @@
 noise level -> pairwise statistics -> clustering into bodies -> body poses (Kabsch) -> stationary bodies and
 rigidly joined clusters merged -> joint models for every body pair -> chain -> the chain's model and joint values
 refined over all frames together -> keypoints reassigned to the bodies they move with, the model refined again
-(and learned again without a body that reassignment took most keypoints of: a cluster of several links' points)
--> joint values per frame from all keypoints.
-"""
+(and learned again, up to THIN_ROUNDS times, without a body that reassignment took most keypoints of: a cluster
+of several links' points) -> joint values per frame from all keypoints."""
 
 from __future__ import annotations
 
@@ -33,6 +32,8 @@ log = logging.getLogger(__name__)
 
 MIN_FRAMES = 10
 KEPT_SHARE = 0.5  # a body whose keypoints mostly move with other bodies was a cluster of two links' points
+THIN_ROUNDS = 3
+THIN_WHY = "a body whose keypoints mostly moved with other bodies once the chain was known"
 
 
 class LearnError(ValueError):
@@ -148,13 +149,13 @@ def learn(
     log.info("clustering %s: %d bodies, %d tracks unassigned", clusters.method, clusters.clusters, clusters.unassigned)
     level = float(np.median(noise.sigma))
     built = _built(tracks, clusters.labels, config, noise, level)
-    counts = np.bincount(built.kinematics.body[built.kinematics.body >= 0], minlength=len(built.bodies))
-    thin = [b for b, body in enumerate(built.bodies) if counts[b] < max(config.min_body, KEPT_SHARE * len(body.X))]
     notes = []
-    if thin:  # reassignment took most of a body's tracks (they move with others): learn again without it
-        log.info("bodies %s lost most of their keypoints to others: learning again without them", thin)
-        why = "a body whose keypoints mostly moved with other bodies once the chain was known"
-        notes = [dg.dropped(len(built.bodies[b].X), why) for b in thin]
+    for _ in range(THIN_ROUNDS):  # reassignment took most of a body's tracks (they move with others): learn again
+        counts = np.bincount(built.kinematics.body[built.kinematics.body >= 0], minlength=len(built.bodies))
+        thin = [b for b, body in enumerate(built.bodies) if counts[b] < max(config.min_body, KEPT_SHARE * len(body.X))]
+        if not thin:
+            break
+        notes += [dg.dropped(len(built.bodies[b].X), THIN_WHY) for b in thin]
         labels = np.where(np.isin(built.kinematics.body, thin), -1, built.kinematics.body)
         kept = np.unique(labels[labels >= 0])
         built = _built(tracks, np.where(labels >= 0, np.searchsorted(kept, labels), -1), config, noise, level)

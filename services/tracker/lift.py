@@ -15,6 +15,7 @@ independent noise, less where the sensor's noise is correlated). The observation
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -129,7 +130,8 @@ def _plane_depth(
         AtA[~enough] = np.eye(3)
         coef = np.linalg.solve(AtA, np.einsum("mki,mk,mk->mi", A, w, z)[..., None])[..., 0]
         r = np.abs(z - np.einsum("mki,mi->mk", A, coef))
-        with np.errstate(all="ignore"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a window without pixels on the plane: all NaN
             mad = np.nan_to_num(np.nanmedian(np.where(w > 0, r, np.nan), 1))
         w = w * (r <= np.maximum(3 * MAD_TO_SIGMA * mad, PLANE_MIN_CUT)[:, None])
     return np.where(enough, coef[:, 0], d)

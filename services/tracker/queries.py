@@ -1,6 +1,10 @@
 """Query selection in the reference frame: ORB corners, spread over the image by a grid with one corner per cell
 (non-maximum suppression), with part of the budget reserved for regions that move during the sequence (where the
-mechanism is) so that small moving links get tracks even when a textured floor fills most of the view."""
+mechanism is) so that small moving links get tracks even when a textured floor fills most of the view. The
+moving regions' corners are detected on their own, under their own cap of ORB's strongest corners: a floor's
+tens of thousands of strong corners would otherwise leave a faintly textured link none. Still corners on a
+texture of streaks are left out (:func:`_two_dimensional`): the still scene has corners to spare, and such
+tracks slide along the streaks unseen; a link's are kept, as they may be all it has."""
 
 from __future__ import annotations
 
@@ -14,6 +18,8 @@ ORB_PATCH = 31
 MOTION_STD = 6.0  # grey levels of temporal standard deviation that count as motion
 MOTION_SHARE = 0.6
 MIN_DISTANCE = 3.0  # px between two queries
+APERTURE_WINDOW = 15  # px: the window (about a tracker's patch) over which a corner must be a corner ...
+MIN_CORNERNESS = 0.05  # ... its gradients' smaller eigenvalue at least this share of the larger one
 
 
 def orb() -> cv2.ORB:
@@ -58,19 +64,22 @@ def select_queries(
     """Query pixels (M, 2) float32 (M <= n) and their ORB descriptors (M, 32) uint8 in ``frames[ref_frame]``.
     ``mask`` (H, W) bool limits where queries may lie (valid depth, say)."""
     ref = gray(frames[ref_frame])
+    allowed = np.ones(ref.shape, bool) if mask is None else mask.astype(bool)
+    moving_px = motion_mask(frames, ref_frame) if len(frames) > 1 else np.zeros(ref.shape, bool)
     det = orb()
-    kps = det.detect(ref, None if mask is None else mask.astype(np.uint8) * 255)
-    kps, desc = det.compute(ref, kps)
-    if desc is None or len(kps) < 3:
+    found = []  # moving regions first, each searched on its own: the still scene's corners, often many more and
+    for region in (allowed & moving_px, allowed & ~moving_px):  # stronger, never crowd out a link's under the cap
+        kps = det.detect(ref, region.astype(np.uint8) * 255) if region.any() else ()
+        kps, desc = det.compute(ref, kps) if kps else ((), None)
+        found.append((kps, desc))
+    if sum(len(k) for k, _ in found) < 3:
         raise TrackerError("featureless reference image: fewer than 3 keypoints found")
-    pts = np.array([k.pt for k in kps], np.float32)
-    resp = np.array([k.response for k in kps], np.float32)
-    moving = np.zeros(len(pts), bool)
-    if len(frames) > 1:
-        mm = motion_mask(frames, ref_frame)
-        moving = mm[
-            np.clip(pts[:, 1].astype(int), 0, ref.shape[0] - 1), np.clip(pts[:, 0].astype(int), 0, ref.shape[1] - 1)
-        ]
+    pts = np.array([k.pt for kps, _ in found for k in kps], np.float32)
+    resp = np.array([k.response for kps, _ in found for k in kps], np.float32)
+    desc = np.concatenate([d for _, d in found if d is not None])
+    moving = np.arange(len(pts)) < len(found[0][0])
+    keep = moving | _two_dimensional(ref, pts)
+    pts, resp, desc, moving = pts[keep], resp[keep], desc[keep], moving[keep]
     n_moving = min(round(MOTION_SHARE * n), int(moving.sum()))
     chosen = []
     if n_moving:
@@ -80,6 +89,17 @@ def select_queries(
     chosen.append(idx[_grid_nms(pts[idx], resp[idx], n - sum(len(c) for c in chosen), ref.shape)])
     keep = _min_distance(pts, resp, np.concatenate(chosen), MIN_DISTANCE)
     return pts[keep], desc[keep]
+
+
+def _two_dimensional(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(N,) whether the texture around each of ``pts`` (N, 2) varies in two directions over ``APERTURE_WINDOW``:
+    on a texture of streaks (a rail's grain, a painted line) a tracker's patch slides along them when an
+    occluder's edge passes by, and the track stays on the surface, so neither its look nor its depth tell."""
+    eig = cv2.cornerEigenValsAndVecs(img, APERTURE_WINDOW, 3)
+    u = np.clip(np.rint(pts[:, 0]).astype(int), 0, img.shape[1] - 1)
+    v = np.clip(np.rint(pts[:, 1]).astype(int), 0, img.shape[0] - 1)
+    l1, l2 = np.abs(eig[v, u, 0]), np.abs(eig[v, u, 1])
+    return np.minimum(l1, l2) >= MIN_CORNERNESS * np.maximum(np.maximum(l1, l2), 1e-12)
 
 
 def _min_distance(pts: np.ndarray, response: np.ndarray, idx: np.ndarray, radius: float) -> np.ndarray:

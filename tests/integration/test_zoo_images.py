@@ -1,0 +1,63 @@
+"""From images to the structure of a mechanism with prismatic joints: the zoo's gantry crane (a bridge on two
+rails, a trolley on the bridge, a hoist), rendered in the default rig, tracked with klt and learned, as
+``bench.zoo`` runs it. Its rotating tool, a few centimetres seen from metres away, gets almost no keypoints
+(the README's zoo table says so): it is not asked for here."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bench.zoo import learning_simulation, track_links
+from bench.zoo_verdict import axis_errors, body_links, value_errors
+from services.sim.recorder import record
+from services.sim.scene import zoo_mjcf
+from services.structure import evaluate as ev
+from services.structure.learn import LearnConfig, learn
+from services.tracker.pipeline import TrackConfig, track_dataset
+from shared.dataset import Dataset
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+STATIC, MOVING = 40, 150
+PRISMATIC = [("bridge_x", "world", "bridge"), ("trolley_y", "bridge", "trolley"), ("hoist_z", "trolley", "hoist")]
+
+
+def test_the_gantrys_prismatic_chain_is_learned_from_images(tmp_path):
+    root = record(learning_simulation(zoo_mjcf("gantry"), 1, MOVING, STATIC, 640, 480), tmp_path / "learn")
+    dataset, ref = Dataset.open(root), STATIC - 1
+    tracks = track_dataset(dataset, TrackConfig(ref_frame=ref))
+    learned = learn(tracks, LearnConfig(), cameras=list(dataset.cameras), static_frames=ref)
+
+    true_link, link_names = track_links(root, tracks, ref)
+    links = body_links(learned.labels, true_link, link_names)
+    found = {
+        (links.get(p), links.get(c)): t
+        for p, c, t in zip(
+            learned.kinematics.parents, learned.kinematics.children, learned.kinematics.joint_types, strict=True
+        )
+    }
+    for _, parent, child in PRISMATIC:  # one body per link, joined by a prismatic joint, in the true chain
+        assert found.get((parent, child)) == "prismatic", (parent, child, found)
+    # and nothing else: the still frame and rails are one base (tracks dragged along a rail by the bridge's feet
+    # once made more), every body is in the chain
+    assert len(learned.bodies) == len(PRISMATIC) + 1 and not learned.chain.unconnected, found
+
+    doc = json.loads((root / "ground_truth.json").read_text())
+    truths = [t for t in ev.truth_from_ground_truth(doc, frames=range(ref, len(doc["qpos"]))) if t.type == "prismatic"]
+    model_doc = {
+        "joints": [
+            {"type": t, "child": c, "axis": a}
+            for t, c, a in zip(
+                learned.kinematics.joint_types, learned.kinematics.children, learned.kinematics.axes, strict=True
+            )
+        ]
+    }
+    axes = axis_errors(model_doc, links, truths)
+    assert {name for name, _, _ in PRISMATIC} <= set(axes)
+    assert max(axes[name] for name, _, _ in PRISMATIC) < 2.0, axes
+    errors = value_errors(model_doc, links, truths, learned.joint_values)  # mm, over the learning frames
+    for name, _, _ in PRISMATIC:
+        assert np.nanmedian(errors[name]) < 2.0 and np.isfinite(errors[name]).mean() > 0.9, (name, errors[name])

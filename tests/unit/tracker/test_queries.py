@@ -1,0 +1,47 @@
+"""Query selection: a faintly textured moving link beside a floor of many strong corners still gets its share."""
+
+import cv2
+import numpy as np
+
+from services.tracker.queries import MOTION_SHARE, select_queries
+
+H, W = 480, 640
+LINK = (slice(200, 260), slice(300, 380))  # rows, columns of the link in the reference frame
+
+
+def _frames(rng):
+    floor = rng.integers(0, 256, (H, W)).astype(np.float32)  # tens of thousands of strong corners
+    faint = cv2.GaussianBlur(rng.random((H, W)).astype(np.float32), (0, 0), 1.5)
+    faint = 120 + 12 * (faint - faint.mean()) / faint.std()  # a low-contrast texture
+    frames = []
+    for shift in (0, 4, 8):  # the link slides right
+        img = floor.copy()
+        rows, cols = LINK
+        img[rows, cols.start + shift : cols.stop + shift] = faint[rows, cols]
+        frames.append(np.repeat(np.clip(img, 0, 255).astype(np.uint8)[..., None], 3, axis=2))
+    return np.stack(frames)
+
+
+def test_a_faint_moving_link_gets_queries_beside_a_floor_of_strong_corners():
+    frames = _frames(np.random.default_rng(0))
+    q, desc = select_queries(frames, 300)
+    rows, cols = LINK
+    on_link = (q[:, 1] >= rows.start) & (q[:, 1] < rows.stop) & (q[:, 0] >= cols.start) & (q[:, 0] < cols.stop)
+    assert on_link.sum() >= 50  # the moving budget, 60 % of 300, goes to the only moving region there is
+    assert on_link.sum() <= round(MOTION_SHARE * 300) + 10
+    assert len(q) == len(desc) and len(q) > 250
+
+
+def test_still_corners_on_a_texture_of_streaks_are_left_out():
+    # the left half textured in two directions, the right half in streaks along the rows (a rail's grain): a
+    # patch there slides along them unseen, and the still scene has corners to spare elsewhere
+    rng = np.random.default_rng(1)
+    blob = cv2.GaussianBlur(rng.random((H, W)).astype(np.float32), (0, 0), 1.0)
+    streaks = cv2.GaussianBlur(rng.random((H, 1)).astype(np.float32), (0, 0), 1.0)
+    grain = np.broadcast_to(streaks, (H, W)) + 0.2 * (blob - blob.mean())  # streaks, a little grainy
+    img = np.where(np.arange(W)[None, :] < W // 2, blob, grain)
+    img = ((img - img.min()) / (img.max() - img.min()) * 255).astype(np.uint8)
+    frames = np.repeat(img[None, ..., None], 3, axis=3)
+    q, _ = select_queries(frames[:1], 400)
+    assert len(q) > 300
+    assert (q[:, 0] > W // 2 + 10).sum() <= 3
