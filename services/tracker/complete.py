@@ -19,14 +19,14 @@ the points around them; with depth this is geometry:
    median of 3 x 3 pixels, or at a depth edge, where the sensor drops most pixels, the nearest valid one) is the
    predicted depth within ``z_tol``, the point is in view there. Something nearer covers it; farther away, the
    prediction is off the surface.
-5. Before any of this, observations the tracker calls visible are checked the same way: where a track's
-   *robust partners* (as in 2, with the distance kept within ``partner_std`` of its median in 70 % of the
-   frames both were seen in, so that the frames in which a track went wrong do not cost it its partners) fix a good fit and the observation lies
-   farther than ``max(verify_abs, verify_rms x fit RMS)`` from where they put it, the tracker followed something
-   else (an occluder sliding over the point drags its patch along): the observation is dropped, and the
-   completion of steps 3-4 (with the partners of step 2 found again without it) places it again where the point
-   is in view. A whole neighbourhood dragged alike is not caught this way; its depth usually is (the lift's
-   jump test).
+5. Before any of this, observations the tracker calls visible are checked the same way. A track's *robust
+   partners* are those of 2 with the distance kept within ``partner_std`` of its median in 70 % of the frames
+   both were seen in (the frames in which a track went wrong do not cost it its partners). Where they fix a good
+   fit and the observation lies farther than ``max(verify_abs, verify_rms x fit RMS)`` from where they put it,
+   the tracker followed something else (an occluder sliding over the point drags its patch along): the
+   observation is dropped, and steps 3-4 (with the partners of step 2 found again without it) place it again
+   where the point is in view. A whole neighbourhood dragged alike is not caught this way; its depth usually is
+   (the lift's jump test).
 6. The position is refined by aligning the track's reference patch (``patch`` px), warped by the partners'
    affine image motion, where the aligned patch matches (NCC >= ``refine_ncc``, moved < ``refine_shift`` px);
    elsewhere it is the prediction.
