@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+MAD_TO_SIGMA = 1.4826  # a Gaussian sample's median absolute deviation times this is its standard deviation
+
 
 def row_median(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Median (T,) of each row's ``valid`` entries of ``values`` (T, n); NaN for a row with none."""

@@ -23,11 +23,10 @@ import numba
 import numpy as np
 
 from shared.geometry import invert_transform, transform_points
-from shared.masked import frame_median
+from shared.masked import MAD_TO_SIGMA, frame_median
 from shared.rig import Camera
 from shared.tracks import Tracks3D
 
-MAD_TO_SIGMA = 1.4826
 FLOOR_M = 0.0005  # no track is trusted below half a millimetre per axis
 
 

@@ -13,9 +13,8 @@ import numba
 import numpy as np
 
 from shared.geometry import kabsch_from_moments
-from shared.masked import frame_median, row_median
+from shared.masked import MAD_TO_SIGMA, frame_median, row_median
 
-MAD_TO_SIGMA = 1.4826
 MIN_SPREAD = 0.005  # metres: the second principal spread of a frame's inliers that makes them a plane ...
 SPREAD_OF_NOISE = 2.0  # ... or this many times the keypoints' noise, where that is less (a small body)
 

@@ -26,7 +26,8 @@ import numba
 import numpy as np
 from scipy import special
 
-MAD_TO_SIGMA = 1.4826
+from shared.masked import MAD_TO_SIGMA
+
 BLOCK_PAIRS = 100_000  # pairs per block: at 200 frames their distances take 80 MB
 SCREEN = 3.0  # a screened deviation this many times the noise bound clears a pair
 SCREEN_MIN_FRAMES = 8  # a screened deviation needs this many shared frames

@@ -94,18 +94,15 @@ def complete(
     cand, _, robust = partners(X, seen, ref_frame, c)
     if cand.shape[1] < c.min_partners:
         return tracks
-    k, i = np.nonzero(vis & seen[ref_frame][None, :])
-    keep = k != ref_frame
-    R, t, good, _, _, rms = _partner_fits(X, seen, ref_frame, k[keep], i[keep], cand, robust, c)
-    k, i = k[keep][good], i[keep][good]
-    off = np.linalg.norm(X[k, i] - np.einsum("lij,lj->li", R[good], X[ref_frame, i]) - t[good], axis=1)
-    wrong = off > np.maximum(c.verify_abs, c.verify_rms * rms[good])
+    k, i = _away_from_reference(vis & seen[ref_frame][None, :], ref_frame)  # visible: check them
+    R, t, good, _, _, rms = _partner_fits(X, seen, ref_frame, k, i, cand, robust, c)
+    k, i, R, t, rms = k[good], i[good], R[good], t[good], rms[good]
+    off = np.linalg.norm(X[k, i] - np.einsum("lij,lj->li", R, X[ref_frame, i]) - t, axis=1)
+    wrong = off > np.maximum(c.verify_abs, c.verify_rms * rms)
     vis[k[wrong], i[wrong]] = False
     seen[k[wrong], i[wrong]] = False
     cand, partner, _ = partners(X, seen, ref_frame, c)  # from what is left
-    k, i = np.nonzero(~vis & seen[ref_frame][None, :])
-    keep = k != ref_frame
-    k, i = k[keep], i[keep]
+    k, i = _away_from_reference(~vis & seen[ref_frame][None, :], ref_frame)  # hidden: complete them
     R, t, good, js, sel, _ = _partner_fits(X, seen, ref_frame, k, i, cand, partner, c)
     k, i, R, t, js, sel = k[good], i[good], R[good], t[good], js[good], sel[good]
     p, zp = project(K, np.einsum("lij,lj->li", R, X[ref_frame, i]) + t)
@@ -120,6 +117,13 @@ def complete(
         uv[k, i] = _refined(frames, uv, ref_frame, k, i, p, js, sel, c)
         vis[k, i] = True
     return replace(tracks, uv=uv, visible=vis)
+
+
+def _away_from_reference(mask: np.ndarray, ref: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frames and tracks (L,), (L,) of the observations in ``mask`` (T, N) outside the reference frame."""
+    k, i = np.nonzero(mask)
+    away = k != ref
+    return k[away], i[away]
 
 
 def _partner_fits(

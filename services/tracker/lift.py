@@ -15,13 +15,13 @@ independent noise, less where the sensor's noise is correlated). The observation
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from shared.geometry import pixel_to_world
+from shared.masked import MAD_TO_SIGMA, row_median
 from shared.rig import Camera
 from shared.tracks import Tracks3D
 
@@ -102,7 +102,6 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, config: LiftConfig) -> np.nd
 
 PLANE_MIN_PIXELS = 6
 PLANE_MIN_CUT = 0.001  # metres: pixels this near the plane always stay on it (the 1 mm depth quantisation)
-MAD_TO_SIGMA = 1.4826
 
 
 def _plane_depth(
@@ -130,9 +129,7 @@ def _plane_depth(
         AtA[~enough] = np.eye(3)
         coef = np.linalg.solve(AtA, np.einsum("mki,mk,mk->mi", A, w, z)[..., None])[..., 0]
         r = np.abs(z - np.einsum("mki,mi->mk", A, coef))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # a window without pixels on the plane: all NaN
-            mad = np.nan_to_num(np.nanmedian(np.where(w > 0, r, np.nan), 1))
+        mad = np.nan_to_num(row_median(r, w > 0))  # 0 for a window without pixels on the plane
         w = w * (r <= np.maximum(3 * MAD_TO_SIGMA * mad, PLANE_MIN_CUT)[:, None])
     return np.where(enough, coef[:, 0], d)
 
