@@ -157,6 +157,12 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("--frames", type=_frames_range)
     est.set_defaults(func=_later("services.structure.cli", "estimate"))
 
+    exp = sub.add_parser("export", help="a learned model as URDF (meshes beside it) or MJCF")
+    exp.add_argument("--model", required=True, type=Path)
+    exp.add_argument("--format", required=True, choices=("urdf", "mjcf"))
+    exp.add_argument("--out", required=True, type=Path)
+    exp.set_defaults(func=_later("services.structure.cli", "export"))
+
     srv = sub.add_parser("serve", help="the HTTP gateway alone, model from disk")
     srv.add_argument("--model", required=True, type=Path)
     srv.add_argument("--host", default="127.0.0.1")

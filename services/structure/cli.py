@@ -11,6 +11,7 @@ import numpy as np
 
 from services.errors import CliError
 from services.estimation.sequence import estimate_sequence, observe_dataset
+from services.structure import export as ex
 from services.structure.learn import LearnConfig
 from services.structure.learn import learn as learn_tracks
 from services.structure.model import build_model, figures_arrays
@@ -98,4 +99,29 @@ def estimate(args: argparse.Namespace) -> int:
         "residual_mm": [json_number(v) for v in estimates.residual_mm],
     }
     print(json.dumps(out))
+    return 0
+
+
+def export(args: argparse.Namespace) -> int:
+    """``obik export``: the model as URDF (its meshes beside it, ``<stem>_body_<id>.stl``) or as MJCF (meshes
+    inline)."""
+    prefix = f"{args.out.stem}_"
+    try:
+        exported = ex.export(ModelStore(args.model).load())
+        text = ex.to_urdf(exported, prefix) if args.format == "urdf" else ex.to_mjcf(exported)
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    files = {args.out: text.encode()}
+    if args.format == "urdf":
+        files |= {args.out.parent / name: data for name, data in ex.meshes(exported, prefix).items()}
+    try:
+        for path, data in files.items():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+    except OSError as exc:
+        raise CliError(f"cannot write {exc.filename}: {exc.strerror}") from exc
+    joints = ", ".join(f"{j.name} ({j.type})" for j in exported.joints) or "no joints"
+    sys.stderr.write(f"wrote {args.out}: {len(exported.links)} links, {joints}\n")
+    if exported.left_out:
+        sys.stderr.write(f"left out bodies {exported.left_out}: not connected to the chain\n")
     return 0
