@@ -6,6 +6,11 @@ stay unassigned. With the chain's joint values of every frame, each body's pose 
 keypoint's observations can be brought into each body's reference coordinates, ``x_k = R_b(k)^T (y_k - t_b(k))``:
 on the body it belongs to they stand still (up to noise), on any other they move. Each keypoint goes to the body
 on which it scatters least, if that scatter is within its noise; otherwise it is left out.
+
+A body most of whose keypoints scatter about as little on one larger body (within ``TIE`` noise scatters) is a
+duplicate of it, a few noisy points of that link that clustered apart: such keypoints go to the larger body (and
+learning, left with a body of few keypoints, drops it). Single keypoints that fit two bodies alike (on a joint's
+axis) still go where they scatter least.
 """
 
 from __future__ import annotations
@@ -20,6 +25,8 @@ from shared.masked import frame_median, row_median
 
 SCATTER_OF_NOISE = 1.54  # median distance of a 3D Gaussian sample from its centre, in per-axis sigmas
 TOLERANCE = 2.0  # a keypoint may scatter this many times what its noise alone gives
+TIE = 0.5  # keypoint scatters on two bodies within this many noise scatters are alike
+DUPLICATE_SHARE = 0.5  # a body is a duplicate of another when this share of its keypoints fit both alike
 
 
 def reassign(
@@ -48,10 +55,30 @@ def reassign(
         c = frame_median(x, vis)
         scatter[i] = row_median(norm(x - c).T, vis.T)
         centres[i] = c
-    best = np.argmin(scatter, 0)
+    best = _undoubled(scatter, enough, TIE * SCATTER_OF_NOISE * np.asarray(sigma))
     cols = np.arange(pts.shape[1])
     fits = enough & (scatter[best, cols] <= TOLERANCE * SCATTER_OF_NOISE * np.asarray(sigma))
     outside = (model.body >= 0) & ~np.isin(model.body, chain_bodies)
     body = np.where(fits, np.asarray(chain_bodies)[best], np.where(outside, model.body, -1))
     X = np.where(fits[:, None], centres[best, cols], np.where(outside[:, None], model.X, np.nan))
     return dataclasses.replace(model, X=X, body=body)
+
+
+def _undoubled(scatter: np.ndarray, enough: np.ndarray, tie: np.ndarray) -> np.ndarray:
+    """The body (row of ``scatter`` (B, N)) of each keypoint: where it scatters least, unless that body is a
+    duplicate of a larger one (see the module docstring)."""
+    cols = np.arange(scatter.shape[1])
+    least = np.argmin(scatter, 0)
+    alike = scatter <= scatter[least, cols] + tie
+    size = np.bincount(least[enough], minlength=len(scatter))
+    best = least.copy()
+    for i in np.argsort(size):  # the smallest first: a duplicate's keypoints go to the largest body they fit
+        on = enough & (least == i)
+        if not on.any():
+            continue
+        share = alike[:, on].mean(1)
+        share[i] = 0.0
+        j = int(np.argmax(np.where(size > size[i], share, 0.0)))
+        if share[j] >= DUPLICATE_SHARE and size[j] > size[i]:
+            best[on & alike[j]] = j
+    return best

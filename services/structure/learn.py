@@ -4,7 +4,8 @@ noise level -> pairwise statistics -> clustering into bodies -> body poses (Kabs
 rigidly joined clusters merged -> joint models for every body pair -> chain -> the chain's model and joint values
 refined over all frames together -> keypoints reassigned to the bodies they move with, the model refined again
 (and learned again, up to THIN_ROUNDS times, without a body that reassignment took most keypoints of: a cluster
-of several links' points) -> joint values per frame from all keypoints."""
+of several links' points, unless the chain learned without it reaches fewer bodies) -> joint values per frame
+from all keypoints."""
 
 from __future__ import annotations
 
@@ -155,27 +156,19 @@ def learn(
         thin = [b for b, body in enumerate(built.bodies) if counts[b] < max(config.min_body, KEPT_SHARE * len(body.X))]
         if not thin:
             break
-        notes += [dg.dropped(len(built.bodies[b].X), THIN_WHY) for b in thin]
         labels = np.where(np.isin(built.kinematics.body, thin), -1, built.kinematics.body)
         kept = np.unique(labels[labels >= 0])
-        built = _built(tracks, np.where(labels >= 0, np.searchsorted(kept, labels), -1), config, noise, level)
+        again = _built(tracks, np.where(labels >= 0, np.searchsorted(kept, labels), -1), config, noise, level)
+        if len(again.chain.unconnected) > len(built.chain.unconnected):  # the body held the chain together
+            break
+        notes += [dg.dropped(len(built.bodies[b].X), THIN_WHY) for b in thin]
+        built = again
     k = built.kinematics
     notes += built.diagnostics + dg.unexplained(built.chain.unconnected, built.chain.fits)
     notes += dg.weakly_excited(built.chain.joints)
+    b = built
     return Learned(
-        config,
-        noise,
-        q,
-        clusters,
-        k.body,
-        built.bodies,
-        built.stationary,
-        built.base,
-        built.chain.fits,
-        built.chain,
-        built.values,
-        k,
-        notes,
+        config, noise, q, clusters, k.body, b.bodies, b.stationary, b.base, b.chain.fits, b.chain, b.values, k, notes
     )
 
 

@@ -52,3 +52,34 @@ def test_keypoints_of_a_body_outside_the_chain_go_to_the_chain_bodies_they_move_
     np.testing.assert_array_equal(got.body[mixed], m.label[mixed])
     assert (got.body[loner] == 3).all()
     np.testing.assert_array_equal(got.X[loner], X[loner])
+
+
+def test_a_body_that_duplicates_a_larger_one_gives_it_its_keypoints(monkeypatch):
+    """A few points of link 1 clustered apart and were chained to the base by a joint of their own, about nearly
+    the same axis as link 1's: they move with link 1 as well as with their own body (whose joint, fitted to them,
+    fits them a little better). They go to link 1; the other keypoints stay where they are."""
+    m = chain(JOINTS, frames=80, noise=0.001)
+    model = true_model(m)
+    split = np.flatnonzero(m.label == 1)[:12]
+    body = model.body.copy()
+    body[split] = 3
+    axis = np.array([0.002, 0.0, 1.0])
+    twin = dataclasses.replace(
+        model,
+        body=body,
+        joint_types=[*model.joint_types, "revolute"],
+        parents=[*model.parents, 0],
+        children=[*model.children, 3],
+        axes=np.r_[model.axes, [axis / np.linalg.norm(axis)]],
+        points=np.r_[model.points, [[0.0005, 0.0, 0.15]]],
+    )
+    values = np.c_[m.values, m.values[:, 0]]
+    R, t = twin.poses(values)[3]
+    points = m.tracks.points.copy()
+    noise = points[:, split] - m.tracks.points[0, split] @ np.swapaxes(m.poses[1][:, :3, :3], 1, 2)
+    points[:, split] = twin.X[split] @ np.swapaxes(R, 1, 2) + t[:, None] + noise - m.poses[1][:, None, :3, 3]
+    sigma = np.full(len(body), 0.001)
+    got = reassign(twin, points, m.tracks.visible, values, sigma)
+    np.testing.assert_array_equal(got.body, m.label)
+    monkeypatch.setattr("services.structure.assign.TIE", 0.0)  # no ties: each keypoint where it scatters least
+    assert (reassign(twin, points, m.tracks.visible, values, sigma).body[split] == 3).mean() > 0.8

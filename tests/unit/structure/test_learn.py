@@ -137,6 +137,37 @@ def test_a_body_emptied_by_reassignment_is_dropped_and_the_chain_learned_again(m
     assert np.degrees(angle_between(L.chain.joints[0].axis, (0, 0, 1), undirected=True)) < 0.5
 
 
+def test_a_thin_body_that_holds_the_chain_together_is_kept(monkeypatch):
+    """Reassignment after a poorly fitted first chain can leave a middle link with few keypoints (the zoo's
+    arm7, seed 2: link 3 kept 12 of 119). Learned again without it, the links beyond it move against the one
+    before it with two joints' motion, and the chain stops there; the first model, whose chain reaches every
+    body, is kept."""
+    import services.structure.learn as learn_module
+
+    joints = [
+        Joint("revolute", (0, 0, 1), (0, 0, 0.15)),
+        Joint("revolute", (0, 1, 0), (0, 0, 0.45), cycles=1.5),
+        Joint("revolute", (1, 0, 0), (0, 0, 0.75), cycles=0.7),
+    ]
+    m = chain(joints, frames=80)
+    real, calls = learn_module.reassign, []
+
+    def thinning(model, *args, **kwargs):  # the first reassignment takes all but 4 keypoints off link 2
+        got = real(model, *args, **kwargs)
+        calls.append(len(calls))
+        if len(calls) == 1:
+            middle = model.children[1]
+            on = np.flatnonzero(got.body == middle)
+            got = dataclasses.replace(got, body=np.where(np.isin(np.arange(len(got.body)), on[4:]), -1, got.body))
+        return got
+
+    monkeypatch.setattr(learn_module, "reassign", thinning)
+    L = learn(m.tracks)
+    assert len(calls) == 2  # learned again once, and that model not taken
+    assert len(L.bodies) == 4 and len(L.chain.joints) == 3 and not L.chain.unconnected
+    assert not [d for d in L.diagnostics if d.kind == "dropped"]
+
+
 def test_a_body_left_with_a_minority_of_its_keypoints_is_dropped(monkeypatch):
     """Near a joint that turns little, clustering can put points of two links into one cluster (the demo's
     wrist 2 and 3); reassignment gives most of them to the links they move with, but a few can stay: the spurious
