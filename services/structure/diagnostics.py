@@ -8,7 +8,8 @@
 - ``merged``: clusters that moved and were joined as one rigid body, with their relative motion and the limit
   it stayed within (a joint that barely moved would be merged this way).
 - ``dropped``: clusters that could not be posed (too few keypoints seen in the reference frame, or on a line),
-  or bodies whose keypoints mostly moved with other bodies once the chain was known.
+  bodies whose keypoints mostly moved with other bodies once the chain was known (``THIN``), and small bodies at
+  the end of the chain on a weakly excited joint (``UNSURE``: :func:`unsure_leaves`).
 Body ids are the learner's (:class:`services.structure.learn.Learned`'s); the model renumbers them.
 """
 
@@ -21,6 +22,11 @@ import numpy as np
 from services.structure.joints import JointFit
 
 WEAK = 3.0  # a joint's child moving less than this many times the rigid limit is weakly excited
+THIN = "a body whose keypoints mostly moved with other bodies once the chain was known"
+UNSURE = (
+    f"a small body at the end of the chain, whose joint moved it less than {WEAK:g} times the motion that noise"
+    " alone gives: a joint not told from noise, or a mix of two links' points"
+)
 
 
 @dataclass(frozen=True)
@@ -88,13 +94,25 @@ def unexplained(unconnected: list[int], fits: dict[tuple[int, int], JointFit]) -
     return out
 
 
+def _weak(fit: JointFit) -> bool:
+    """The child's motion (the rigid model's residual) is below ``WEAK`` times the joint's rigid limit."""
+    return fit.residuals.get("rigid", np.inf) < WEAK * fit.limit
+
+
+def unsure_leaves(joints: list[JointFit], counts: np.ndarray, small: int) -> list[int]:
+    """The children of chain ``joints`` with fewer than ``small`` keypoints (``counts`` by body), no child of
+    their own and a weakly excited joint: learning drops them, their joint unsure (the demo's UR5, seed 2: 12
+    points of the shoulder and upper arm, hung on the upper arm by a joint that moved them 7 mm RMS)."""
+    parents = {j.parent for j in joints}
+    return [j.child for j in joints if j.child not in parents and counts[j.child] < small and _weak(j)]
+
+
 def weakly_excited(joints: list[JointFit]) -> list[Diagnostic]:
-    """A ``weakly_excited`` diagnostic for each chain joint whose child's motion (the rigid model's residual)
-    is below ``WEAK`` times its rigid limit."""
+    """A ``weakly_excited`` diagnostic for each chain joint whose child's motion is weak (:func:`_weak`)."""
     out = []
     for fit in joints:
         motion, limit = fit.residuals.get("rigid", np.inf), fit.limit
-        if motion < WEAK * limit:
+        if _weak(fit):
             out.append(
                 Diagnostic(
                     "weakly_excited",

@@ -4,8 +4,8 @@ noise level -> pairwise statistics -> clustering into bodies -> body poses (Kabs
 rigidly joined clusters merged -> joint models for every body pair -> chain -> the chain's model and joint values
 refined over all frames together -> keypoints reassigned to the bodies they move with, the model refined again
 (and learned again, up to THIN_ROUNDS times, without a body that reassignment took most keypoints of: a cluster
-of several links' points, unless the chain learned without it reaches fewer bodies) -> joint values per frame
-from all keypoints."""
+of several links' points, or a small body ending the chain on a weakly excited joint; unless the chain learned
+without them reaches fewer bodies) -> joint values per frame from all keypoints."""
 
 from __future__ import annotations
 
@@ -34,7 +34,6 @@ log = logging.getLogger(__name__)
 MIN_FRAMES = 10
 KEPT_SHARE = 0.5  # a body whose keypoints mostly move with other bodies was a cluster of two links' points
 THIN_ROUNDS = 3
-THIN_WHY = "a body whose keypoints mostly moved with other bodies once the chain was known"
 
 
 class LearnError(ValueError):
@@ -154,14 +153,16 @@ def learn(
     for _ in range(THIN_ROUNDS):  # reassignment took most of a body's tracks (they move with others): learn again
         counts = np.bincount(built.kinematics.body[built.kinematics.body >= 0], minlength=len(built.bodies))
         thin = [b for b, body in enumerate(built.bodies) if counts[b] < max(config.min_body, KEPT_SHARE * len(body.X))]
-        if not thin:
+        unsure = [b for b in dg.unsure_leaves(built.chain.joints, counts, config.apart_min_tracks) if b not in thin]
+        if not thin + unsure:
             break
-        labels = np.where(np.isin(built.kinematics.body, thin), -1, built.kinematics.body)
+        labels = np.where(np.isin(built.kinematics.body, thin + unsure), -1, built.kinematics.body)
         kept = np.unique(labels[labels >= 0])
         again = _built(tracks, np.where(labels >= 0, np.searchsorted(kept, labels), -1), config, noise, level)
         if len(again.chain.unconnected) > len(built.chain.unconnected):  # the body held the chain together
             break
-        notes += [dg.dropped(len(built.bodies[b].X), THIN_WHY) for b in thin]
+        notes += [dg.dropped(len(built.bodies[b].X), dg.THIN) for b in thin]
+        notes += [dg.dropped(int(counts[b]), dg.UNSURE) for b in unsure]
         built = again
     k = built.kinematics
     notes += built.diagnostics + dg.unexplained(built.chain.unconnected, built.chain.fits)

@@ -168,6 +168,30 @@ def test_a_thin_body_that_holds_the_chain_together_is_kept(monkeypatch):
     assert not [d for d in L.diagnostics if d.kind == "dropped"]
 
 
+@pytest.mark.parametrize(("amplitude", "kept"), [(0.08, False), (0.3, True)])
+def test_a_small_end_body_on_a_weakly_excited_joint_is_dropped_saying_why(amplitude, kept):
+    """A 15-keypoint body ending the chain: turned by 0.08 rad its joint moves it under 3 times the motion noise
+    gives, too little to tell a joint from noise or from a mix of two links' points (the UR5 of the zoo, seed 2,
+    had such a body: 12 points of two links); it is left out, and said so. Turned by 0.3 rad it is kept."""
+    joints = [
+        Joint("revolute", (0, 0, 1), (0, 0, 0.15)),
+        Joint("revolute", (0, 1, 0), (0, 0, 0.45), cycles=1.5),
+        Joint("revolute", (1, 0, 0), (0, 0, 0.75), amplitude=amplitude, cycles=2.3),
+    ]
+    m = chain(joints, frames=80)
+    keep = np.flatnonzero((m.label < 3) | (np.cumsum(m.label == 3) <= 15))
+    L = learn(Tracks3D.create(m.tracks.points[:, keep], m.tracks.visible[:, keep]))
+    dropped = [d for d in L.diagnostics if d.kind == "dropped"]
+    if kept:
+        assert len(L.bodies) == 4 and len(L.chain.joints) == 3 and not dropped
+        _assert_bodies_match(L, m.label[keep])
+    else:
+        assert len(L.bodies) == 3 and len(L.chain.joints) == 2
+        assert [d.evidence["keypoints"] for d in dropped] == [15] and "weakly" not in dropped[0].message
+        assert "end of the chain" in dropped[0].message
+        assert (L.labels[m.label[keep] == 3] == -1).mean() > 0.8  # a few fit the link before it
+
+
 def test_a_body_left_with_a_minority_of_its_keypoints_is_dropped(monkeypatch):
     """Near a joint that turns little, clustering can put points of two links into one cluster (the demo's
     wrist 2 and 3); reassignment gives most of them to the links they move with, but a few can stay: the spurious
