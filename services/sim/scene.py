@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from services.sim.textures import add_generated_textures
 from shared.geometry import intrinsics_from_fovy, make_transform
 from shared.rig import Camera
 
@@ -68,6 +69,7 @@ def load_spec(mjcf: Path | None) -> mujoco.MjSpec:
         raise SceneError(f"MJCF file {path} does not exist")
     try:
         spec = mujoco.MjSpec.from_file(str(path))
+        _absolute_asset_dirs(spec, path)
         spec.compile()
     except ValueError as exc:
         raise SceneError(f"invalid MJCF {path}: {str(exc).splitlines()[0]}") from exc
@@ -80,41 +82,12 @@ def load_spec(mjcf: Path | None) -> mujoco.MjSpec:
     return spec
 
 
-def add_generated_textures(spec: mujoco.MjSpec, rng: np.random.Generator) -> int:
-    """Give every geom without a texture (no material, or a plain-colour material: rgba and no texture) a
-    random-dot material of its own, of a random colour; a plain-colour material's shading (specular, shininess,
-    reflectance, emission, alpha) carries over. Returns how many geoms got one."""
-    count = 0
-    plain = {m.name: m for m in spec.materials if not any(m.textures)}
-    for geom in spec.geoms:
-        if geom.material and geom.material not in plain:
-            continue
-        base = rng.uniform(0.15, 0.85, 3)
-        mark = np.where(base > 0.5, base - 0.45, base + 0.45)
-        tex = spec.add_texture(
-            name=f"obik_tex_{count}",
-            type=mujoco.mjtTexture.mjTEXTURE_CUBE
-            if geom.type != mujoco.mjtGeom.mjGEOM_PLANE
-            else mujoco.mjtTexture.mjTEXTURE_2D,
-            builtin=mujoco.mjtBuiltin.mjBUILTIN_FLAT,
-            mark=mujoco.mjtMark.mjMARK_RANDOM,
-            random=0.35,
-            rgb1=base,
-            markrgb=mark,
-            width=20,  # coarse texels: blobs of a few pixels that trackers can follow, not sub-pixel speckle
-            height=20,
-        )
-        mat = spec.add_material(name=f"obik_mat_{count}")
-        if geom.material:
-            own = plain[geom.material]
-            mat.specular, mat.shininess, mat.reflectance = own.specular, own.shininess, own.reflectance
-            mat.emission, mat.rgba = own.emission, [1.0, 1.0, 1.0, own.rgba[3]]
-        mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
-        if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
-            mat.texrepeat = [30, 30]
-        geom.material = mat.name
-        count += 1
-    return count
+def _absolute_asset_dirs(spec: mujoco.MjSpec, path: Path) -> None:
+    """Mesh and texture directories made absolute (relative ones are the MJCF file's): the scene written beside
+    a recording (``scene.xml``) then finds the same files."""
+    base = Path(spec.modelfiledir or path.parent).resolve()
+    for attr in ("meshdir", "texturedir"):
+        setattr(spec, attr, str(base / getattr(spec, attr)))
 
 
 def add_cameras(spec: mujoco.MjSpec, cameras: Sequence[Camera]) -> None:
