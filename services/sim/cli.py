@@ -30,6 +30,10 @@ def record(args: argparse.Namespace) -> int:
     )
     try:
         sim = Simulation.prepare(config)
+        if sim.scene.held:
+            sys.stderr.write(
+                f"held at their initial pose: {', '.join(sim.scene.held)}: obik moves hinge and slide joints\n"
+            )
         if np.ptp(sim.qpos, axis=0).any():  # a static recording moves nothing: no joint to report
             sys.stderr.write("".join(f"excitation: {m.describe()}\n" for m in sim.motions))
         with Progress("rendering", sys.stderr) as bar:

@@ -73,12 +73,6 @@ def load_spec(mjcf: Path | None) -> mujoco.MjSpec:
         spec.compile()
     except ValueError as exc:
         raise SceneError(f"invalid MJCF {path}: {str(exc).splitlines()[0]}") from exc
-    for joint in spec.joints:
-        if joint.type not in SUPPORTED_JOINTS:
-            kind = mujoco.mjtJoint(joint.type).name.removeprefix("mjJNT_").lower()
-            raise SceneError(
-                f"joint {joint.name or '(unnamed)'} is a {kind} joint: only hinge and slide joints are supported"
-            )
     return spec
 
 
@@ -140,8 +134,10 @@ class Contact:
 
 
 class Scene:
-    """A compiled model for kinematic playback. ``links`` maps every body to the rigid group it moves with
-    (the nearest ancestor-or-self that has a joint, or ``world``): what a vision system can tell apart."""
+    """A compiled model for kinematic playback. ``joints`` are its hinge and slide joints; free and ball joints
+    (``held``) stay at their initial pose. ``links`` maps every body to the rigid group it moves with (the
+    nearest ancestor-or-self that has a hinge or slide joint, or ``world``): what a vision system can tell
+    apart."""
 
     def __init__(self, spec: mujoco.MjSpec) -> None:
         self.spec = spec
@@ -149,6 +145,8 @@ class Scene:
         self.data = mujoco.MjData(self.model)
         m = self.model
         self.body_names = [m.body(i).name or f"body{i}" for i in range(m.nbody)]
+        moved = [j for j in range(m.njnt) if mujoco.mjtJoint(m.jnt_type[j]) in SUPPORTED_JOINTS]
+        self._moved = moved
         self.joints = [
             JointInfo(
                 name=m.joint(j).name or f"joint{j}",
@@ -158,9 +156,16 @@ class Scene:
                 child_body=self.body_names[m.jnt_bodyid[j]],
                 range=self._joint_range(j),
             )
-            for j in range(m.njnt)
+            for j in moved
         ]
+        self.held = [  # free and ball joints: held at their initial pose (obik learns hinges and slides)
+            f"{m.joint(j).name or f'joint{j}'} ({mujoco.mjtJoint(m.jnt_type[j]).name.removeprefix('mjJNT_').lower()})"
+            for j in range(m.njnt)
+            if j not in moved
+        ]
+        self._jointed = {int(m.jnt_bodyid[j]) for j in moved}
         self.links = [self.body_names[self._link_of(b)] for b in range(m.nbody)]
+        self.data.qpos[:] = self._initial_qpos()
         self.home = self._home_qpos()
 
     def _joint_range(self, j: int) -> tuple[float, float]:
@@ -170,19 +175,21 @@ class Scene:
         return (-np.pi, np.pi) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE else (-0.5, 0.5)
 
     def _link_of(self, body: int) -> int:
-        m = self.model
-        while body != 0 and m.body_jntnum[body] == 0:
-            body = int(m.body_parentid[body])
+        """The nearest ancestor-or-self with a hinge or slide joint (a held joint moves nothing)."""
+        while body != 0 and body not in self._jointed:
+            body = int(self.model.body_parentid[body])
         return body
 
-    def _home_qpos(self) -> np.ndarray:
+    def _initial_qpos(self) -> np.ndarray:
+        """The whole qpos (nq,) of the ``home`` keyframe, else the model's reference configuration."""
         m = self.model
         for k in range(m.nkey):
             if m.key(k).name == "home":
-                q = m.key_qpos[k].copy()
-                break
-        else:
-            q = m.qpos0.copy()
+                return m.key_qpos[k].copy()
+        return m.qpos0.copy()
+
+    def _home_qpos(self) -> np.ndarray:
+        q = self._initial_qpos()
         lo = np.array([j.range[0] for j in self.joints])
         hi = np.array([j.range[1] for j in self.joints])
         idx = [j.qpos_index for j in self.joints]
@@ -230,8 +237,7 @@ class Scene:
 
     def joint_axes_world(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis directions (J, 3) and anchors (J, 3) of the joints in the world frame, at the current qpos."""
-        idx = list(range(self.model.njnt))
-        return self.data.xaxis[idx].copy(), self.data.xanchor[idx].copy()
+        return self.data.xaxis[self._moved].copy(), self.data.xanchor[self._moved].copy()
 
     def to_xml(self) -> str:
         return self.spec.to_xml()
@@ -251,6 +257,10 @@ def build_scene(
             raise SceneError(f"rig camera ids clash with MJCF cameras: {sorted(clash)}")
         add_cameras(spec, cameras)
     try:
-        return Scene(spec)
+        scene = Scene(spec)
     except ValueError as exc:
         raise SceneError(f"cannot compile the scene: {str(exc).splitlines()[0]}") from exc
+    if not scene.joints:
+        held = f" (held at their initial pose: {', '.join(scene.held)})" if scene.held else ""
+        raise SceneError(f"the MJCF has no hinge or slide joint to move{held}")
+    return scene

@@ -21,7 +21,10 @@ def _rig(tmp_path, K):
     [
         (lambda p: ["--mjcf", str(p / "missing.xml")], "does not exist"),
         (lambda p: ["--mjcf", str(_write(p / "bad.xml", "<mujoco><worldbody>"))], "invalid MJCF"),
-        (lambda p: ["--mjcf", str(_write(p / "ball.xml", BALL))], "ball joint"),
+        (
+            lambda p: ["--mjcf", str(_write(p / "ball.xml", BALL))],
+            "no hinge or slide joint to move (held at their initial pose: j (ball))",
+        ),
         (lambda p: ["--rig", _rig(p, [1, 2, 3])], "K must be 3x3"),
         (lambda p: ["--rig", _rig(p, [0, 0, 31.5, 0, 50, 23.5, 0, 0, 1])], "focal lengths must be positive"),
         (lambda p: ["--trajectory", "single:knee"], "unknown joint 'knee'"),

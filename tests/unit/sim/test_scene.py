@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from services.sim import rigs, trajectories
-from services.sim.scene import SceneError, build_scene, load_spec
+from services.sim.scene import SceneError, build_scene
 from services.sim.simulator import SimConfig, Simulation
 from shared.rig import RigError, load_rig
 
@@ -47,12 +47,9 @@ def test_builtin_arm_has_the_ur5_joints_and_dimensions(ur5):
         ("<mujoco><worldbody><body><geom size='.1'/></body>", "invalid MJCF"),
         (
             "<mujoco><worldbody><body name='b'><joint name='j' type='ball'/><geom size='.1'/></body></worldbody></mujoco>",
-            "ball joint",
+            r"no hinge or slide joint to move \(held at their initial pose: j \(ball\)\)",
         ),
-        (
-            "<mujoco><worldbody><body name='b'><freejoint name='f'/><geom size='.1'/></body></worldbody></mujoco>",
-            "free joint",
-        ),
+        ("<mujoco><worldbody><body name='b'><geom size='.1'/></body></worldbody></mujoco>", "no hinge or slide"),
     ],
 )
 def test_bad_mjcf_is_refused_with_a_clear_message(tmp_path, xml, match):
@@ -60,7 +57,45 @@ def test_bad_mjcf_is_refused_with_a_clear_message(tmp_path, xml, match):
     if xml is not None:
         path.write_text(xml)
     with pytest.raises(SceneError, match=match):
-        load_spec(path)
+        build_scene(path, None, texture=True, rng=np.random.default_rng(0))
+
+
+FREE_OBJECT = """<mujoco>
+  <worldbody>
+    <geom type="plane" size="1 1 .01"/>
+    <body name="box" pos="0.4 0 0.05"><freejoint name="loose"/><geom type="box" size=".05 .05 .05"/></body>
+    <body name="link" pos="0 0 0.1">
+      <joint name="hinge" axis="0 0 1"/>
+      <geom type="capsule" fromto="0 0 0 0.2 0 0" size=".02"/>
+      <body name="ball_end" pos="0.2 0 0"><joint name="wobble" type="ball"/><geom size=".03"/></body>
+    </body>
+  </worldbody>
+  <keyframe><key name="home" qpos="0.4 0 0.05 1 0 0 0  0.3  0.9239 0.3827 0 0"/></keyframe>
+</mujoco>"""
+
+
+def test_free_and_ball_joints_are_held_at_their_initial_pose(tmp_path):
+    """A scene with a loose object on a free joint and a ball joint at the arm's end (dm_control's and Menagerie's
+    MJCFs have both): the hinge moves, the free and ball joints stay at the home keyframe, and bodies on them
+    belong to the link they are held to."""
+    (tmp_path / "m.xml").write_text(FREE_OBJECT)
+    scene = build_scene(tmp_path / "m.xml", None, texture=True, rng=np.random.default_rng(0))
+    assert [(j.name, j.type) for j in scene.joints] == [("hinge", "revolute")]
+    assert scene.held == ["loose (free)", "wobble (ball)"]
+    assert scene.link_names == ["world", "link"]
+    assert scene.links[scene.body_names.index("box")] == "world"
+    assert scene.links[scene.body_names.index("ball_end")] == "link"
+    assert scene.home.tolist() == [0.3]
+    for q in (0.3, -1.0):
+        scene.set_qpos(np.array([q]))
+        box = scene.body_poses()[scene.body_names.index("box")]
+        np.testing.assert_allclose(box[:3, 3], [0.4, 0.0, 0.05])
+        end = scene.body_poses()[scene.body_names.index("ball_end")]
+        link = scene.body_poses()[scene.body_names.index("link")]
+        tilt = np.degrees(np.arccos(np.clip((np.trace(link[:3, :3].T @ end[:3, :3]) - 1) / 2, -1, 1)))
+        assert tilt == pytest.approx(45.0, abs=0.01)
+    axes, _ = scene.joint_axes_world()
+    np.testing.assert_allclose(axes, [[0.0, 0.0, 1.0]])
 
 
 def test_user_mjcf_gets_generated_textures():
