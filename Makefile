@@ -38,6 +38,7 @@ bench: setup
 	$(BIN)/python -m bench.structure
 	$(BIN)/python -m bench.api
 	$(BIN)/python -m bench.jumps
+	$(BIN)/python -m bench.noise
 
 clean:
 	rm -rf $(VENV) .obik .pytest_cache .mypy_cache .ruff_cache
