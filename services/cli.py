@@ -157,6 +157,10 @@ def build_parser() -> argparse.ArgumentParser:
     est.add_argument("--frames", type=_frames_range)
     est.set_defaults(func=_later("services.structure.cli", "estimate"))
 
+    rep = sub.add_parser("report", help="rebuild a model's report (MODEL_DIR/report/index.html)")
+    rep.add_argument("--model", required=True, type=Path)
+    rep.set_defaults(func=_later("services.structure.cli", "report"))
+
     exp = sub.add_parser("export", help="a learned model as URDF (meshes beside it) or MJCF")
     exp.add_argument("--model", required=True, type=Path)
     exp.add_argument("--format", required=True, choices=("urdf", "mjcf"))

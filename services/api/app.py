@@ -1,7 +1,7 @@
 """The HTTP gateway: ``create_app(settings, holder, bus)`` assembles the routes (:mod:`services.api.routes`:
 ``GET /healthz``, ``GET /readyz``, ``GET /metrics``, ``GET /v1/model``, ``POST /v1/estimate``,
 ``POST /v1/estimate/keypoints``, ``POST /v1/learn``; :mod:`services.api.exports`: ``GET /v1/model/urdf``,
-``/v1/model/urdf.zip``, ``/v1/model/mjcf``) behind the front door (:mod:`services.api.limits`: the API
+``/v1/model/urdf.zip``, ``/v1/model/mjcf``, ``/v1/model/report``) behind the front door (:mod:`services.api.limits`: the API
 key, body sizes, media types, request counts)."""
 
 from __future__ import annotations

@@ -1,6 +1,9 @@
-"""The served model as files robot tools load (:mod:`services.structure.export`): ``GET /v1/model/urdf``,
+"""The served model as files: for robot tools (:mod:`services.structure.export`) ``GET /v1/model/urdf``,
 ``GET /v1/model/urdf.zip`` (the URDF with the meshes it names, ``robot.urdf`` and ``robot_body_<id>.stl``) and
-``GET /v1/model/mjcf`` (meshes inline). Built once per model version; 503 without a model, like the estimates."""
+``GET /v1/model/mjcf`` (meshes inline); for people ``GET /v1/model/report`` (:mod:`services.structure.report`,
+one HTML page with its images inline; the dendrogram and the dissimilarity matrix need the learning's arrays,
+which a model on the bus does not carry: ``obik report`` draws them from a model directory). Each built once per
+model version, on first request; 503 without a model, like the estimates."""
 
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ from starlette.concurrency import run_in_threadpool
 
 from services.api.routes import Served
 from services.structure import export as ex
+from services.structure import report
 from services.structure.model_codec import Model
 
 STEM = "robot"
@@ -33,17 +37,24 @@ class Built:
 
 
 class Exports:
-    """The last model's exports, built on first request (one build at a time)."""
+    """The last model's exports and report, each built on first request (one build at a time)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._built: Built | None = None
+        self._report: tuple[str, str] | None = None  # version, page
 
     def get(self, model: Model) -> Built:
         with self._lock:
             if self._built is None or self._built.version != model.version:
                 self._built = _build(model)
             return self._built
+
+    def report(self, model: Model) -> str:
+        with self._lock:
+            if self._report is None or self._report[0] != model.version:
+                self._report = (model.version, report.inline(report.build(model)))
+            return self._report[1]
 
 
 def _build(model: Model) -> Built:
@@ -92,3 +103,9 @@ async def mjcf(request: Request, model: Served) -> Response:
         status = 501 if isinstance(built.mjcf_error, ex.NotInstalled) else 409
         raise HTTPException(status, f"no MJCF: {built.mjcf_error}")
     return _file(built.mjcf, XML, f"{STEM}.xml", built.version)
+
+
+@files.get("/report")
+async def model_report(request: Request, model: Served) -> Response:
+    page = await run_in_threadpool(request.app.state.exports.report, model)
+    return Response(page, media_type="text/html; charset=utf-8", headers={"ETag": f'"{model.version}"'})

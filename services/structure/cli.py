@@ -15,6 +15,7 @@ from services.structure import export as ex
 from services.structure.learn import LearnConfig
 from services.structure.learn import learn as learn_tracks
 from services.structure.model import build_model, figures_arrays
+from services.structure.model_codec import Model
 from services.structure.store import ModelStore
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.codec import json_number
@@ -55,10 +56,33 @@ def learn(args: argparse.Namespace) -> int:
             reference = {
                 c.id: (dataset.rgb(c.id, k), depth_to_mm(np.nan_to_num(dataset.depth(c.id, k)))) for c in cameras
             }
-        model = ModelStore(args.out).save(build_model(learned, tracks, cameras, reference), figures_arrays(learned))
+        store = ModelStore(args.out)
+        model = store.save(build_model(learned, tracks, cameras, reference), figures_arrays(learned))
     except ValueError as exc:
         raise CliError(str(exc)) from exc
     print(json.dumps(_summary(model.doc), indent=2))
+    _write_report(store, model)
+    return 0
+
+
+def _write_report(store: ModelStore, model: Model) -> None:
+    from services.structure import report
+
+    try:
+        page = store.write_report(report.build(model, store.figures(model)))
+    except OSError as exc:
+        raise CliError(f"cannot write the report under {store.root}: {exc.strerror}") from exc
+    sys.stderr.write(f"report: {page}\n")
+
+
+def report(args: argparse.Namespace) -> int:
+    """``obik report --model DIR``: the model's report rebuilt under ``DIR/report/``."""
+    store = ModelStore(args.model)
+    try:
+        model = store.load()
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    _write_report(store, model)
     return 0
 
 

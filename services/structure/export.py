@@ -93,7 +93,7 @@ def _hull(points: np.ndarray) -> Hull | None:
     )
 
 
-def _colour(k: int) -> tuple[float, float, float, float]:
+def body_colour(k: int) -> tuple[float, float, float, float]:
     r, g, b = colorsys.hsv_to_rgb((0.1 + 0.618034 * k) % 1.0, 0.55, 0.85)
     return (round(r, 3), round(g, 3), round(b, 3), 1.0)
 
@@ -115,7 +115,7 @@ def export(model: Model) -> Export:
             origin = p + a * float(a @ (centre - p))
         else:
             origin = centre
-        links[b] = link = Link(f"body_{b}", b, origin, _hull(X - origin), _colour(b))
+        links[b] = link = Link(f"body_{b}", b, origin, _hull(X - origin), body_colour(b))
         if j is not None:
             if j["parent"] not in links:
                 raise ExportError(

@@ -51,6 +51,16 @@ class StructureService:
     def _on_tracks(self, sample: zenoh.Sample) -> None:
         self.learn(codec.decode(sample.payload.to_bytes(), TrackSet))
 
+    def _report(self, model: Model) -> None:
+        """The current model's report under the model directory; a report that cannot be drawn or written is
+        logged and the learning run goes on."""
+        from services.structure import report
+
+        try:
+            self.store.write_report(report.build(model, self.store.figures(model)))
+        except Exception:
+            log.exception("the report of model %s could not be written", model.version)
+
     def learn(self, msg: TrackSet) -> Model | None:
         self.status(msg.run_id, "running", "structure", "learning")
         try:
@@ -65,6 +75,8 @@ class StructureService:
             model = build_model(learned, motion, cameras, reference)
             why = None if self.current is None or msg.force else worse_than(model, self.current)
             model = self.store.save(model, figures_arrays(learned), current=why is None)
+            if why is None:
+                self._report(model)
         except ValueError as exc:  # bad input: the reason is the message
             self.status(msg.run_id, "failed", "structure", str(exc))
             return None

@@ -111,6 +111,29 @@ class ModelStore:
             raise ModelError(f"invalid {name} in {self.root}: {type(exc).__name__}: {exc}") from exc
         return decode_model(doc, sidecar, reference)
 
+    def figures(self, model: Model) -> dict[str, np.ndarray]:
+        """The arrays behind the paper's figures of ``model`` (``figures-<version>.npz``), empty where none are kept
+        or they cannot be read."""
+        name = model.doc.get("figures")
+        if not isinstance(name, str):
+            return {}
+        try:
+            with np.load(under(self.root, name)) as npz:
+                return {k: npz[k] for k in npz.files}
+        except (OSError, ValueError, TypeError, InvalidName):
+            return {}
+
+    def write_report(self, files: Mapping[str, bytes]) -> Path:
+        """``report/`` (:mod:`services.structure.report`): ``files`` written, files of an older report removed."""
+        out = self.root / "report"
+        out.mkdir(parents=True, exist_ok=True)
+        for old in out.iterdir():
+            if old.is_file() and old.name not in files:
+                old.unlink()
+        for name, data in files.items():
+            _write(out / check_name("report file", name), data)
+        return out / "index.html"
+
     def load_any(self) -> tuple[Model, str | None]:
         """The current model, or where it cannot be read, the newest kept version that can (with the reason the
         current one could not); raises :class:`ModelError` when none can."""
