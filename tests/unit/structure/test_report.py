@@ -31,7 +31,7 @@ def learned():
     n = model.kinematics.X.shape[0]
     grid = np.stack(np.meshgrid(np.arange(12, W - 12, 8), np.arange(12, H - 12, 8)), -1).reshape(-1, 2)[:n]
     image = np.full((H, W, 3), 40, np.uint8)
-    ok, png = cv2.imencode(".png", image)
+    png = cv2.imencode(".png", image)[1]
     model = dataclasses.replace(
         model,
         camera=np.zeros(n, int),
