@@ -79,7 +79,7 @@ def section_paper(tmp: Path) -> dict[str, Any]:
     root = record(Simulation.prepare(SimConfig(trajectory="single:shoulder_lift", frames=100, seed=3)), tmp / "paper")
     tracks = track_dataset(Dataset.open(root), TrackConfig())
     rows: dict[str, Any] = {}
-    for gamma in (0.3, 0.5, 0.7, 0.9):
+    for gamma in (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9):
         qc = learn(tracks, LearnConfig(gamma=gamma))
         rows[f"quasi_clique_gamma_{gamma}"] = {
             "clusters": qc.clustering.clusters,
