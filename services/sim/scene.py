@@ -145,8 +145,7 @@ class Scene:
         self.data = mujoco.MjData(self.model)
         m = self.model
         self.body_names = [m.body(i).name or f"body{i}" for i in range(m.nbody)]
-        moved = [j for j in range(m.njnt) if mujoco.mjtJoint(m.jnt_type[j]) in SUPPORTED_JOINTS]
-        self._moved = moved
+        self._moved = moved = [j for j in range(m.njnt) if mujoco.mjtJoint(m.jnt_type[j]) in SUPPORTED_JOINTS]
         self.joints = [
             JointInfo(
                 name=m.joint(j).name or f"joint{j}",

@@ -79,6 +79,6 @@ def _undoubled(scatter: np.ndarray, enough: np.ndarray, tie: np.ndarray) -> np.n
         share = alike[:, on].mean(1)
         share[i] = 0.0
         j = int(np.argmax(np.where(size > size[i], share, 0.0)))
-        if share[j] >= DUPLICATE_SHARE and size[j] > size[i]:
+        if share[j] >= DUPLICATE_SHARE:  # only larger bodies have a share above 0
             best[on & alike[j]] = j
     return best

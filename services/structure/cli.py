@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -56,20 +57,20 @@ def learn(args: argparse.Namespace) -> int:
             reference = {
                 c.id: (dataset.rgb(c.id, k), depth_to_mm(np.nan_to_num(dataset.depth(c.id, k)))) for c in cameras
             }
-        store = ModelStore(args.out)
-        model = store.save(build_model(learned, tracks, cameras, reference), figures_arrays(learned))
+        store, figures = ModelStore(args.out), figures_arrays(learned)
+        model = store.save(build_model(learned, tracks, cameras, reference), figures)
     except ValueError as exc:
         raise CliError(str(exc)) from exc
     print(json.dumps(_summary(model.doc), indent=2))
-    _write_report(store, model)
+    _write_report(store, model, figures)
     return 0
 
 
-def _write_report(store: ModelStore, model: Model) -> None:
+def _write_report(store: ModelStore, model: Model, figures: Mapping[str, np.ndarray]) -> None:
     from services.structure import report
 
     try:
-        page = store.write_report(report.build(model, store.figures(model)))
+        page = store.write_report(report.build(model, figures))
     except OSError as exc:
         raise CliError(f"cannot write the report under {store.root}: {exc.strerror}") from exc
     sys.stderr.write(f"report: {page}\n")
@@ -82,7 +83,7 @@ def report(args: argparse.Namespace) -> int:
         model = store.load()
     except ValueError as exc:
         raise CliError(str(exc)) from exc
-    _write_report(store, model)
+    _write_report(store, model, store.figures(model))
     return 0
 
 

@@ -8,7 +8,9 @@ it is kept as a version but made current only when the run asked for it (``Track
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 
+import numpy as np
 import zenoh
 
 from services.structure.learn import LearnConfig, learn
@@ -51,13 +53,13 @@ class StructureService:
     def _on_tracks(self, sample: zenoh.Sample) -> None:
         self.learn(codec.decode(sample.payload.to_bytes(), TrackSet))
 
-    def _report(self, model: Model) -> None:
+    def _report(self, model: Model, figures: Mapping[str, np.ndarray]) -> None:
         """The current model's report under the model directory; a report that cannot be drawn or written is
         logged and the learning run goes on."""
         from services.structure import report
 
         try:
-            self.store.write_report(report.build(model, self.store.figures(model)))
+            self.store.write_report(report.build(model, figures))
         except Exception:
             log.exception("the report of model %s could not be written", model.version)
 
@@ -74,9 +76,10 @@ class StructureService:
             motion = tracks.select_frames(range(msg.static_frames, tracks.frames))
             model = build_model(learned, motion, cameras, reference)
             why = None if self.current is None or msg.force else worse_than(model, self.current)
-            model = self.store.save(model, figures_arrays(learned), current=why is None)
+            figures = figures_arrays(learned)
+            model = self.store.save(model, figures, current=why is None)
             if why is None:
-                self._report(model)
+                self._report(model, figures)
         except ValueError as exc:  # bad input: the reason is the message
             self.status(msg.run_id, "failed", "structure", str(exc))
             return None
