@@ -92,12 +92,16 @@ def test_a_worse_learned_model_is_kept_but_not_made_current_unless_asked(tmp_pat
         stop = Stop()
         service = StructureService(session, StructureSettings(model_dir=tmp_path), stop)
         try:
+            page = tmp_path / "report" / "index.html"
             good = service.learn(_track_set(two_joint_model[0]))
             assert good is not None and len(good.doc["joints"]) == 2
+            assert good.version in page.read_text() and (tmp_path / "report" / "dendrogram.png").is_file()
             assert service.learn(_track_set(one_joint_model[0])) is None  # 2 bodies and 1 joint instead
             assert service.store.load().version == good.version and len(service.store.versions()) == 2
+            assert good.version in page.read_text()  # the report stays the current model's
             forced = service.learn(_track_set(one_joint_model[0], force=True))
             assert forced is not None and service.store.load().version == forced.version
+            assert forced.version in page.read_text()
         finally:
             stop.set()
             service.close()
