@@ -33,12 +33,7 @@ compose-test: setup
 	OBIK_COMPOSE_REQUIRED=1 $(BIN)/pytest -m compose
 
 bench: setup
-	$(BIN)/python -m bench.sim_speed
-	$(BIN)/python -m bench.tracker
-	$(BIN)/python -m bench.structure
-	$(BIN)/python -m bench.api
-	$(BIN)/python -m bench.jumps
-	$(BIN)/python -m bench.noise
+	$(BIN)/python -m bench.summary
 
 clean:
 	rm -rf $(VENV) .obik .pytest_cache .mypy_cache .ruff_cache

@@ -19,6 +19,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import cv2
 import httpx
 import numpy as np
 
@@ -84,8 +85,15 @@ def _measure(api: str, model, held: Dataset) -> dict:
     with ThreadPoolExecutor(4) as pool:
         list(pool.map(client, range(4)))
     rate = 2 * held.frames / (time.perf_counter() - t)
+    decode = []
+    for f in files:
+        t = time.perf_counter()
+        for _file, data, _type in f.values():
+            cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        decode.append(1000 * (time.perf_counter() - t))
     return {
         "latency_ms_p50": statistics.median(latency),
+        "decode_ms_median": statistics.median(decode),  # the floor: decoding an image set's PNGs, nothing else
         "latency_ms_p95": float(np.percentile(latency, 95)),
         "estimates_per_s_4_clients": rate,
         "joints_matched": len(matched),

@@ -157,6 +157,17 @@ def synthetic_tracks(n: int, frames: int, bodies: int, rng: np.random.Generator)
     return Tracks3D.create(out.astype(np.float32), rng.random((frames, n)) > 0.1)
 
 
+def median_mad_floor(tracks: Tracks3D, block: int = 20000) -> None:
+    """The floor learning is measured against (issue 25): a plain one-core NaN-aware median and MAD over time of
+    every pairwise distance, streamed over blocks of pairs (what the pairwise statistics must do at least)."""
+    P = np.where(tracks.visible[..., None], tracks.points, np.nan).astype(np.float32)
+    i, j = np.triu_indices(tracks.count, 1)
+    for a in range(0, len(i), block):
+        d = np.linalg.norm(P[:, i[a : a + block]] - P[:, j[a : a + block]], axis=-1)
+        med = np.nanmedian(d, axis=0)
+        np.nanmedian(np.abs(d - med), axis=0)
+
+
 def section_speed(_tmp: Path) -> dict[str, Any]:
     tracks = synthetic_tracks(3000, 200, 7, np.random.default_rng(0))
     learn(synthetic_tracks(200, 50, 3, np.random.default_rng(1)))  # warm the numba cache
@@ -165,10 +176,15 @@ def section_speed(_tmp: Path) -> dict[str, Any]:
         t = time.perf_counter()
         result = learn(tracks)
         times.append(time.perf_counter() - t)
+    t = time.perf_counter()
+    median_mad_floor(tracks)
+    floor = time.perf_counter() - t
     return {
         "tracks": 3000,
         "frames": 200,
         "learn_s_median": float(np.median(times)),
+        "floor_s": floor,
+        "learn_over_floor": float(np.median(times)) / floor,
         "bodies": len(result.bodies),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }

@@ -13,6 +13,7 @@ import numpy as np
 from services.errors import CliError
 from services.estimation.sequence import estimate_sequence, observe_dataset
 from services.structure import export as ex
+from services.structure.evaluate import truth_arrays, truth_from_ground_truth
 from services.structure.learn import LearnConfig
 from services.structure.learn import learn as learn_tracks
 from services.structure.model import build_model, figures_arrays
@@ -58,12 +59,28 @@ def learn(args: argparse.Namespace) -> int:
                 c.id: (dataset.rgb(c.id, k), depth_to_mm(np.nan_to_num(dataset.depth(c.id, k)))) for c in cameras
             }
         store, figures = ModelStore(args.out), figures_arrays(learned)
+        if dataset is not None:
+            figures |= _ground_truth(dataset, dataset.frame_range(args.frames), config.reference_frame)
         model = store.save(build_model(learned, tracks, cameras, reference), figures)
     except ValueError as exc:
         raise CliError(str(exc)) from exc
     print(json.dumps(_summary(model.doc), indent=2))
     _write_report(store, model, figures)
     return 0
+
+
+def _ground_truth(dataset: Dataset, frames: range, reference_frame: int) -> dict[str, np.ndarray]:
+    """The simulator's joint values over the learning ``frames`` (relative to the reference frame), for the
+    report; nothing where the dataset was not simulated."""
+    path = dataset.root / "ground_truth.json"
+    if not path.exists():
+        return {}
+    try:
+        doc = json.loads(path.read_text())
+        return truth_arrays(truth_from_ground_truth(doc, reference_frame, frames))
+    except (OSError, ValueError, KeyError, IndexError) as exc:
+        sys.stderr.write(f"ground truth not used in the report: {path} is unreadable ({exc})\n")
+        return {}
 
 
 def _write_report(store: ModelStore, model: Model, figures: Mapping[str, np.ndarray]) -> None:

@@ -3,6 +3,7 @@ errors, with the true link of each track given (the simulator's ground-truth poi
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,6 +38,37 @@ def truth_from_ground_truth(doc: dict[str, Any], ref_frame: int = 0, frames: ran
             q[:, i] - q[ref_frame, i],
         )
         for i, j in enumerate(doc["joints"])
+    ]
+
+
+TRUTH_KEYS = ("truth_names", "truth_types", "truth_axes", "truth_anchors", "truth_values")
+
+
+def truth_arrays(truths: list[JointTruth]) -> dict[str, np.ndarray]:
+    """``truths`` as the arrays a model's figures keep (``TRUTH_KEYS``), values (T, J)."""
+    return dict(
+        zip(
+            TRUTH_KEYS,
+            (
+                np.array([t.name for t in truths], str),
+                np.array([t.type for t in truths], str),
+                np.array([t.axis for t in truths], float).reshape(-1, 3),
+                np.array([t.anchor for t in truths], float).reshape(-1, 3),
+                np.stack([t.values for t in truths], 1).astype(np.float32),
+            ),
+            strict=True,
+        )
+    )
+
+
+def truths_of_arrays(arrays: Mapping[str, np.ndarray]) -> list[JointTruth]:
+    """The inverse of :func:`truth_arrays` (no child links); empty where the arrays hold no ground truth."""
+    if not all(k in arrays for k in TRUTH_KEYS):
+        return []
+    names, types, axes, anchors, values = (np.asarray(arrays[k]) for k in TRUTH_KEYS)
+    return [
+        JointTruth(str(n), str(t), "", axes[i], anchors[i], values[:, i].astype(float))
+        for i, (n, t) in enumerate(zip(names, types, strict=True))
     ]
 
 

@@ -107,7 +107,8 @@ def build_model(
 
 
 def figures_arrays(learned: Learned) -> dict[str, np.ndarray]:
-    """The data behind the paper's figures: complete-linkage matrix, q sorted by cluster, singular values."""
+    """The data behind the paper's figures: complete-linkage matrix, q sorted by cluster, singular values, and
+    the learned joint values over the learning frames (T, J)."""
     Z = learned.clustering.linkage
     if Z is None:
         Z = hierarchy.linkage(squareform(learned.q.astype(np.float64), checks=False), method="complete")
@@ -119,4 +120,5 @@ def figures_arrays(learned: Learned) -> dict[str, np.ndarray]:
         "labels": learned.clustering.labels,
         "rotation_singular_values": np.array([j.rot_singular for j in learned.chain.joints]).reshape(-1, 3),
         "translation_singular_values": np.array([j.trans_singular for j in learned.chain.joints]).reshape(-1, 3),
+        "joint_values": learned.joint_values.astype(np.float32),
     }

@@ -9,6 +9,8 @@ and its figures, so that a person checking a model can look rather than read.
   ``MIN_CLUSTER`` or more keypoints each cut leaves (the paper's "stable clusters across cutting thresholds");
 - ``singular_values.png``: per joint, the singular values of its relative rotations and translations;
 - ``chain.png``: the kinematic graph, bodies in their colours, each joint with its type and axis;
+- ``joints_truth.png``, where the learning recording was simulated: each joint's values over the learning frames
+  against the ground truth, and a table of the errors (:mod:`services.structure.report_truth`);
 - the noise estimate, the clustering and what learning could not see (``diagnostics``) in the page.
 
 Images drawn at pixel level (keypoints, the matrix) use OpenCV, so that a pixel's colour is the datum's; the
@@ -25,6 +27,8 @@ import numpy as np
 
 from services.structure.export import body_colour
 from services.structure.model_codec import Model
+from services.structure.report_truth import AgainstTruth, against_truth
+from services.structure.report_truth import plot as truth_plot
 
 UNASSIGNED = (128, 128, 128)  # RGB
 MATRIX_MAX = 600  # pixels a side, at most, of the dissimilarity image
@@ -93,7 +97,7 @@ def _figure_png(fig: Any) -> bytes:
     return buf.getvalue()
 
 
-def _plots(model: Model, figures: Mapping[str, np.ndarray]) -> dict[str, bytes]:
+def _plots(model: Model, figures: Mapping[str, np.ndarray], truth: list[AgainstTruth]) -> dict[str, bytes]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -141,6 +145,8 @@ def _plots(model: Model, figures: Mapping[str, np.ndarray]) -> dict[str, bytes]:
         axes[0].legend(fontsize=7)
         out["singular_values.png"] = _figure_png(fig)
     out["chain.png"] = _chain_png(model, Figure)
+    if truth:
+        out["joints_truth.png"] = _figure_png(truth_plot(truth, Figure))
     return out
 
 
@@ -211,12 +217,13 @@ def build(model: Model, figures: Mapping[str, np.ndarray] | None = None) -> dict
     if "q_sorted" in figures and "q_order" in figures and "labels" in figures:
         labels = np.asarray(figures["labels"])[np.asarray(figures["q_order"])]
         files["dissimilarity.png"] = _png(dissimilarity_image(figures["q_sorted"], labels))
-    files |= _plots(model, figures)
-    files["index.html"] = _page(model, [n for n in files if n.endswith(".png")]).encode()
+    truth = against_truth(model.doc["joints"], figures)
+    files |= _plots(model, figures, truth)
+    files["index.html"] = _page(model, [n for n in files if n.endswith(".png")], truth).encode()
     return files
 
 
-def _page(model: Model, images: list[str]) -> str:
+def _page(model: Model, images: list[str], truth: list[AgainstTruth]) -> str:
     doc = model.doc
     e = html.escape
     joints = "".join(
@@ -231,6 +238,16 @@ def _page(model: Model, images: list[str]) -> str:
         f"{' (stationary)' if b['stationary'] else ''}</span>"
         for b in doc["bodies"]
     )
+    truth_rows = "".join(
+        f"<tr><td>{e(t.joint)}</td><td>{e(t.truth)}</td><td>{t.median:.3f} / {t.p95:.3f} {t.unit}</td></tr>"
+        for t in truth
+    )
+    truth_table = (
+        "<h2>Against ground truth</h2><table><tr><th>joint</th><th>true joint</th><th>error median / p95</th></tr>"
+        f"{truth_rows}</table>"
+        if truth
+        else ""
+    )
     c = doc["clustering"]
     figs = "".join(f'<figure><img src="{e(n)}" alt="{e(n)}"><figcaption>{e(n)}</figcaption></figure>' for n in images)
     return (
@@ -241,6 +258,6 @@ def _page(model: Model, images: list[str]) -> str:
         f" (gamma {c['gamma']}, threshold {c['threshold']}): {c['clusters']} clusters, {c['unassigned']} keypoints"
         f" unassigned; noise {doc['noise']['median_sigma_mm']:.2f} mm per axis (median, {e(doc['noise']['source'])}).</p>"
         f"<p>{bodies}</p><table><tr><th>joint</th><th>type</th><th>bodies</th><th>axis</th><th>range</th>"
-        f"<th>residual / noise mm</th></tr>{joints}</table>"
+        f"<th>residual / noise mm</th></tr>{joints}</table>{truth_table}"
         f"<h2>What learning could not see</h2><ul>{notes or '<li>nothing reported</li>'}</ul>{figs}</body></html>"
     )

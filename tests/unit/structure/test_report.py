@@ -12,9 +12,11 @@ import numpy as np
 import pytest
 
 from services.cli import main
+from services.structure import evaluate as ev
 from services.structure import report
 from services.structure.learn import learn
 from services.structure.model import build_model, figures_arrays
+from services.structure.report_truth import against_truth
 from services.structure.store import ModelStore
 from shared.tracks import save_tracks
 from tests.unit.structure.synthetic import Joint, chain
@@ -125,3 +127,28 @@ def test_the_gateway_serves_the_report_of_its_model_as_one_page(learned):
     images = re.findall(r'<img src="data:image/png;base64,([^"]+)"', r.text)
     assert len(images) == 3  # the keypoints, the singular values, the chain: no learning arrays on a served model
     assert model.version in r.text
+
+
+def test_joints_are_plotted_against_the_ground_truth_they_stand_for(learned):
+    """Learned joint values beside the simulator's: each learned joint is matched by its axis to the true joint it
+    stands for (here the truth is listed in the other order, one axis flipped), and the errors are the values'."""
+    m, L, model = learned
+    joints = model.doc["joints"]
+    truths = [
+        ev.JointTruth(
+            "elbow", "revolute", "", -np.asarray(joints[1]["axis"]), np.asarray(joints[1]["point"]), -m.values[:, 1]
+        ),
+        ev.JointTruth(
+            "yaw", "revolute", "", np.asarray(joints[0]["axis"]), np.asarray(joints[0]["point"]), m.values[:, 0]
+        ),
+    ]
+    figures = figures_arrays(L) | ev.truth_arrays(truths)
+    rows = against_truth(joints, figures)
+    assert [(r.joint, r.truth) for r in rows] == [(joints[0]["name"], "yaw"), (joints[1]["name"], "elbow")]
+    for r, t in zip(rows, (m.values[:, 0], -m.values[:, 1]), strict=True):
+        assert r.median < 0.5 and r.p95 < 1.5  # deg: the synthetic chain's 1 mm noise
+        np.testing.assert_allclose(r.true, np.degrees(t), atol=1e-3)
+        assert np.nanmedian(np.abs(r.learned - r.true)) == pytest.approx(r.median, abs=1e-6)
+    files = report.build(model, figures)
+    assert "joints_truth.png" in files and "Against ground truth" in files["index.html"].decode()
+    assert "joints_truth.png" not in report.build(model, figures_arrays(L))  # no ground truth, no such figure
