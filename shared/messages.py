@@ -78,6 +78,19 @@ class RunStatus(msgspec.Struct, frozen=True):
     message: str = ""
 
 
+class SimJoints(msgspec.Struct, frozen=True):
+    """The simulator's joints, beside the frames of a simulated run (so that what is learned from them can be
+    scored): ``names`` and ``types`` ("revolute" | "prismatic") in one order; ``values`` (J,) radians or metres
+    at a frame set, (T, J) over a run's frames in a TrackSet; ``axes`` and ``anchors`` (J, 3) world, at that
+    frame set (in a TrackSet: at its reference frame)."""
+
+    names: list[str]
+    types: list[str]
+    values: np.ndarray
+    axes: np.ndarray
+    anchors: np.ndarray
+
+
 class FrameSet(msgspec.Struct, frozen=True):
     """All cameras at one timestep. ``rgb``: (C, H, W, 3) uint8; ``depth_mm``: (C, H, W) uint16, 0 = invalid;
     ``cameras``: their calibration, in the order of the arrays. ``segment`` says whether the frame belongs to
@@ -94,6 +107,7 @@ class FrameSet(msgspec.Struct, frozen=True):
     rgb: np.ndarray
     depth_mm: np.ndarray
     force: bool = False  # the run's LearnRequest.force
+    truth: SimJoints | None = None  # simulated runs only
 
 
 class TrackSet(msgspec.Struct, frozen=True):
@@ -114,6 +128,7 @@ class TrackSet(msgspec.Struct, frozen=True):
     reference_rgb: np.ndarray
     reference_depth_mm: np.ndarray
     force: bool = False  # the run's LearnRequest.force
+    truth: SimJoints | None = None  # simulated runs whose every frame came with it
 
 
 class JointState(msgspec.Struct, frozen=True):

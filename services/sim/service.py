@@ -20,7 +20,7 @@ from services.sim.settings import SimSettings
 from services.sim.simulator import SimConfig, Simulation
 from shared import codec, topics
 from shared.dataset import Dataset, depth_to_mm
-from shared.messages import CameraInfo, FrameSet, InvalidName, LearnRequest, under
+from shared.messages import CameraInfo, FrameSet, InvalidName, LearnRequest, SimJoints, under
 from shared.rig import rig_message
 from shared.runs import StatusReporter
 from shared.service import Rejections, guarded
@@ -103,6 +103,7 @@ class SimService:
         static: bool,
         rgb: np.ndarray,
         depth_mm: np.ndarray,
+        truth: SimJoints | None = None,
     ) -> None:
         msg = FrameSet(
             run_id=request.run_id,
@@ -115,6 +116,7 @@ class SimService:
             rgb=rgb,
             depth_mm=depth_mm,
             force=request.force,
+            truth=truth,
         )
         self._frames.put(codec.encode(msg))
 
@@ -136,13 +138,15 @@ class SimService:
         qpos = np.concatenate([np.repeat(sim.qpos[:1], request.static_frames, 0), sim.qpos])
         total = len(qpos)
         self.status(request.run_id, "running", "sim", f"rendering {total} frames")
+        names, types = [j.name for j in sim.scene.joints], [j.type for j in sim.scene.joints]
         for frame in sim.frames(qpos):
             if self._stop_run.is_set():
                 self.status(request.run_id, "failed", "sim", "stopped on request")
                 return
-            self._publish(
-                request, cameras, frame.index, total, frame.index < request.static_frames, frame.rgb, frame.depth_mm
-            )
+            axes, anchors = sim.scene.joint_axes_world()  # the scene stands at the frame's joint values
+            truth = SimJoints(names, types, qpos[frame.index].astype(np.float64), axes, anchors)
+            static = frame.index < request.static_frames
+            self._publish(request, cameras, frame.index, total, static, frame.rgb, frame.depth_mm, truth)
         self.status(request.run_id, "done", "sim", f"published {total} frames")
 
     def _replay(self, request: LearnRequest, root: Path) -> None:

@@ -61,6 +61,18 @@ def truth_arrays(truths: list[JointTruth]) -> dict[str, np.ndarray]:
     )
 
 
+def truths_of_run(
+    names: list[str], types: list[str], values: np.ndarray, axes: np.ndarray, anchors: np.ndarray, reference: int
+) -> list[JointTruth]:
+    """A simulated run's joints (values (T, J) over its frames; axes and anchors (J, 3) at frame ``reference``)
+    over the frames from ``reference`` on, relative to it: what a model learned from that run stands for."""
+    q = np.asarray(values, float)[reference:]
+    return [
+        JointTruth(n, t, "", np.asarray(axes[i], float), np.asarray(anchors[i], float), q[:, i] - q[0, i])
+        for i, (n, t) in enumerate(zip(names, types, strict=True))
+    ]
+
+
 def truths_of_arrays(arrays: Mapping[str, np.ndarray]) -> list[JointTruth]:
     """The inverse of :func:`truth_arrays` (no child links); empty where the arrays hold no ground truth."""
     if not all(k in arrays for k in TRUTH_KEYS):

@@ -13,6 +13,7 @@ from collections.abc import Mapping
 import numpy as np
 import zenoh
 
+from services.structure.evaluate import truth_arrays, truths_of_run
 from services.structure.learn import LearnConfig, learn
 from services.structure.model import build_model, figures_arrays
 from services.structure.model_codec import Model, ModelError, model_message, worse_than
@@ -77,6 +78,9 @@ class StructureService:
             model = build_model(learned, motion, cameras, reference)
             why = None if self.current is None or msg.force else worse_than(model, self.current)
             figures = figures_arrays(learned)
+            if msg.truth is not None:
+                t = msg.truth
+                figures |= truth_arrays(truths_of_run(t.names, t.types, t.values, t.axes, t.anchors, msg.static_frames))
             model = self.store.save(model, figures, current=why is None)
             if why is None:
                 self._report(model, figures)

@@ -22,7 +22,7 @@ from services.tracker.pipeline import TrackConfig, track_dataset
 from services.tracker.settings import TrackerSettings
 from shared import codec, topics
 from shared.dataset import Dataset, depth_to_mm, frame_name, write_depth, write_rgb
-from shared.messages import CameraInfo, FrameSet, RunStatus, TrackSet, under
+from shared.messages import CameraInfo, FrameSet, RunStatus, SimJoints, TrackSet, under
 from shared.rig import Camera, save_rig
 from shared.runs import StatusReporter
 from shared.service import Rejections, Stop, guarded, spawn
@@ -40,6 +40,17 @@ class Recording:
     static_frames: int = 0
     force: bool = False
     pending: list[Future[None]] = field(default_factory=list)
+    truth: list[SimJoints | None] = field(default_factory=list)  # per recorded frame
+
+
+def run_truth(frames: list[SimJoints | None], reference: int) -> SimJoints | None:
+    """The simulator's joints over a run's recorded ``frames`` ((T, J) values; axes at the ``reference`` frame),
+    or None unless every frame came with them, for the same joints."""
+    known = [f for f in frames if f is not None]
+    if not known or len(known) != len(frames) or any(f.names != known[0].names for f in known):
+        return None
+    values = np.stack([np.asarray(f.values, np.float64) for f in known])
+    return SimJoints(known[0].names, known[0].types, values, known[reference].axes, known[reference].anchors)
 
 
 def check_frame(frame: FrameSet, cameras: list[CameraInfo] | None) -> None:
@@ -143,6 +154,7 @@ class TrackerService:
             )
         rec.frames += 1
         rec.static_frames += frame.segment == "static"
+        rec.truth.append(frame.truth)
 
     def _discard(self, rec: Recording) -> None:
         for f in rec.pending:
@@ -179,6 +191,7 @@ class TrackerService:
                 reference_rgb=np.stack([dataset.rgb(c.id, k) for c in rec.cameras]),
                 reference_depth_mm=np.stack([depth_to_mm(dataset.depth(c.id, k)) for c in rec.cameras]),
                 force=rec.force,
+                truth=run_truth(rec.truth, k),
             )
             self._tracks.put(codec.encode(msg))
             self.status(rec.run_id, "done", "tracker", f"{tracks.count} tracks over {tracks.frames} frames")

@@ -15,6 +15,7 @@ from services import stack
 from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
 from services.structure.model_codec import from_message
+from services.structure.report_truth import against_truth
 from services.structure.store import ModelStore
 from shared import codec, topics
 from shared.bus import BusSettings, open_session
@@ -80,6 +81,12 @@ def test_learning_run_over_the_bus(tmp_path):
             # the true shoulder_lift axis at the home pose (pan 0.3 rad): horizontal, perpendicular to the pan direction
             axis = np.asarray(joints[0]["axis"])
             assert abs(axis[2]) < 0.05 and abs(abs(axis @ [-np.sin(0.3), np.cos(0.3), 0.0]) - 1) < 0.01
+            # the simulator's joints rode beside the frames: the report scores the model against them
+            store = ModelStore(tmp_path / "model")
+            rows = against_truth(store.load().doc["joints"], store.figures(store.load()))
+            lift = [r for r in rows if r.truth == "shoulder_lift"]
+            assert len(lift) == 1 and lift[0].median < 0.5, rows
+            assert (tmp_path / "model" / "report" / "joints_truth.png").is_file()
 
             # a late joiner gets the latest model from the advanced publisher's cache
             got: queue.Queue = queue.Queue()

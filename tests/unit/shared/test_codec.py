@@ -10,6 +10,11 @@ from shared import messages as m
 CAM = m.CameraInfo(id="cam0", width=4, height=3, K=[1.0] * 9, D=[0.0] * 5, T_world_cam=[0.0] * 16)
 
 
+def _truth(rng, frames: int | None):
+    values = rng.normal(size=(2,) if frames is None else (frames, 2))
+    return m.SimJoints(["yaw", "lift"], ["revolute", "prismatic"], values, rng.normal(size=(2, 3)), np.zeros((2, 3)))
+
+
 def _examples(rng):
     return {
         m.CameraInfo: CAM,
@@ -26,6 +31,7 @@ def _examples(rng):
             cameras=[CAM, CAM],
             rgb=rng.integers(0, 255, (2, 3, 4, 3), dtype=np.uint8),
             depth_mm=rng.integers(0, 5000, (2, 3, 4), dtype=np.uint16),
+            truth=_truth(rng, None),
         ),
         m.TrackSet: m.TrackSet(
             run_id="r1",
@@ -38,6 +44,7 @@ def _examples(rng):
             uv=rng.normal(size=(5, 7, 2)).astype(np.float32),
             reference_rgb=rng.integers(0, 255, (1, 3, 4, 3), dtype=np.uint8),
             reference_depth_mm=rng.integers(0, 5000, (1, 3, 4), dtype=np.uint16),
+            truth=_truth(rng, 5),
         ),
         m.JointState: m.JointState(
             model_version="v1", name=["j"], position=[0.5], type=["revolute"], residual_mm=1.0, latency_ms=2.0
@@ -53,8 +60,15 @@ def _assert_same(a, b):
         if isinstance(x, np.ndarray):
             assert x.dtype == y.dtype and x.shape == y.shape
             np.testing.assert_array_equal(x, y)
+        elif isinstance(x, msgspec.Struct):
+            _assert_same(x, y)
         else:
             assert x == y
+
+
+def test_a_frame_set_without_ground_truth_round_trips(rng):
+    msg = msgspec.structs.replace(_examples(rng)[m.FrameSet], truth=None)
+    assert codec.decode(codec.encode(msg), m.FrameSet).truth is None
 
 
 @pytest.mark.parametrize("msg_type", m.MESSAGE_TYPES, ids=lambda t: t.__name__)
