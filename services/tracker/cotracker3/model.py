@@ -133,9 +133,10 @@ class CoTrackerBase(nn.Module):
             conf = conf + delta[..., 3]
         return coords, vis, conf
 
-    def prepare(self, video: torch.Tensor, queries: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Checks the inputs; returns the video in [-1, 1], the query frames (B, N) long and the query
-        coordinates (B, N, 2) in feature pixels."""
+    def forward(
+        self, video: torch.Tensor, queries: torch.Tensor, iters: int = 4
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """See the module docstring."""
         if video.ndim != 5 or video.shape[2] != 3:
             raise ValueError(f"video must be (B, T, 3, H, W), got {tuple(video.shape)}")
         s = self.config.stride
@@ -143,21 +144,31 @@ class CoTrackerBase(nn.Module):
             raise ValueError(f"video height and width must be multiples of {s}, got {tuple(video.shape[-2:])}")
         if queries.ndim != 3 or queries.shape[-1] != 3 or queries.shape[0] != video.shape[0]:
             raise ValueError(f"queries must be (B, N, 3) as (t, x, y), got {tuple(queries.shape)}")
-        return 2 * (video / 255.0) - 1.0, queries[..., 0].long(), queries[..., 1:].float() / s
+        return self.track(self.pyramid(2 * (video / 255.0) - 1.0), queries, iters)
+
+    def track(
+        self, levels: list[torch.Tensor], queries: torch.Tensor, iters: int = 4
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`forward` from the video's :meth:`pyramid` (the encoder works frame by frame: the pyramid of
+        the reversed video is this one's reversed)."""
+        raise NotImplementedError
+
+    def query_coords(self, queries: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, N) query frames (long) and (B, N, 2) query coordinates in feature pixels."""
+        return queries[..., 0].long(), queries[..., 1:].float() / self.config.stride
 
 
 class OfflineModel(CoTrackerBase):
     """One window over all frames (memory grows with T); the time embedding is resampled to T."""
 
-    def forward(
-        self, video: torch.Tensor, queries: torch.Tensor, iters: int = 4
+    def track(
+        self, levels: list[torch.Tensor], queries: torch.Tensor, iters: int = 4
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        video, frames, coords0 = self.prepare(video, queries)
-        B, T = video.shape[:2]
+        frames, coords0 = self.query_coords(queries)
+        B, T = levels[0].shape[:2]
         N = queries.shape[1]
-        levels = self.pyramid(video)
         support = self.support(levels, frames, coords0)
         coords = coords0[:, None].expand(B, T, N, 2).float()
-        zeros = torch.zeros((B, T, N), device=video.device)
+        zeros = torch.zeros((B, T, N), device=queries.device)
         coords, vis, conf = self.refine(levels, support, coords, zeros, zeros, iters)
         return coords * self.config.stride, torch.sigmoid(vis), torch.sigmoid(conf)

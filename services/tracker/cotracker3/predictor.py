@@ -55,9 +55,10 @@ class Predictor:
         grid = grid_points(SUPPORT_GRID, self.resolution).to(queries)
         grid = torch.cat([torch.zeros_like(grid[:, :1]), grid], dim=-1).expand(B, -1, -1)
         all_queries = torch.cat([queries, grid], dim=1)
-        tracks, vis, _ = self.model(video, all_queries, iters=ITERS)
+        levels = self.model.pyramid(2 * (video / 255.0) - 1.0)
+        tracks, vis, _ = self.model.track(levels, all_queries, ITERS)
         if backward_tracking:
-            tracks, vis = self._backward(video, all_queries, tracks, vis)
+            tracks, vis = self._backward(levels, all_queries, tracks, vis)
         tracks, visible = tracks[:, :, :N].clone(), vis[:, :, :N] > VISIBLE
         t = queries[..., 0].long()  # B N
         b, n = torch.meshgrid(torch.arange(B), torch.arange(N), indexing="ij")
@@ -66,13 +67,14 @@ class Predictor:
         return tracks / to_model, visible
 
     def _backward(
-        self, video: torch.Tensor, queries: torch.Tensor, tracks: torch.Tensor, vis: torch.Tensor
+        self, levels: list[torch.Tensor], queries: torch.Tensor, tracks: torch.Tensor, vis: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``tracks`` and ``vis`` with the frames before each query frame taken from the reversed video's pass."""
-        T = video.shape[1]
+        """``tracks`` and ``vis`` with the frames before each query frame taken from the reversed video's pass
+        (over the reversed feature pyramid ``levels``: the encoder works frame by frame)."""
+        T = levels[0].shape[1]
         flipped = torch.cat([T - 1 - queries[..., :1], queries[..., 1:]], dim=-1)
-        back_tracks, back_vis, _ = self.model(video.flip(1), flipped, iters=ITERS)
-        before = torch.arange(T, device=video.device)[None, :, None] < queries[:, None, :, 0]  # B T N
+        back_tracks, back_vis, _ = self.model.track([lv.flip(1) for lv in levels], flipped, ITERS)
+        before = torch.arange(T, device=queries.device)[None, :, None] < queries[:, None, :, 0]  # B T N
         tracks = torch.where(before[..., None], back_tracks.flip(1), tracks)
         vis = torch.where(before, back_vis.flip(1), vis)
         return tracks, vis
