@@ -137,6 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     trk.add_argument("--tracker", choices=("klt", "oracle", "cotracker3"), default="klt")
     trk.add_argument("--frames", type=_frames_range)
     trk.add_argument("--points", type=_positive_int, default=600, help="query points per camera")
+    trk.add_argument("--checkpoint", type=Path, help="the cotracker3 tracker's weights (a CoTracker3 .pth file)")
     trk.set_defaults(func=_later("services.tracker.cli", "track"))
 
     lrn = sub.add_parser("learn", help="learn a kinematic model")
@@ -144,7 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
     lrn.add_argument("--tracks", type=Path)
     lrn.add_argument("--out", required=True, type=Path)
     lrn.add_argument("--static", type=Path, help="a static dataset (or tracks file) for the noise level")
-    lrn.add_argument("--tracker", choices=("klt", "oracle"), default="klt")
+    lrn.add_argument("--tracker", choices=("klt", "oracle", "cotracker3"), default="klt")
+    lrn.add_argument("--checkpoint", type=Path, help="the cotracker3 tracker's weights (a CoTracker3 .pth file)")
     lrn.add_argument("--clustering", choices=("quasi-clique", "complete"), default="quasi-clique")
     lrn.add_argument("--gamma", type=float, default=0.7)
     lrn.add_argument("--frames", type=_frames_range)

@@ -28,7 +28,7 @@ from shared.tracks import Tracks3D, load_tracks
 
 
 def _tracks_of(
-    path: Path, tracker: str, frames: tuple[int, int | None] | None
+    path: Path, tracker: TrackConfig, frames: tuple[int, int | None] | None
 ) -> tuple[Tracks3D, list[Camera], Dataset | None]:
     """Tracks of a tracks file or (tracked now) of a dataset directory."""
     if path.suffix == ".npz":
@@ -38,7 +38,7 @@ def _tracks_of(
         return tracks, [], None
     dataset = Dataset.open(path)
     with Progress(f"tracking {path.name}", sys.stderr) as bar:
-        tracks = track_dataset(dataset, TrackConfig(backend=tracker), dataset.frame_range(frames), bar.update)
+        tracks = track_dataset(dataset, tracker, dataset.frame_range(frames), bar.update)
     return tracks, list(dataset.cameras), dataset
 
 
@@ -48,8 +48,9 @@ def learn(args: argparse.Namespace) -> int:
     if not 0 < args.gamma <= 1:
         raise CliError(f"--gamma must lie in (0, 1], got {args.gamma}")
     try:
-        tracks, cameras, dataset = _tracks_of(args.tracks or args.dataset, args.tracker, args.frames)
-        static = _tracks_of(args.static, args.tracker, None)[0] if args.static else None
+        tracker = TrackConfig(backend=args.tracker, checkpoint=args.checkpoint)
+        tracks, cameras, dataset = _tracks_of(args.tracks or args.dataset, tracker, args.frames)
+        static = _tracks_of(args.static, tracker, None)[0] if args.static else None
         config = LearnConfig(clustering=args.clustering, gamma=args.gamma)
         learned = learn_tracks(tracks, config, static, cameras)
         reference = None

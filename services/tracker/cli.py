@@ -16,7 +16,7 @@ def track(args: argparse.Namespace) -> int:
     try:
         dataset = Dataset.open(args.dataset)
         frames = dataset.frame_range(args.frames)
-        config = TrackConfig(backend=args.tracker, points_per_camera=args.points)
+        config = TrackConfig(backend=args.tracker, points_per_camera=args.points, checkpoint=args.checkpoint)
         with Progress("tracking cameras", sys.stderr) as bar:
             tracks = track_dataset(dataset, config, frames, bar.update)
         save_tracks(args.out, tracks)

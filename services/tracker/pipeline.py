@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -28,6 +29,7 @@ class TrackConfig:
     oracle_noise_mm: float = 0.0
     # None: the backend's tracks as they are, without the depth-aided completion
     completion: CompletionConfig | None = field(default_factory=CompletionConfig)
+    checkpoint: Path | None = None  # the cotracker3 backend's weights (an official CoTracker3 .pth file)
 
 
 def make_tracker(config: TrackConfig, dataset: Dataset, camera: Camera, frames: range) -> Tracker:
@@ -46,8 +48,26 @@ def make_tracker(config: TrackConfig, dataset: Dataset, camera: Camera, frames: 
             GroundTruth.load(dataset.root), camera.id, frames, OracleConfig(noise_mm=config.oracle_noise_mm)
         )
     if config.backend == "cotracker3":
-        raise TrackerError("the cotracker3 backend is not built yet")
+        return _cotracker3(config.checkpoint)
     raise TrackerError(f"unknown tracker {config.backend!r}; choose one of {', '.join(BACKENDS)}")
+
+
+def _cotracker3(checkpoint: Path | None) -> Tracker:
+    """The ``cotracker3`` backend of the checkpoint file (torch and the model are loaded only here)."""
+    if checkpoint is None:
+        raise TrackerError(
+            "the cotracker3 tracker needs its weights: give --checkpoint PATH (TRACKER_CHECKPOINT for the tracker "
+            "service), an official CoTracker3 checkpoint such as scaled_offline.pth; weights are never downloaded"
+        )
+    try:
+        from services.tracker.cotracker3.backend import CoTrackerTracker
+    except ModuleNotFoundError as exc:
+        if exc.name != "torch":
+            raise
+        raise TrackerError(
+            "the cotracker3 tracker needs torch, which is not installed: pip install '.[cotracker]'"
+        ) from exc
+    return CoTrackerTracker.from_checkpoint(checkpoint)
 
 
 def track_camera(rgb: np.ndarray, depth: np.ndarray, camera: Camera, tracker: Tracker, config: TrackConfig) -> Tracks3D:

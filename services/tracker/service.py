@@ -176,7 +176,10 @@ class TrackerService:
             # it been lost, the next one would have moved every zero by that frame's motion.
             k = max(rec.static_frames - 1, 0)
             config = TrackConfig(
-                backend=self.settings.backend, points_per_camera=self.settings.points_per_camera, ref_frame=k
+                backend=self.settings.backend,
+                points_per_camera=self.settings.points_per_camera,
+                ref_frame=k,
+                checkpoint=self.settings.checkpoint,
             )
             tracks = track_dataset(dataset, config)
             msg = TrackSet(

@@ -9,7 +9,8 @@ class TrackerSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="TRACKER_", frozen=True)
 
     log_level: str = "INFO"
-    backend: str = "klt"
+    backend: str = "klt"  # klt | oracle | cotracker3
+    checkpoint: Path | None = None  # the cotracker3 backend's weights, a local file (never downloaded)
     points_per_camera: int = 600
     work_dir: Path = Path(".obik/tracker")  # each run's frames are recorded here as a dataset
     idle_timeout_s: float = 15.0  # a run whose last frame never arrives ends this long after its last frame
