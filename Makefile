@@ -12,7 +12,7 @@ $(VENV)/.installed: pyproject.toml scripts/system-deps
 	scripts/system-deps
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e '.[dev,cotracker]'
 	touch $@
 
 demo: setup

@@ -4,6 +4,8 @@
 # BASE_IMAGE: python:3.11-slim-bookworm (the default, for machines with a registry), or a local base made by
 # docker/make-base-image (Debian bookworm with Python 3.11 and EGL) where no registry is reachable. When
 # docker/wheelhouse holds wheels (docker/download-wheels) pip installs from them offline, else from the index.
+# TRACKER_BACKEND: klt (the default: no torch in the image) or cotracker3, which adds the cotracker extra (torch)
+# for a tracker image of its own (compose.cotracker.yaml).
 ARG BASE_IMAGE=python:3.11-slim-bookworm
 
 FROM ${BASE_IMAGE} AS base
@@ -13,12 +15,14 @@ COPY scripts/system-deps /tmp/system-deps
 RUN /tmp/system-deps && rm -rf /tmp/system-deps /var/lib/apt/lists/*
 
 FROM base AS build
+ARG TRACKER_BACKEND=klt
 RUN python3 -m venv /opt/obik
 COPY docker/wheelhouse/ /wheels/
 COPY pyproject.toml docker/requirements.py /tmp/obik/
 # the dependencies first: this layer is rebuilt only when pyproject.toml or the wheels change
 RUN set -eu; offline=""; if ls /wheels/*.whl >/dev/null 2>&1; then offline="--no-index --find-links /wheels"; fi; \
-    python3 /tmp/obik/requirements.py /tmp/obik/pyproject.toml sim api > /tmp/obik/requirements.txt; \
+    extras="sim api"; if [ "$TRACKER_BACKEND" = cotracker3 ]; then extras="$extras cotracker"; fi; \
+    python3 /tmp/obik/requirements.py /tmp/obik/pyproject.toml $extras > /tmp/obik/requirements.txt; \
     pip install --no-cache-dir --disable-pip-version-check $offline -r /tmp/obik/requirements.txt
 COPY pyproject.toml README.md /src/
 COPY shared /src/shared

@@ -1,5 +1,6 @@
 from pathlib import Path
 
+from pydantic import field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -14,3 +15,8 @@ class TrackerSettings(BaseSettings):
     points_per_camera: int = 600
     work_dir: Path = Path(".obik/tracker")  # each run's frames are recorded here as a dataset
     idle_timeout_s: float = 15.0  # a run whose last frame never arrives ends this long after its last frame
+
+    @field_validator("checkpoint", mode="before")
+    @classmethod
+    def _unset_when_empty(cls, value: object) -> object:
+        return None if value == "" else value

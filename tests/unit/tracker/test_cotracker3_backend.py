@@ -149,3 +149,14 @@ def test_the_cli_asks_for_a_checkpoint(command, tiny_dataset, tmp_path, capsys):
     missing = ["--checkpoint", str(tmp_path / "none.pth")]
     assert main([command, str(tiny_dataset), *out, "--tracker", "cotracker3", *missing]) == 2
     assert "none.pth not found" in capsys.readouterr().err
+
+
+def test_the_tracker_service_reads_its_checkpoint_from_the_environment(monkeypatch):
+    from services.tracker.settings import TrackerSettings
+
+    monkeypatch.setenv("TRACKER_BACKEND", "cotracker3")
+    monkeypatch.setenv("TRACKER_CHECKPOINT", "/data/checkpoints/cotracker3.pth")
+    settings = TrackerSettings()
+    assert settings.backend == "cotracker3" and str(settings.checkpoint) == "/data/checkpoints/cotracker3.pth"
+    monkeypatch.setenv("TRACKER_CHECKPOINT", "")
+    assert TrackerSettings().checkpoint is None
