@@ -5,7 +5,8 @@ per link visible in >= 80% of the frames; the same 2D figures for ``klt`` alone 
 second per camera, of the 2D tracking alone and with the completion (once the kernels are loaded: a process pays
 that once). Beside the tracks per link, the same count for the ground-truth tracks of the same queries, lifted
 the same way (``tracks_3d_truth_*``): what the rig and the queries let a perfect tracker reach.
-Run: ``python -m bench.tracker [--frames 120] [--points 600]``."""
+``--tracker cotracker3 --checkpoint PATH`` measures that backend in place of ``klt`` (``cotracker3_only_*``).
+Run: ``python -m bench.tracker [--frames 120] [--points 600] [--tracker klt|cotracker3 --checkpoint PATH]``."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import argparse
 import os
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -25,7 +27,7 @@ from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
 from services.tracker import metrics
 from services.tracker.complete import complete
-from services.tracker.interface import Tracks2D
+from services.tracker.interface import Tracker, TrackerError, Tracks2D
 from services.tracker.klt import KltTracker
 from services.tracker.lift import LiftConfig, lift_camera, query_mask
 from services.tracker.queries import select_queries
@@ -37,7 +39,13 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--points", type=int, default=600)
     ap.add_argument("--dataset", type=Path, help="an existing recording instead of a fresh one")
+    ap.add_argument("--tracker", choices=("klt", "cotracker3"), default="klt")
+    ap.add_argument("--checkpoint", type=Path, help="the cotracker3 weights (a CoTracker3 .pth file)")
     args = ap.parse_args()
+    try:
+        backend = _backend(args.tracker, args.checkpoint)  # cotracker3 without a checkpoint: refused before recording
+    except TrackerError as exc:
+        ap.error(str(exc))
     with tempfile.TemporaryDirectory() as tmp:
         root = args.dataset or record(Simulation.prepare(SimConfig(frames=args.frames, seed=1)), Path(tmp) / "ds")
         ds, gt = Dataset.open(root), GroundTruth.load(root)
@@ -47,15 +55,15 @@ def main() -> None:
             rgb, depth = ds.load_camera(cam.id, range(ds.frames))
             queries, _ = select_queries(rgb, args.points, mask=query_mask(depth[0], LiftConfig()))
             # warm: the first call loads the compiled kernels (about 0.25 s)
-            complete(KltTracker().track(rgb[:2], queries), rgb[:2], depth[:2], cam.K)
+            complete(backend().track(rgb[:2], queries), rgb[:2], depth[:2], cam.K)
             t = time.perf_counter()
-            klt = KltTracker().track(rgb, queries)
+            klt = backend().track(rgb, queries)
             fps.append(ds.frames / (time.perf_counter() - t))
             t2d = complete(klt, rgb, depth, cam.K)
             fps_completed.append(ds.frames / (time.perf_counter() - t))
             truth = gt.point_tracks({cam.id: queries})[cam.id]
             m = _metrics_2d(t2d, truth, cam.width, cam.height)
-            m.update({f"klt_only_{k}": v for k, v in _metrics_2d(klt, truth, cam.width, cam.height).items()})
+            m.update({f"{args.tracker}_only_{k}": v for k, v in _metrics_2d(klt, truth, cam.width, cam.height).items()})
             t3d = lift_camera(cam, t2d.uv, t2d.visible, depth, t2d.descriptors, LiftConfig())
             m.update(metrics.errors_3d(t3d.points, t3d.visible, truth.points, truth.visible))
             per_cam.append(m)
@@ -69,7 +77,17 @@ def main() -> None:
     results["queries_per_camera"] = args.points
     results.update({f"tracks_3d_{k}": v for k, v in links.items()})
     results.update({f"tracks_3d_truth_{k}": v for k, v in reachable.items()})
-    emit("tracker_klt", results)
+    emit(f"tracker_{args.tracker}", results)
+
+
+def _backend(name: str, checkpoint: Path | None) -> Callable[[], Tracker]:
+    """A factory of the 2D tracker ``name``; for cotracker3, its checkpoint is loaded once, here."""
+    if name == "klt":
+        return KltTracker
+    from services.tracker.pipeline import TrackConfig, make_tracker
+
+    tracker = make_tracker(TrackConfig(backend=name, checkpoint=checkpoint), None, None, range(0))  # type: ignore[arg-type]
+    return lambda: tracker
 
 
 def _metrics_2d(tracks: Tracks2D, truth: PointTracks, width: int, height: int) -> dict[str, float]:
