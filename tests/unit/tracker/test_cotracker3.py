@@ -198,3 +198,25 @@ def test_nothing_else_imports_torch():
         "assert 'torch' not in sys.modules, 'torch imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_chunked_encoding_and_correlation_change_nothing(models, golden, monkeypatch):
+    from services.tracker.cotracker3 import model as core
+
+    monkeypatch.setattr(core, "FNET_CHUNK", 3)
+    monkeypatch.setattr(core, "CORR_CHUNK", 10)  # 2 frames of the 5 points at a time
+    tracks, vis, conf, _, first = run_core(models["offline"], golden, "video_offline")
+    np.testing.assert_allclose(conf.numpy(), golden["offline_T10_it4_conf"], rtol=0, atol=PROB_ATOL)
+    assert first["corr_mlp"].shape == (10, 256)
+    np.testing.assert_allclose(tracks.numpy(), golden["offline_T10_it4_tracks"], rtol=0, atol=TRACKS_ATOL)
+    np.testing.assert_allclose(vis.numpy(), golden["offline_T10_it4_vis"], rtol=0, atol=PROB_ATOL)
+
+
+@pytest.mark.parametrize(("kind", "T"), [("offline", 1), ("online", 1), ("online", 10)])
+def test_any_length_gives_tracks_of_every_frame(kind, T, models, golden):
+    video = torch.from_numpy(golden["video_online"][:, :T, :, :32, :48]).float()
+    queries = torch.tensor([[[0.0, 10.0, 12.0], [T - 1, 30.0, 20.0]]])
+    with torch.no_grad():
+        tracks, vis, conf = models[kind](video, queries)
+    assert tracks.shape == (1, T, 2, 2) and vis.shape == conf.shape == (1, T, 2)
+    assert torch.isfinite(tracks).all() and ((vis >= 0) & (vis <= 1)).all()
