@@ -79,62 +79,47 @@ class CoTrackerTracker:
         vis = np.zeros((T, N), bool)
         lo = min(max(ref_frame - L // 2, 0), max(T - L, 0))
         hi = min(lo + L, T)
-        self._chunk(frames, lo, hi, np.full(N, ref_frame), queries, np.arange(N), uv, vis, both_ways=True)
+        uv[lo:hi], vis[lo:hi] = self._pass(frames[lo:hi], np.full(N, ref_frame - lo), queries, both_ways=True)
         while hi < T:  # away from the reference frame, forwards
             start, end = hi - K, min(hi - K + L, T)
             last = _last_seen(vis[start:hi])
             alive = np.flatnonzero(last >= 0)
+            if len(alive) == 0:
+                break
             at = start + last[alive]
-            self._chunk(frames, start, end, at, uv[at, alive], alive, uv, vis, after=at)
+            tr, vi = self._pass(frames[start:end], at - start, uv[at, alive])
+            _write(uv, vis, start, alive, tr, vi, np.arange(start, end)[:, None] > at)
             hi = end
         while lo > 0:  # ... and backwards, on the reversed chunks
             start, end = max(lo + K - L, 0), lo + K
             first = _last_seen(vis[lo:end][::-1])
             alive = np.flatnonzero(first >= 0)
+            if len(alive) == 0:
+                break
             at = end - 1 - first[alive]
-            self._chunk(frames, start, end, at, uv[at, alive], alive, uv, vis, before=at)
+            tr, vi = self._pass(frames[start:end][::-1], end - 1 - at, uv[at, alive])
+            _write(uv, vis, start, alive, tr[::-1], vi[::-1], np.arange(start, end)[:, None] < at)
             lo = start
         return Tracks2D(uv, vis, describe(gray(frames[ref_frame]), queries))
 
-    def _chunk(
-        self,
-        frames: np.ndarray,
-        start: int,
-        end: int,
-        at: np.ndarray,
-        xy: np.ndarray,
-        points: np.ndarray,
-        uv: np.ndarray,
-        vis: np.ndarray,
-        both_ways: bool = False,
-        after: np.ndarray | None = None,
-        before: np.ndarray | None = None,
-    ) -> None:
-        """Tracks ``points`` (M,) queried at ``xy`` (M, 2) in frames ``at`` (M,) through ``frames[start:end]`` and
-        writes them into ``uv``, ``vis``: all frames, or only those after ``after`` (M,) or before ``before``."""
-        if len(points) == 0:
-            return
-        reverse = before is not None
-        t = (at - start) if not reverse else (end - 1 - at)
-        clip = frames[start:end][::-1] if reverse else frames[start:end]
+    def _pass(
+        self, clip: np.ndarray, t: np.ndarray, xy: np.ndarray, both_ways: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One pass of the predictor over ``clip`` (K, H, W, 3) uint8 for points queried at ``xy`` (M, 2) px in its
+        frames ``t`` (M,): tracks (K, M, 2) px and visibility (K, M). ``both_ways``: also before the query frames."""
         video = torch.from_numpy(np.ascontiguousarray(clip)).to(self.device).permute(0, 3, 1, 2)[None].float()
-        q = np.concatenate([t[:, None], xy], axis=1).astype(np.float32)
-        tracks, visible = self.predictor(
-            video, torch.from_numpy(q)[None].to(self.device), backward_tracking=both_ways and bool((t > 0).any())
-        )
-        tr, vi = tracks[0].cpu().numpy(), visible[0].cpu().numpy()
-        if reverse:
-            tr, vi = tr[::-1], vi[::-1]
-        frame = np.arange(start, end)[:, None]
-        keep = np.ones((end - start, len(points)), bool)
-        if after is not None:
-            keep = frame > after[None]
-        if before is not None:
-            keep = frame < before[None]
-        cols = np.broadcast_to(points[None], keep.shape)
-        rows = np.broadcast_to(frame, keep.shape)
-        uv[rows[keep], cols[keep]] = tr[keep]
-        vis[rows[keep], cols[keep]] = vi[keep]
+        q = torch.from_numpy(np.concatenate([t[:, None], xy], axis=1).astype(np.float32))[None].to(self.device)
+        tracks, visible = self.predictor(video, q, backward_tracking=both_ways and bool((t > 0).any()))
+        return tracks[0].cpu().numpy(), visible[0].cpu().numpy()
+
+
+def _write(
+    uv: np.ndarray, vis: np.ndarray, start: int, points: np.ndarray, tr: np.ndarray, vi: np.ndarray, keep: np.ndarray
+) -> None:
+    """``tr`` (K, M, 2), ``vi`` (K, M) of ``points`` (M,) into frames ``start``.. of ``uv``, ``vis`` where ``keep``."""
+    rows, cols = np.nonzero(keep)
+    uv[start + rows, points[cols]] = tr[rows, cols]
+    vis[start + rows, points[cols]] = vi[rows, cols]
 
 
 def _last_seen(vis: np.ndarray) -> np.ndarray:
