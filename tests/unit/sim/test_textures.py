@@ -95,7 +95,7 @@ def test_a_textured_mesh_shows_corners_not_streaks(tmp_path, monkeypatch):
     """Projected from the mesh's centre (MuJoCo's mapping of a cube texture without texture coordinates), the
     random dots streak along the capsule's side; box-projected, they stay round."""
     mapped = _two_dimensional_share(_mesh_scene(tmp_path, True))
-    monkeypatch.setattr(sim_textures, "add_texture_coordinates", lambda spec, names: set())
+    monkeypatch.setattr(sim_textures, "add_texture_coordinates", lambda spec, names, dot: None)
     streaked = _two_dimensional_share(_mesh_scene(tmp_path, True))
     assert mapped > 0.2 and mapped > 2 * streaked, (mapped, streaked)  # measured 0.27 and 0.08
 
@@ -115,3 +115,32 @@ def test_a_recording_of_a_mesh_mjcf_keeps_its_scene_loadable(tmp_path, monkeypat
     root = record(sim, tmp_path / "rec")
     gt = GroundTruth.load(root)
     assert gt.link_names == ["world", "link"]
+
+
+PRIMITIVE_MJCF = """<mujoco>
+  <worldbody>
+    <light pos="0 -1 2" dir="0 0.5 -1"/>
+    <camera name="front" pos="0 -0.6 0.15" xyaxes="1 0 0 0 0 1"/>
+    <body name="link" pos="0 0 0.05">
+      <joint name="j" axis="0 0 1"/>
+      <geom type="capsule" fromto="0.01 0 0.02 0.01 0 0.22" size="0.03" rgba="0.9 0.9 0.9 1"/>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+def test_a_round_primitive_becomes_a_mesh_of_its_surface_and_shows_corners_not_streaks(tmp_path, monkeypatch):
+    """MuJoCo maps a cube texture onto a capsule by direction from its centre: the dots streak along its side.
+    Made a mesh of the same surface (``fromto`` resolved) with a box projection, they stay round."""
+    (tmp_path / "p.xml").write_text(PRIMITIVE_MJCF)
+    scene = build_scene(tmp_path / "p.xml", None, texture=True, rng=np.random.default_rng(0))
+    m = scene.model
+    assert m.geom_type[0] == mujoco.mjtGeom.mjGEOM_MESH and m.mesh_texcoordnum[0] > 0
+    scene.set_qpos(np.zeros(1))
+    lo = scene.data.geom_xpos[0] + scene.data.geom_xmat[0].reshape(3, 3) @ m.mesh_vert[: m.mesh_vertnum[0]].T.min(1)
+    hi = scene.data.geom_xpos[0] + scene.data.geom_xmat[0].reshape(3, 3) @ m.mesh_vert[: m.mesh_vertnum[0]].T.max(1)
+    np.testing.assert_allclose(sorted(np.abs(hi - lo)), [0.06, 0.06, 0.26], atol=2e-3)  # where the capsule was
+    mapped = _two_dimensional_share(scene)
+    monkeypatch.setattr(sim_textures, "mesh_primitives", lambda spec, geoms, model: None)
+    streaked = _two_dimensional_share(build_scene(tmp_path / "p.xml", None, texture=True, rng=np.random.default_rng(0)))
+    assert mapped > 0.15 and mapped > 5 * streaked, (mapped, streaked)  # measured 0.19 and 0.008
