@@ -25,7 +25,8 @@ WEAK = 3.0  # a joint's child moving less than this many times the rigid limit i
 THIN = "a body whose keypoints mostly moved with other bodies once the chain was known"
 UNSURE = (
     f"a small body at the end of the chain, whose joint moved it less than {WEAK:g} times the motion that noise"
-    " alone gives: a joint not told from noise, or a mix of two links' points"
+    " alone gives, or fits its motion only beyond the noise: a joint not told from noise, or a mix of two links'"
+    " points"
 )
 
 
@@ -101,10 +102,13 @@ def _weak(fit: JointFit) -> bool:
 
 def unsure_leaves(joints: list[JointFit], counts: np.ndarray, small: int) -> list[int]:
     """The children of chain ``joints`` with fewer than ``small`` keypoints (``counts`` by body), no child of
-    their own and a weakly excited joint: learning drops them, their joint unsure (the demo's UR5, seed 2: 12
-    points of the shoulder and upper arm, hung on the upper arm by a joint that moved them 7 mm RMS)."""
+    their own and a joint that is unsure: weakly excited, or leaving more than the noise allows (taken only for
+    explaining most of the motion). Learning drops them. The demo's UR5, seed 2, had 12 points of the shoulder
+    and upper arm hung on the upper arm by a joint that moved them 7 mm RMS; with the queries of issue 19, its
+    seed 2 had 15 points of three links hung on the world by a joint leaving 5.8 mm against a 3.3 mm limit."""
     parents = {j.parent for j in joints}
-    return [j.child for j in joints if j.child not in parents and counts[j.child] < small and _weak(j)]
+    unsure = [j for j in joints if _weak(j) or j.residual > j.limit]
+    return [j.child for j in unsure if j.child not in parents and counts[j.child] < small]
 
 
 def weakly_excited(joints: list[JointFit]) -> list[Diagnostic]:

@@ -41,7 +41,7 @@ from shared.geometry import rotation_angle
 MIN_ICR_ANGLE = np.deg2rad(2.0)
 EXPLAINED = 0.1  # a 1-DoF model leaving at most this share of the rigid model's residual fits ...
 MAX_UNEXPLAINED = 0.025  # ... as long as that is at most 2.5 cm
-MOST = 0.3  # a joint must explain at least 70% of a pair's motion
+MOST = 0.3  # a joint must explain at least 70% of a pair's motion beyond the noise
 RESIDUAL_FLOOR = 1e-4  # metres: no pose fit is trusted beyond a tenth of a millimetre
 SLACK = 0.001  # metres: relative motion this small is not told from correlated pose errors ...
 SLACK_TURN = 0.02  # ... nor, on a body smaller than SLACK / SLACK_TURN, a turn of this many radians at its size
@@ -214,10 +214,16 @@ def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tol
 
     limit = min(fit_tolerance * noise + slack(m), MAX_UNEXPLAINED)  # a body too noisy to tell is not a joint
 
+    def excess(r: float) -> float:
+        """What a residual holds beyond the noise (they add in quadrature)."""
+        return float(np.sqrt(max(r**2 - noise**2, 0.0)))
+
     def fits(model: str) -> bool:
-        """Within the noise, or leaving a tenth of the motion up to a cap; and never leaving most of it."""
+        """Within the noise, or leaving a tenth of the motion up to a cap; and never leaving most of the motion
+        beyond the noise (of a joint excited little above the noise, the noise is most of what is left)."""
         r = residuals[model]
-        return r <= max(limit, min(EXPLAINED * residuals["rigid"], MAX_UNEXPLAINED)) and r <= MOST * residuals["rigid"]
+        within = r <= max(limit, min(EXPLAINED * residuals["rigid"], MAX_UNEXPLAINED))
+        return within and excess(r) <= MOST * excess(residuals["rigid"])
 
     if (rot_dof == 0 and trans_dof == 0) or residuals["rigid"] <= limit:
         kind = "rigid"

@@ -158,7 +158,10 @@ def learn(
             break
         labels = np.where(np.isin(built.kinematics.body, thin + unsure), -1, built.kinematics.body)
         kept = np.unique(labels[labels >= 0])
-        again = _built(tracks, np.where(labels >= 0, np.searchsorted(kept, labels), -1), config, noise, level)
+        try:
+            again = _built(tracks, np.where(labels >= 0, np.searchsorted(kept, labels), -1), config, noise, level)
+        except LearnError:  # without them nothing moves, or nothing is posed: they are what was seen
+            break
         if len(again.chain.unconnected) > len(built.chain.unconnected):  # the body held the chain together
             break
         notes += [dg.dropped(len(built.bodies[b].X), dg.THIN) for b in thin]

@@ -7,6 +7,7 @@ import pytest
 
 from services.structure.estimator import estimate
 from services.structure.learn import LearnConfig, LearnError, learn
+from services.structure.model import build_model
 from shared.geometry import angle_between
 from shared.tracks import Tracks3D
 from tests.unit.structure.synthetic import Joint, chain
@@ -166,6 +167,37 @@ def test_a_thin_body_that_holds_the_chain_together_is_kept(monkeypatch):
     assert len(calls) == 2  # learned again once, and that model not taken
     assert len(L.bodies) == 4 and len(L.chain.joints) == 3 and not L.chain.unconnected
     assert not [d for d in L.diagnostics if d.kind == "dropped"]
+
+
+def test_a_body_no_single_joint_reaches_is_reported_with_its_evidence():
+    """The middle link of three unseen (no keypoints): the last moves against the base with two joints' motion.
+    No single joint fits, and the model says which body, against which, and why (bodies as the model numbers
+    them)."""
+    joints = [Joint("revolute", (0, 0, 1), (0, 0, 0.15)), Joint("revolute", (0, 1, 0), (0, 0, 0.45), cycles=1.5)]
+    m = chain(joints, frames=80)
+    keep = np.flatnonzero(m.label != 1)
+    tracks = Tracks3D.create(m.tracks.points[:, keep], m.tracks.visible[:, keep])
+    learned = learn(tracks)
+    doc = build_model(learned, tracks, []).doc
+    assert len(learned.bodies) == 2 and not doc["joints"] and len(doc["unconnected_bodies"]) == 1
+    (reported,) = [d for d in doc["diagnostics"] if d["kind"] == "no_single_joint"]
+    e = reported["evidence"]
+    assert reported["bodies"] == [doc["unconnected_bodies"][0], doc["chain"][0]] and e["parent"] == doc["chain"][0]
+    assert e["rotation_dof"] >= 2 and "no single joint fits" in reported["message"]
+    best = min(e["revolute_residual_mm"], e["prismatic_residual_mm"])
+    assert best > e["limit_mm"] and best > 0.3 * e["rigid_residual_mm"]  # no joint model explains the motion
+
+
+def test_a_relearn_that_leaves_nothing_moving_keeps_the_first_model(monkeypatch):
+    """Left out as thin or unsure, the only moving body takes all motion with it (the zoo's tree, seed 2, with
+    its noise floor lowered): learning again would find every body still. The first model stands."""
+    import services.structure.learn as learn_module
+
+    m = chain([Joint("revolute", (0, 0, 1), (0, 0, 0.15))], frames=60)
+    monkeypatch.setattr(learn_module.dg, "unsure_leaves", lambda joints, counts, least: [j.child for j in joints])
+    L = learn(m.tracks)
+    assert len(L.bodies) == 2 and len(L.chain.joints) == 1
+    _assert_bodies_match(L, m.label)
 
 
 @pytest.mark.parametrize(("amplitude", "kept"), [(0.08, False), (0.3, True)])

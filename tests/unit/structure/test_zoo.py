@@ -16,7 +16,6 @@ from services.sim.scene import Scene, build_scene, builtin_mjcf, zoo_mjcf, zoo_n
 from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
 from services.structure.learn import LearnConfig, Learned, learn
-from services.structure.model import build_model
 from shared.tracks import Tracks3D
 
 STATIC_FRAMES = 20
@@ -137,11 +136,11 @@ def verdict(z: ZooTracks, learned: Learned) -> Verdict:
 
 
 KNOWN_FAILURES = {
-    "tree": "the forearm (a 28 mm capsule on the wrist-roll axis), the palm and the 8 mm fingers cluster impurely, "
-    "and the two-motion split does not separate all of them: seeds 0-2 give 6, 7, 6 bodies for 7 links, one "
-    "finger unconnected or hung on the other (reported as no_single_joint, see the diagnostics test)",
-    "tiny": "the structure is right on seeds 0-2 (4 bodies, 3 revolute joints, the right parents), but the 3 cm "
-    "probe link's axis (pitch2) is 3.7 deg off on seed 0 (0.4 and 1.1 deg on seeds 1 and 2): 1 deg is asked",
+    "tree": "seed 1 is exactly right; on seed 0 the right finger hangs on the left one (both prismatic, every body "
+    "pure), on seed 2 the palm's and the fingers' keypoints cluster impurely (6 bodies for 7 links)",
+    "tiny": "seeds 1 and 2 are exactly right; on seed 0 link1 and the 3 cm probe link2 cluster as one body, which "
+    "moves against the base with two joints' motion (3 bodies for 4 links; reported as no_single_joint, and the yaw "
+    "joint as weakly excited: it moves the turret 1.6 mm RMS)",
 }
 SLOW = {"arm7", "ur5"}  # about 7 s and 25 s on the shared 2-core machine
 
@@ -173,23 +172,3 @@ def test_zoo_mechanism_is_learned_exactly_from_ground_truth_tracks(name):
         assert row["parent_ok"], f"joint {truth.name}: hangs from the wrong body"
         assert row["axis_error_deg"] < AXIS_LIMIT_DEG[truth.type], (truth.name, row["axis_error_deg"])
     assert v.exactly_right
-
-
-def test_a_body_no_single_joint_reaches_is_reported_with_its_evidence():
-    """The tree (seed 0) leaves a finger unconnected: the model says which body, against which, and why, in
-    ``model.json``'s diagnostics (bodies numbered as the model numbers them)."""
-    z = zoo_tracks("tree")
-    learned = learn(z.tracks, CLEAN, static_frames=STATIC_FRAMES)
-    assert learned.chain.unconnected, "the tree's fingers are learned exactly now: drop its xfail and this test"
-    doc = build_model(learned, z.tracks, []).doc
-    reported = [d for d in doc["diagnostics"] if d["kind"] == "no_single_joint"]
-    assert sorted(d["bodies"][0] for d in reported) == sorted(doc["unconnected_bodies"])
-    mapping, _ = ev.body_links(learned.labels, z.link, z.scene.link_names)
-    for d in reported:
-        e = d["evidence"]
-        assert e["parent"] in doc["chain"], "the best fit is against a chain body"
-        best = min(e["revolute_residual_mm"], e["prismatic_residual_mm"])
-        assert best > e["limit_mm"] or best > 0.3 * e["rigid_residual_mm"], "a joint model fits"
-        assert "no single joint fits" in d["message"]
-    unconnected_links = {mapping[b] for b in learned.chain.unconnected}
-    assert unconnected_links <= {"finger_left", "finger_right", "palm", "forearm"}, unconnected_links

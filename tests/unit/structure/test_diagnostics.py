@@ -1,0 +1,37 @@
+"""Which end bodies learning treats as unsure: small, with no child, and a joint that either barely moves them or
+fits their motion only beyond the noise."""
+
+import numpy as np
+import pytest
+
+from services.structure import diagnostics as dg
+from services.structure.joints import JointFit
+
+
+def _fit(parent: int, child: int, rigid_mm: float, joint_mm: float, limit_mm: float) -> JointFit:
+    nan3 = np.full(3, np.nan)
+    residuals = {"rigid": rigid_mm / 1000, "revolute": joint_mm / 1000, "prismatic": 2 * joint_mm / 1000}
+    return JointFit(
+        parent, child, "revolute", np.array([0.0, 0, 1]), np.zeros(3), np.zeros(10), joint_mm / 1000,
+        limit_mm / 3000, residuals, nan3, nan3, 1, 2, nan3, limit_mm / 1000,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("rigid_mm", "joint_mm", "keypoints", "unsure"),
+    [
+        (80.0, 1.0, 15, False),  # well excited, fitted within the noise
+        (8.0, 1.0, 15, True),  # moved under 3 times the 3 mm rigid limit: weakly excited
+        (80.0, 5.8, 15, True),  # fitted only beyond the 3 mm limit (explains most of the motion, not within noise)
+        (80.0, 5.8, 60, False),  # the same joint on a body of 60 keypoints: kept
+    ],
+)
+def test_an_end_body_is_unsure_when_small_and_its_joint_weak_or_misfit(rigid_mm, joint_mm, keypoints, unsure):
+    joints = [_fit(0, 1, 100.0, 1.0, 3.0), _fit(1, 2, rigid_mm, joint_mm, 3.0)]
+    counts = np.array([500, 200, keypoints])
+    assert dg.unsure_leaves(joints, counts, 30) == ([2] if unsure else [])
+
+
+def test_a_body_with_a_child_is_never_unsure():
+    joints = [_fit(0, 1, 8.0, 5.8, 3.0), _fit(1, 2, 80.0, 1.0, 3.0)]
+    assert dg.unsure_leaves(joints, np.array([500, 10, 200]), 30) == []
