@@ -159,13 +159,25 @@ def synthetic_tracks(n: int, frames: int, bodies: int, rng: np.random.Generator)
 
 def median_mad_floor(tracks: Tracks3D, block: int = 20000) -> None:
     """The floor learning is measured against (issue 25): a plain one-core NaN-aware median and MAD over time of
-    every pairwise distance, streamed over blocks of pairs (what the pairwise statistics must do at least)."""
-    P = np.where(tracks.visible[..., None], tracks.points, np.nan).astype(np.float32)
+    every pairwise distance, streamed over blocks of pairs (what the pairwise statistics must do at least). Each
+    block is sorted over time (NaN sort last) and the middle of its valid entries read off."""
+    P = np.ascontiguousarray(
+        np.where(tracks.visible[..., None], tracks.points, np.nan).astype(np.float32).swapaxes(0, 1)
+    )
     i, j = np.triu_indices(tracks.count, 1)
     for a in range(0, len(i), block):
-        d = np.linalg.norm(P[:, i[a : a + block]] - P[:, j[a : a + block]], axis=-1)
-        med = np.nanmedian(d, axis=0)
-        np.nanmedian(np.abs(d - med), axis=0)
+        diff = P[i[a : a + block]] - P[j[a : a + block]]  # (K, T, 3): pair-major, each pair's frames together
+        d = np.sqrt(np.einsum("ktc,ktc->kt", diff, diff))
+        valid = np.isfinite(d).sum(1)
+        med = _sorted_median(np.sort(d, axis=1), valid)
+        _sorted_median(np.sort(np.abs(d - med[:, None]), axis=1), valid)
+
+
+def _sorted_median(x: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Medians (K,) of the rows of ``x`` (K, T), each sorted with its ``valid`` (K,) finite entries first."""
+    rows = np.arange(x.shape[0])
+    lo, hi = np.maximum(valid - 1, 0) // 2, np.minimum(np.maximum(valid, 1) // 2, x.shape[1] - 1)
+    return (x[rows, lo] + x[rows, hi]) / 2
 
 
 def section_speed(_tmp: Path) -> dict[str, Any]:
@@ -176,6 +188,7 @@ def section_speed(_tmp: Path) -> dict[str, Any]:
         t = time.perf_counter()
         result = learn(tracks)
         times.append(time.perf_counter() - t)
+    peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # learning's, before the floor's
     t = time.perf_counter()
     median_mad_floor(tracks)
     floor = time.perf_counter() - t
@@ -186,7 +199,7 @@ def section_speed(_tmp: Path) -> dict[str, Any]:
         "floor_s": floor,
         "learn_over_floor": float(np.median(times)) / floor,
         "bodies": len(result.bodies),
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "peak_rss_mb": peak_rss_mb,
     }
 
 

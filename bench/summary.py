@@ -24,6 +24,9 @@ from pathlib import Path
 from typing import Any
 
 BENCHMARKS = ("sim_speed", "tracker", "structure", "api", "jumps", "noise")
+# bench.structure's anchor section (oracle tracks with 1 mm noise) is left to bench.noise, which sweeps the noise:
+# it keeps make bench under 15 minutes here
+ARGS = {"structure": ["--only", "paper", "arm", "prismatic", "speed"]}
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
@@ -47,7 +50,7 @@ def machine_slug(info: dict[str, Any]) -> str:
 def run(name: str) -> tuple[dict[str, Any], float]:
     """Benchmark ``name``'s JSON (or its failure) and its wall seconds."""
     t = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", f"bench.{name}"], capture_output=True, text=True)
+    done = subprocess.run([sys.executable, "-m", f"bench.{name}", *ARGS.get(name, [])], capture_output=True, text=True)
     seconds = time.perf_counter() - t
     if done.returncode != 0:
         return {"failed": done.returncode, "stderr_tail": done.stderr[-2000:]}, seconds
