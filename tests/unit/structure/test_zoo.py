@@ -136,11 +136,10 @@ def verdict(z: ZooTracks, learned: Learned) -> Verdict:
 
 
 KNOWN_FAILURES = {
-    "tree": "seed 1 is exactly right; on seed 0 the right finger hangs on the left one (both prismatic, every body "
-    "pure), on seed 2 the palm's and the fingers' keypoints cluster impurely (6 bodies for 7 links)",
-    "tiny": "seeds 1 and 2 are exactly right; on seed 0 link1 and the 3 cm probe link2 cluster as one body, which "
-    "moves against the base with two joints' motion (3 bodies for 4 links; reported as no_single_joint, and the yaw "
-    "joint as weakly excited: it moves the turret 1.6 mm RMS)",
+    "tree": "seed 1 is exactly right; seed 0 finds one finger and leaves it unconnected (6 bodies for 7 links), "
+    "seed 2 clusters the palm's and the fingers' keypoints impurely (6 bodies)",
+    "tiny": "seeds 0 and 1 have the right structure, but the 3 cm probe link's axis (pitch2) is 3.7 deg off on seed "
+    "0 (1 deg is asked); seed 2 loses the turret's yaw and hangs link1 from the world",
 }
 SLOW = {"arm7", "ur5"}  # about 7 s and 25 s on the shared 2-core machine
 
