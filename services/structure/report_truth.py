@@ -58,7 +58,7 @@ def plot(rows: list[AgainstTruth], figure: Any) -> Any:
     shown = rows[:MAX_PANELS]
     cols = min(2, len(shown))
     nrows = -(-len(shown) // cols)
-    fig = figure(figsize=(6 * cols, 2.2 * nrows + 0.4))
+    fig = figure(figsize=(6 * cols, 2.2 * nrows + 0.4), layout="constrained")
     fig.suptitle("joint values over the learning frames: learned (solid) and ground truth (dashed)")
     axes = np.atleast_1d(fig.subplots(nrows, cols, squeeze=False).ravel())
     for ax, row in zip(axes, shown, strict=False):
