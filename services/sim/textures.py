@@ -40,26 +40,26 @@ def dot_size(model: mujoco.MjModel) -> float:
     return max(float(np.linalg.norm(np.ptp(reach.reshape(-1, 3), 0))) / DOTS_ACROSS, 1e-5)
 
 
-def mesh_primitives(spec: mujoco.MjSpec, geoms: list[mujoco.MjsGeom], model: mujoco.MjModel) -> None:
+def mesh_primitives(spec: mujoco.MjSpec, geoms: list[mujoco.MjsGeom], model: mujoco.MjModel, dot: float) -> None:
     """Make the primitive ``geoms`` of ``spec`` (compiled as ``model``) mesh geoms of the same surface and place
-    (size and ``fromto`` resolved by the compiler), each with a user mesh of its own."""
+    (size and ``fromto`` resolved by the compiler), each with a user mesh of its own, box-projected with dots
+    ``dot`` metres across (:func:`box_projection`)."""
     for geom in geoms:
         k = geom.id
         vertices, faces = primitive_mesh(mujoco.mjtGeom(model.geom_type[k]), model.geom_size[k])
+        vertices, faces, uv = box_projection(vertices, faces, TEXTURE_DOTS * dot)
         mesh = spec.add_mesh(name=f"obik_mesh_{k}")
         mesh.uservert, mesh.userface = vertices.ravel().tolist(), faces.ravel().tolist()
+        mesh.usertexcoord = uv.ravel().tolist()
         geom.type, geom.meshname = mujoco.mjtGeom.mjGEOM_MESH, mesh.name
         geom.fromto = [np.nan] * 6
         geom.pos, geom.quat = model.geom_pos[k].tolist(), model.geom_quat[k].tolist()
 
 
-def add_texture_coordinates(spec: mujoco.MjSpec, names: set[str], dot: float) -> None:
-    """Texture coordinates for the meshes ``names`` of ``spec`` that have none: each such mesh becomes a user
-    mesh with its compiled vertices (scaled, in its own frame) and faces, and a box projection per face with
-    dots ``dot`` metres across."""
-    if not names:
-        return
-    model = spec.compile()
+def add_texture_coordinates(spec: mujoco.MjSpec, names: set[str], dot: float, model: mujoco.MjModel) -> None:
+    """Texture coordinates for the meshes ``names`` of ``spec`` (compiled as ``model``) that have none: each such
+    mesh becomes a user mesh with its compiled vertices (scaled, in its own frame) and faces, and a box
+    projection per face with dots ``dot`` metres across."""
     for k in range(model.nmesh):
         name = model.mesh(k).name
         if name not in names or model.mesh_texcoordnum[k] > 0:
@@ -98,10 +98,10 @@ def add_generated_textures(spec: mujoco.MjSpec, rng: np.random.Generator) -> int
     count = 0
     plain = {m.name: m for m in spec.materials if not any(m.textures)}
     untextured = [g for g in spec.geoms if not g.material or g.material in plain]
-    model = spec.compile()
+    model = spec.compile()  # once: the sizes of the primitives and the vertices of the file meshes, as compiled
     dot = dot_size(model)
-    mesh_primitives(spec, [g for g in untextured if g.type in MESHABLE], model)
-    add_texture_coordinates(spec, {g.meshname for g in untextured if g.type == mujoco.mjtGeom.mjGEOM_MESH}, dot)
+    add_texture_coordinates(spec, {g.meshname for g in untextured if g.type == mujoco.mjtGeom.mjGEOM_MESH}, dot, model)
+    mesh_primitives(spec, [g for g in untextured if g.type in MESHABLE], model, dot)
     for geom in untextured:
         plane = geom.type == mujoco.mjtGeom.mjGEOM_PLANE
         flat = plane or geom.type == mujoco.mjtGeom.mjGEOM_MESH  # a height field takes a cube texture

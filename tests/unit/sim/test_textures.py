@@ -95,7 +95,7 @@ def test_a_textured_mesh_shows_corners_not_streaks(tmp_path, monkeypatch):
     """Projected from the mesh's centre (MuJoCo's mapping of a cube texture without texture coordinates), the
     random dots streak along the capsule's side; box-projected, they stay round."""
     mapped = _two_dimensional_share(_mesh_scene(tmp_path, True))
-    monkeypatch.setattr(sim_textures, "add_texture_coordinates", lambda spec, names, dot: None)
+    monkeypatch.setattr(sim_textures, "add_texture_coordinates", lambda spec, names, dot, model: None)
     streaked = _two_dimensional_share(_mesh_scene(tmp_path, True))
     assert mapped > 0.2 and mapped > 2 * streaked, (mapped, streaked)  # measured 0.27 and 0.08
 
@@ -141,6 +141,6 @@ def test_a_round_primitive_becomes_a_mesh_of_its_surface_and_shows_corners_not_s
     hi = scene.data.geom_xpos[0] + scene.data.geom_xmat[0].reshape(3, 3) @ m.mesh_vert[: m.mesh_vertnum[0]].T.max(1)
     np.testing.assert_allclose(sorted(np.abs(hi - lo)), [0.06, 0.06, 0.26], atol=2e-3)  # where the capsule was
     mapped = _two_dimensional_share(scene)
-    monkeypatch.setattr(sim_textures, "mesh_primitives", lambda spec, geoms, model: None)
+    monkeypatch.setattr(sim_textures, "mesh_primitives", lambda spec, geoms, model, dot: None)
     streaked = _two_dimensional_share(build_scene(tmp_path / "p.xml", None, texture=True, rng=np.random.default_rng(0)))
     assert mapped > 0.15 and mapped > 5 * streaked, (mapped, streaked)  # measured 0.19 and 0.008
