@@ -97,10 +97,15 @@ def body_links(labels: np.ndarray, true_link: np.ndarray, names: list[str]) -> t
     return mapping, agree / max(total, 1)
 
 
+def aligned(values_truth: np.ndarray, values_learned: np.ndarray) -> np.ndarray:
+    """The learned joint values (T,) with the learned axis sign turned to the truth's."""
+    sign = 1.0 if np.nansum(values_truth * values_learned) >= 0 else -1.0
+    return sign * values_learned
+
+
 def value_error(values_truth: np.ndarray, values_learned: np.ndarray) -> np.ndarray:
     """Absolute joint errors (T,) after aligning the learned axis sign with the truth (NaN where not estimated)."""
-    sign = 1.0 if np.nansum(values_truth * values_learned) >= 0 else -1.0
-    return np.abs(sign * values_learned - values_truth)
+    return np.abs(aligned(values_truth, values_learned) - values_truth)
 
 
 def compare_joints(

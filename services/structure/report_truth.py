@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from services.structure.evaluate import match_by_geometry, truths_of_arrays, value_error
+from services.structure.evaluate import aligned, match_by_geometry, truths_of_arrays
 
 MAX_PANELS = 8
 
@@ -37,19 +37,10 @@ def against_truth(joints: list[dict[str, Any]], figures: Mapping[str, np.ndarray
     out = []
     for i, t in sorted(match_by_geometry(joints, truths).items()):
         scale, unit = (np.degrees(1.0), "deg") if t.type == "revolute" else (1000.0, "mm")
-        err = value_error(t.values, values[:, i]) * scale
-        sign = 1.0 if np.nansum(t.values * values[:, i]) >= 0 else -1.0
-        out.append(
-            AgainstTruth(
-                joints[i]["name"],
-                t.name,
-                unit,
-                float(np.nanmedian(err)),
-                float(np.nanpercentile(err, 95)),
-                sign * values[:, i] * scale,
-                t.values * scale,
-            )
-        )
+        learned, true = aligned(t.values, values[:, i]) * scale, t.values * scale
+        err = np.abs(learned - true)
+        median, p95 = float(np.nanmedian(err)), float(np.nanpercentile(err, 95))
+        out.append(AgainstTruth(joints[i]["name"], t.name, unit, median, p95, learned, true))
     return out
 
 
