@@ -34,6 +34,8 @@ from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset, depth_to_mm
 from tests.conftest import free_port, image_set_files, wait_for
 
+STREAM = {"X-Obik-Stream": "held-out"}  # the clients post one stream of image sets (without it: cold starts)
+
 
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp_name:
@@ -67,7 +69,7 @@ def _measure(api: str, model, held: Dataset) -> dict:
     url = api + "/v1/estimate"
     files = [image_set_files(held, k) for k in range(held.frames)]
     with httpx.Client(timeout=30) as client:
-        answers = [client.post(url, files=f).json() for f in files]
+        answers = [client.post(url, files=f, headers=STREAM).json() for f in files]
     latency = [a["latency_ms"] for a in answers]
     truths = ev.truth_from_ground_truth(json.loads((held.root / "ground_truth.json").read_text()))
     matched = ev.match_by_geometry(model.doc["joints"], truths)
@@ -79,7 +81,7 @@ def _measure(api: str, model, held: Dataset) -> dict:
         ``clients``-th image set of the held-out sequence: together one stream of image sets, in order."""
         with httpx.Client(timeout=30) as c:
             for k in range(i, rounds * held.frames, clients):
-                c.post(url, files=files[k % held.frames]).raise_for_status()
+                c.post(url, files=files[k % held.frames], headers=STREAM).raise_for_status()
 
     t = time.perf_counter()
     with ThreadPoolExecutor(4) as pool:

@@ -52,17 +52,16 @@ def learned_model(work: Path) -> Model:
 
 
 def posted(model: Model, held: Dataset, fresh: bool) -> tuple[np.ndarray, list[float]]:
-    """shoulder_lift's errors (deg, NaN where null) and the latencies of the held-out frames posted in order,
-    to one gateway or (``fresh``) each to a new one."""
+    """shoulder_lift's errors (deg, NaN where null) and the latencies of the held-out frames posted in order on
+    one stream, or (``fresh``) each as a cold start."""
     doc = json.loads((held.root / "ground_truth.json").read_text())
     truths = [t for t in ev.truth_from_ground_truth(doc) if t.name == "shoulder_lift"]
     ((i, truth),) = ev.match_by_geometry(model.doc["joints"], truths).items()
     client = TestClient(create_app(ApiSettings(), ModelHolder(model)))
+    headers = {} if fresh else {"X-Obik-Stream": "held-out"}  # without a stream, each image set is a cold start
     values, latency = [], []
     for k in range(held.frames):
-        if fresh:
-            client = TestClient(create_app(ApiSettings(), ModelHolder(model)))
-        answer = client.post("/v1/estimate", files=image_set_files(held, k)).json()
+        answer = client.post("/v1/estimate", files=image_set_files(held, k), headers=headers).json()
         values.append(np.nan if answer["position"][i] is None else answer["position"][i])
         latency.append(answer["latency_ms"])
     return np.degrees(ev.value_error(truth.values, np.array(values))), latency

@@ -154,6 +154,39 @@ class ModelMessage(msgspec.Struct, frozen=True):
     reference: dict[Name, bytes] = {}  # PNG files of the reference frame: "<camera_id>_rgb", "<camera_id>_depth"
 
 
+class ModelVersion(msgspec.Struct, frozen=True):
+    """One kept version of the model (``model-<version>.json``): when it was learned, whether it is the current
+    one, its bodies' and joints' counts."""
+
+    version: Name
+    created: str
+    current: bool
+    bodies: int
+    joints: int
+
+
+class ModelVersions(msgspec.Struct, frozen=True):
+    """The kept versions, newest first (the answer on ``obik/model/versions``); ``keep``: the most that are kept
+    besides the current one."""
+
+    versions: list[ModelVersion]
+    keep: int
+
+
+class MakeCurrent(msgspec.Struct, frozen=True):
+    """Make a kept version the current model (a query on ``obik/model/current``; a rollback)."""
+
+    version: Name
+
+
+class RegistryRefusal(msgspec.Struct, frozen=True):
+    """Why the structure service could not answer a model registry query: ``unknown`` when no such version is
+    kept, else the version is kept but cannot be read."""
+
+    unknown: bool
+    message: str
+
+
 MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (
     CameraInfo,
     Rig,
@@ -163,4 +196,8 @@ MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (
     TrackSet,
     JointState,
     ModelMessage,
+    ModelVersion,
+    ModelVersions,
+    MakeCurrent,
+    RegistryRefusal,
 )

@@ -103,12 +103,13 @@ def spawn(name: str, target: Callable[[], None], stop: Stop) -> threading.Thread
 def drain(
     channel: Any,
     stop: threading.Event,
-    handle: Callable[[zenoh.Sample], None],
+    handle: Callable[[Received], None],
     rejections: Rejections | None = None,
     poll_s: float = 0.05,
 ) -> None:
-    """Hand each sample of a subscriber's FIFO ``channel`` to ``handle``, :func:`guarded`, until ``stop`` is set:
-    the worker-thread side of a subscriber whose work must not run in the Zenoh callback."""
+    """Hand each sample of a subscriber's FIFO ``channel`` (or each query of a queryable's) to ``handle``,
+    :func:`guarded`, until ``stop`` is set: the worker-thread side of a subscriber whose work must not run in the
+    Zenoh callback."""
     take = guarded(handle, rejections)
     while not stop.is_set():
         sample = channel.try_recv()

@@ -1,6 +1,7 @@
 """Zenoh key expressions: every key obik uses is built here and nowhere else.
 
-Public (see the contracts): ``obik/model``, ``obik/model/latest``, ``obik/joints``, ``obik/service/<name>``.
+Public (see the contracts): ``obik/model``, ``obik/model/latest``, ``obik/joints``, ``obik/service/<name>``; the
+model registry: ``obik/model/versions``, ``obik/model/versions/<version>``, ``obik/model/current``.
 Internal (a learning run over the bus): frames, tracks, run control and run status.
 """
 
@@ -12,6 +13,9 @@ SERVICES_ALL = f"{SERVICE_PREFIX}/**"
 MODEL = "obik/model"
 MODEL_LATEST = "obik/model/latest"
 JOINTS = "obik/joints"
+MODEL_VERSIONS = "obik/model/versions"  # queryable: the kept versions (ModelVersions)
+MODEL_VERSION_ALL = f"{MODEL_VERSIONS}/*"  # queryable: one kept version's model.json (model_version)
+MODEL_CURRENT = "obik/model/current"  # queryable: make a kept version current (MakeCurrent)
 
 SIM_FRAMES = "obik/sim/frames"
 SIM_RIG = "obik/sim/rig"
@@ -33,6 +37,13 @@ def service(name: str) -> str:
 def service_name(key: str) -> str:
     """The service name of a liveliness key built by :func:`service`."""
     return key.removeprefix(SERVICE_PREFIX + "/")
+
+
+def model_version(version: str) -> str:
+    """Queryable key of one kept model version: its ``model.json``."""
+    if not version or "/" in version or "*" in version:
+        raise ValueError(f"invalid model version {version!r}")
+    return f"{MODEL_VERSIONS}/{version}"
 
 
 def run_status(service_name: str) -> str:

@@ -2,8 +2,9 @@
 when the gateway joins late), are validated completely, persisted in the gateway's model store (so a restart serves
 them even with no bus) and swapped in; every estimate is published on ``obik/joints``; learning runs are started on
 ``obik/sim/control`` and followed on ``obik/run/status/**`` (:class:`~shared.runs.RunBook`, with the services'
-presence on ``obik/service/**``). Model samples are handled by a worker thread, not in the Zenoh callback; every
-handler is guarded (a bad sample is logged, counted and skipped)."""
+presence on ``obik/service/**``); the model registry is asked of the structure service (``registry``, a
+:class:`~services.api.registry.BusRegistry`). Model samples are handled by a worker thread, not in the Zenoh
+callback; every handler is guarded (a bad sample is logged, counted and skipped)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ import zenoh
 import zenoh.ext
 
 from services.api.gateway import ModelHolder
-from services.structure.model_codec import ModelError, from_message
+from services.api.registry import BusRegistry
+from services.structure.model_codec import Model, ModelError, from_message
 from services.structure.store import ModelStore
 from shared import codec, topics
 from shared.messages import JointState, LearnRequest, ModelMessage, RunStatus
@@ -46,10 +48,12 @@ class GatewayBus:
         store: ModelStore,
         stop: Stop,
         runs: RunBook,
+        registry_timeout_s: float = 5.0,
     ) -> None:
         self.holder = holder
         self.store = store
         self.runs = runs
+        self.registry = BusRegistry(session, registry_timeout_s)
         self.rejections = Rejections()
         self._stop = stop
         self._session = session
@@ -71,9 +75,18 @@ class GatewayBus:
         current = self.holder.get()
         if current is not None and current.version == model.version:
             return
-        model = self.store.save(model)
-        self.holder.swap(model)
+        self.holder.swap(self._persist(model))
         log.info("now serving model %s", model.version)
+
+    def _persist(self, model: Model) -> Model:
+        """``model`` made current in the gateway's store: a version kept there already (a rollback) is switched to,
+        not written again, so the store's order of versions stays the order they were learned in."""
+        if model.version in self.store.versions():
+            try:
+                return self.store.promote(model.version)
+            except ModelError as exc:
+                log.warning("the kept copy of model %s cannot be read (%s); writing it again", model.version, exc)
+        return self.store.save(model)
 
     def _on_presence(self, sample: zenoh.Sample) -> None:
         name = topics.service_name(str(sample.key_expr))

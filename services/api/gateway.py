@@ -1,6 +1,6 @@
 """The gateway's state and inputs, no HTTP in it: the current model (swapped atomically; a request keeps the model
-it started with) with where the last image set left off, the 3D keypoints a client sends, and an uploaded image set
-checked and handed to :mod:`services.estimation.image_sets`."""
+it started with) with where each stream's last image set left off, the 3D keypoints a client sends, and an uploaded
+image set checked and handed to :mod:`services.estimation.image_sets`."""
 
 from __future__ import annotations
 
@@ -24,9 +24,6 @@ from shared.messages import JointState
 CAMERA_WORKERS = 4
 
 
-DEFAULT_STREAM = "default"  # the stream of requests that name none
-
-
 class StreamsFull(GatewayError):
     """A new stream while as many as allowed are live."""
 
@@ -35,7 +32,7 @@ class ModelHolder:
     """The model served. A swap is atomic; a request keeps the snapshot it started with. It also remembers, per
     stream of image sets (each client's own, by name), where the last estimate of the model left off: where
     estimating the stream's next image set starts. A stream idle for ``stream_idle_s`` is forgotten; at most
-    ``max_streams`` are kept."""
+    ``max_streams`` are kept. An image set of no stream is a cold start: nothing is remembered of it."""
 
     def __init__(self, model: Model | None = None, max_streams: int = 64, stream_idle_s: float = 300.0) -> None:
         self._pool = ThreadPoolExecutor(max_workers=CAMERA_WORKERS, thread_name_prefix="camera")
@@ -45,6 +42,7 @@ class ModelHolder:
         self._max_streams, self._idle_s = max_streams, stream_idle_s
         self._arrivals = itertools.count()
         self._lock = threading.Lock()
+        self._swapped = threading.Condition(self._lock)
 
     def get(self) -> Model | None:
         with self._lock:
@@ -58,6 +56,14 @@ class ModelHolder:
         served = Prepared.create(model, self._pool)  # outside the lock: requests go on meanwhile
         with self._lock:
             self._served = served
+            self._swapped.notify_all()
+
+    def wait_serving(self, version: str, timeout_s: float) -> bool:
+        """Whether model ``version`` is served within ``timeout_s`` (a swap may be on its way)."""
+        with self._swapped:
+            return self._swapped.wait_for(
+                lambda: self._served is not None and self._served.model.version == version, timeout_s
+            )
 
     def admit(self, stream: str, now: float | None = None) -> None:
         """Note an image set of ``stream``; forget the streams idle too long; raise :class:`StreamsFull` for a new
@@ -74,7 +80,7 @@ class ModelHolder:
                 )
             self._used[stream] = now
 
-    def last(self, version: str, stream: str = DEFAULT_STREAM) -> Last | None:
+    def last(self, version: str, stream: str) -> Last | None:
         with self._lock:
             return self._last.get((version, stream))
 
@@ -88,7 +94,7 @@ class ModelHolder:
         positions: np.ndarray,
         sightings: dict[str, Sighting] | None,
         arrival: int,
-        stream: str = DEFAULT_STREAM,
+        stream: str,
     ) -> None:
         """Keep ``positions`` (joints it could not see keep their last value) and the cameras' ``sightings`` as
         the start of the next estimate of model ``version`` in ``stream``, unless an image set of the stream that

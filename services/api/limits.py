@@ -5,8 +5,8 @@
 - 413 for a body over ``max_body_bytes``, told by its Content-Length or counted as it streams in (a chunked upload
   has none);
 - 415 for a POST whose media type is not the one its route takes;
-- every answer counted by route and status, the route being one of the app's paths (never a raw path: others
-  count as ``unmatched``; the gateway's routes have no path parameters).
+- every answer counted by route and status, the route being one of the app's paths, with its parameters as
+  written (``/v1/models/{version}``; never a raw path: others count as ``unmatched``).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from fastapi import HTTPException
 from fastapi.responses import JSONResponse
 from prometheus_client import Counter
 from starlette.datastructures import Headers
+from starlette.routing import compile_path
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 PROTECTED = ("/v1/", "/metrics", "/docs", "/redoc", "/openapi.json")
@@ -43,6 +44,7 @@ class Limits:
     ) -> None:
         self.app, self.max_body_bytes, self.requests = app, max_body_bytes, requests
         self.media_types, self.paths = media_types, frozenset(paths)
+        self._templates = [(compile_path(p)[0], p) for p in sorted(self.paths) if "{" in p]
         self._expected = None if api_key is None else f"Bearer {api_key}".encode()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -71,8 +73,12 @@ class Limits:
         try:
             await (refusal or self.app)(scope, limited, counted)
         finally:
-            route = scope["path"] if scope["path"] in self.paths else "unmatched"
-            self.requests.labels(route, str(status)).inc()
+            self.requests.labels(self._route(scope["path"]), str(status)).inc()
+
+    def _route(self, path: str) -> str:
+        if path in self.paths:
+            return path
+        return next((template for regex, template in self._templates if regex.match(path)), "unmatched")
 
     @property
     def _too_large(self) -> str:

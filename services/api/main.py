@@ -1,5 +1,6 @@
 """Composition root of the api service: the gateway on ``API_HOST:API_PORT`` through uvicorn, the latest model
-from ``obik/model`` (persisted under ``API_MODEL_DIR``), estimates published on ``obik/joints``.
+from ``obik/model`` (persisted under ``API_MODEL_DIR``), estimates published on ``obik/joints``, the model registry
+asked of the structure service.
 
 HTTP comes up first, with the persisted model, and the bus joins when its router answers: a gateway restarted
 while the router is down still serves the model it had."""
@@ -9,16 +10,18 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from typing import Any
 
 import uvicorn
 
 from services.api.app import create_app
 from services.api.bus import GatewayBus, load_persisted
 from services.api.gateway import ModelHolder
+from services.api.registry import RegistryUnavailable
 from services.api.settings import ApiSettings
 from services.structure.store import ModelStore
 from shared.bus import BusSettings
-from shared.messages import JointState, LearnRequest, RunStatus
+from shared.messages import JointState, LearnRequest, ModelVersion, ModelVersions, RunStatus
 from shared.runs import RunBook
 from shared.service import configure_logging, run_service
 
@@ -26,7 +29,8 @@ STARTUP_S = 10.0
 
 
 class BusSlot:
-    """The routes' view of the bus before and after it joins: nothing published and no runs until then."""
+    """The routes' view of the bus before and after it joins: nothing published, no runs and no registry until
+    then."""
 
     def __init__(self) -> None:
         self._bus: GatewayBus | None = None
@@ -53,6 +57,20 @@ class BusSlot:
     def rejected(self) -> dict[str, int]:
         return self._bus.rejected() if self._bus is not None else {}
 
+    def _joined(self) -> GatewayBus:
+        if self._bus is None:
+            raise RegistryUnavailable("the gateway is not connected to the bus yet")
+        return self._bus
+
+    def versions(self) -> ModelVersions:
+        return self._joined().registry.versions()
+
+    def doc(self, version: str) -> dict[str, Any]:
+        return self._joined().registry.doc(version)
+
+    def make_current(self, version: str) -> ModelVersion:
+        return self._joined().registry.make_current(version)
+
 
 def _serve(server: uvicorn.Server) -> threading.Thread:
     thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
@@ -67,10 +85,10 @@ def main() -> int:
     settings = ApiSettings()
     configure_logging(settings.log_level)
     holder = ModelHolder(max_streams=settings.max_streams, stream_idle_s=settings.stream_idle_s)
-    store = ModelStore(settings.model_dir)
+    store = ModelStore(settings.model_dir, keep=settings.max_versions)
     load_persisted(store, holder)
     slot = BusSlot()
-    app = create_app(settings, holder, slot)
+    app = create_app(settings, holder, slot, slot)
     server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning"))
     thread = _serve(server)
     if not server.started:
@@ -81,7 +99,7 @@ def main() -> int:
             "api",
             BusSettings(),
             lambda session, stop: slot.attach(
-                GatewayBus(session, holder, store, stop, RunBook(settings.run_timeouts_s))
+                GatewayBus(session, holder, store, stop, RunBook(settings.run_timeouts_s), settings.registry_timeout_s)
             ),
         )
     finally:

@@ -23,7 +23,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, G
 from starlette.concurrency import run_in_threadpool
 
 from services.api.errors import GatewayError, TooLarge, WrongType
-from services.api.gateway import DEFAULT_STREAM, KeypointObservation, ModelHolder, StreamsFull, estimate_images
+from services.api.gateway import KeypointObservation, ModelHolder, StreamsFull, estimate_images
 from services.api.schemas import EstimateResponse, KeypointsRequest, LearnBody
 from services.api.settings import ApiSettings
 from services.estimation.image_sets import estimate_keypoints
@@ -35,6 +35,12 @@ IMAGES = "/v1/estimate"
 KEYPOINTS = "/v1/estimate/keypoints"
 LEARN = "/v1/learn"
 MEDIA_TYPES = {IMAGES: "multipart/form-data", KEYPOINTS: "application/json", LEARN: "application/json"}
+STREAM_HEADER = (
+    "the client's stream of image sets, a name of 1-64 letters, digits, '_', '.', '-' (else 422): each stream is "
+    "followed from where its last image set left off, until it has had no image set for API_STREAM_IDLE_S; a new "
+    "stream while API_MAX_STREAMS are live gets 429. Without it, the image set is a cold start: estimated from "
+    "itself alone, continuing no stream"
+)
 
 
 class Runs(Protocol):
@@ -228,19 +234,20 @@ async def estimate_from_images(
     settings: Settings,
     measures: Measures,
     bus: Bus,
-    x_obik_stream: Annotated[str | None, Header(description="the client's stream of image sets")] = None,
+    x_obik_stream: Annotated[str | None, Header(description=STREAM_HEADER)] = None,
 ) -> dict[str, Any]:
     """Multipart ``rgb_<camera_id>`` (PNG or JPEG) and ``depth_<camera_id>`` (16-bit PNG, mm) for some or all of
-    the model's cameras. Each stream of image sets (header ``X-Obik-Stream``, a name; without it, the default
-    stream) is followed on its own, from where its last image set left off."""
+    the model's cameras. Each stream of image sets (header ``X-Obik-Stream``) is followed on its own, from where its
+    last image set left off; an image set without a stream is a cold start, estimated from itself alone."""
     started = time.perf_counter()
     arrival = holder.arrival()
     served = holder.served()
     if served is None:
         raise HTTPException(503, "no model yet: learn one first", headers={"Retry-After": "5"})
     try:
-        stream = DEFAULT_STREAM if x_obik_stream is None else check_name("stream", x_obik_stream)
-        holder.admit(stream)
+        stream = None if x_obik_stream is None else check_name("stream", x_obik_stream)
+        if stream is not None:
+            holder.admit(stream)
     except InvalidName as exc:
         raise HTTPException(422, str(exc)) from exc
     except StreamsFull as exc:
@@ -248,7 +255,7 @@ async def estimate_from_images(
     files = await _files(request)
     with _state(request, "in_flight").slot():
         try:  # decoding and estimating run in worker threads: health endpoints answer meanwhile
-            last = holder.last(served.model.version, stream)
+            last = None if stream is None else holder.last(served.model.version, stream)
             state, sightings = await run_in_threadpool(
                 estimate_images, served, files, settings.max_file_bytes, last, started
             )
@@ -258,7 +265,8 @@ async def estimate_from_images(
             raise HTTPException(415, str(exc)) from exc
         except GatewayError as exc:
             raise HTTPException(422, str(exc)) from exc
-    holder.remember(served.model.version, np.array(state.position, float), sightings, arrival, stream)
+    if stream is not None:
+        holder.remember(served.model.version, np.array(state.position, float), sightings, arrival, stream)
     return _answer(state, measures, bus)
 
 

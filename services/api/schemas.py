@@ -35,3 +35,22 @@ class EstimateResponse(BaseModel):
     latency_ms: float
     bodies_seen: list[int]
     bodies_missing: list[int]
+
+
+class ModelVersionEntry(BaseModel):
+    version: str
+    created: str = Field(description="when it was learned, ISO-8601")
+    current: bool = Field(description="whether it is the current model (the one the gateway serves)")
+    bodies: int
+    joints: int
+
+
+class ModelVersionList(BaseModel):
+    current: str | None = Field(description="the current version, null where there is none")
+    keep: int = Field(description="the most versions kept besides the current one (the oldest go first)")
+    versions: list[ModelVersionEntry] = Field(description="every kept version, newest first")
+
+
+class CurrentVersion(BaseModel):
+    version: str = Field(description="the version now current")
+    serving: bool = Field(description="whether this gateway already estimates with it")

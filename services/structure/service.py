@@ -1,4 +1,5 @@
-"""The structure service's handlers: learn from each run's track set, keep the model on disk, publish it.
+"""The structure service's handlers: learn from each run's track set, keep the model on disk, publish it, and
+answer the model registry (:mod:`services.structure.registry`: the kept versions, and a rollback to one of them).
 
 A failed learning run is reported on ``obik/run/status/structure`` and leaves the last good model in place,
 on disk and on the bus. So does a model worse than the current one (:func:`~services.structure.store.worse_than`):
@@ -8,6 +9,7 @@ it is kept as a version but made current only when the run asked for it (``Track
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Mapping
 
 import numpy as np
@@ -17,6 +19,7 @@ from services.structure.evaluate import truth_arrays, truths_of_run
 from services.structure.learn import LearnConfig, learn
 from services.structure.model import build_model, figures_arrays
 from services.structure.model_codec import Model, ModelError, model_message, worse_than
+from services.structure.registry import RegistryAnswers
 from services.structure.settings import StructureSettings
 from services.structure.store import ModelStore
 from shared import codec, topics
@@ -35,9 +38,10 @@ class StructureService:
         self.settings = settings
         self.status = StatusReporter(session, "structure")
         self.models = ModelPublisher(session)
-        self.store = ModelStore(settings.model_dir)
+        self.store = ModelStore(settings.model_dir, keep=settings.max_versions)
         self.rejections = Rejections()
         self.current: Model | None = None
+        self._lock = threading.Lock()  # the current model: on disk, here and on the bus, changed as one
         self._sub = session.declare_subscriber(topics.TRACKS, zenoh.handlers.FifoChannel(8))
         try:
             self.current, why = self.store.load_any()
@@ -50,6 +54,7 @@ class StructureService:
         except ModelError as exc:
             log.info("no model yet (%s)", exc)
         self._worker = spawn("structure-tracks", lambda: drain(self._sub, stop, self._on_tracks, self.rejections), stop)
+        self.registry = RegistryAnswers(session, self.store, self.make_current, self._reported, stop, self.rejections)
 
     def _on_tracks(self, sample: zenoh.Sample) -> None:
         self.learn(codec.decode(sample.payload.to_bytes(), TrackSet))
@@ -76,12 +81,16 @@ class StructureService:
             reference = {c.id: (msg.reference_rgb[i], msg.reference_depth_mm[i]) for i, c in enumerate(cameras)}
             motion = tracks.select_frames(range(msg.static_frames, tracks.frames))
             model = build_model(learned, motion, cameras, reference)
-            why = None if self.current is None or msg.force else worse_than(model, self.current)
             figures = figures_arrays(learned)
             if msg.truth is not None:
                 t = msg.truth
                 figures |= truth_arrays(truths_of_run(t.names, t.types, t.values, t.axes, t.anchors, msg.static_frames))
-            model = self.store.save(model, figures, current=why is None)
+            with self._lock:
+                why = None if self.current is None or msg.force else worse_than(model, self.current)
+                model = self.store.save(model, figures, current=why is None)
+                if why is None:
+                    self.current = model
+                    self.models.publish(model_message(model))
             if why is None:
                 self._report(model, figures)
         except ValueError as exc:  # bad input: the reason is the message
@@ -95,15 +104,27 @@ class StructureService:
             kept = f"model {model.version} is kept as a version, not made current: {why}"
             self.status(msg.run_id, "failed", "structure", f"{kept} (learn again with force to replace it)")
             return None
-        self.current = model
-        self.models.publish(model_message(model))
         joints = ", ".join(f"{j['name']} {j['type']}" for j in model.doc["joints"])
         self.status(
             msg.run_id, "done", "structure", f"model {model.version}: {len(model.doc['bodies'])} bodies; {joints}"
         )
         return model
 
+    def make_current(self, version: str) -> Model:
+        """Make kept ``version`` the current model again (a rollback), on disk and on the bus; raises
+        :class:`~services.structure.store.UnknownVersion` or :class:`ModelError`."""
+        with self._lock:
+            model = self.store.promote(version)
+            self.current = model
+            self.models.publish(model_message(model))
+        log.info("model %s made current again", model.version)
+        return model
+
+    def _reported(self, model: Model) -> None:
+        self._report(model, self.store.figures(model))
+
     def close(self) -> None:
+        self.registry.close()
         self._worker.join(timeout=60)
         self._sub.undeclare()
         self.models.close()

@@ -1,5 +1,6 @@
 from pathlib import Path
 
+from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -10,5 +11,6 @@ class StructureSettings(BaseSettings):
 
     log_level: str = "INFO"
     model_dir: Path = Path(".obik/model")  # the last good model, served again after a restart
+    max_versions: int = Field(default=20, ge=1)  # learned versions kept in model_dir, the current one besides
     clustering: str = "quasi-clique"
     gamma: float = 0.7

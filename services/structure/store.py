@@ -9,8 +9,11 @@ behind the paper's figures. Every version also keeps its own ``model-<version>.j
 
 Writing is crash-safe: a version's files are written under temporary names, fsynced and renamed, and only then is
 ``model.json`` replaced (also fsynced), so a reader sees the old model or the new one, never a mix, and the
-previous versions stay until the new one is complete. The newest :data:`KEEP` versions are kept, the current one
-always. A model is validated completely (:func:`decode_model`) before anything of it is written.
+previous versions stay until the new one is complete. The store is the model registry: the newest ``keep``
+versions (:data:`KEEP` unless told) are kept, the current one always, besides; :meth:`ModelStore.promote` makes a
+kept version current again (a rollback: one fsynced switch of ``model.json``, no version removed). Versions are
+ordered by when their ``model-<version>.json`` was written. A model is validated completely (:func:`decode_model`)
+before anything of it is written.
 """
 
 from __future__ import annotations
@@ -26,9 +29,13 @@ from pathlib import Path
 import numpy as np
 
 from services.structure.model_codec import Model, ModelError, decode_model, encode_sidecar
-from shared.messages import InvalidName, check_name, under
+from shared.messages import InvalidName, ModelVersion, check_name, under
 
-KEEP = 3  # versions kept on disk, the current one besides
+KEEP = 20  # versions kept on disk, the current one besides
+
+
+class UnknownVersion(ModelError):
+    """A model version the store does not keep (never learned, or pruned)."""
 
 
 def _write(path: Path, data: bytes) -> None:
@@ -49,11 +56,20 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def describe(doc: Mapping, current: bool) -> ModelVersion:
+    """The registry's entry of the version whose ``model.json`` is ``doc``."""
+    created = doc.get("created", "")
+    return ModelVersion(doc["version"], str(created), current, len(doc["bodies"]), len(doc["joints"]))
+
+
 class ModelStore:
     """The model directory ``root``: save versions, load the current one or any kept version, make one current."""
 
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, keep: int = KEEP) -> None:
+        if keep < 1:
+            raise ValueError(f"a model store keeps at least one version, not {keep}")
         self.root = Path(root)
+        self.keep = keep
 
     def save(self, model: Model, figures: Mapping[str, np.ndarray] | None = None, current: bool = True) -> Model:
         """Write ``model`` as a version (validated first), make it current unless ``current`` is False, prune old
@@ -75,13 +91,22 @@ class ModelStore:
             doc["figures"] = f"figures-{v}.npz"
             _write(self.root / doc["figures"], buf.getvalue())
         text = json.dumps(doc, indent=2).encode()
-        _write(self.root / f"model-{v}.json", text)
+        self._write_newest(self.root / f"model-{v}.json", text)
         _fsync_dir(self.root)
         if current:
             _write(self.root / "model.json", text)
             _fsync_dir(self.root)
         self._prune()
         return replace(model, doc=doc)
+
+    def _write_newest(self, path: Path, data: bytes) -> None:
+        """``data`` written at ``path`` (a ``model-<version>.json``) with a modification time after every other
+        version's, however coarse the file system's clock: the versions' order is theirs."""
+        others = [p.stat().st_mtime_ns for p in self.root.glob("model-*.json") if p != path]
+        _write(path, data)
+        if others and path.stat().st_mtime_ns <= max(others):
+            newest = max(others) + 1_000
+            os.utime(path, ns=(newest, newest))
 
     def _write_reference(self, version: str, reference: Mapping[str, bytes]) -> str:
         name = f"reference-{version}"
@@ -95,9 +120,34 @@ class ModelStore:
         os.replace(tmp, self.root / name)
         return name
 
+    def _doc_name(self, version: str | None) -> str:
+        """The file of ``version`` (None: the current model); :class:`UnknownVersion` for a version not kept,
+        :class:`InvalidName` for a name that is none."""
+        if version is None:
+            return "model.json"
+        name = f"model-{check_name('model version', version)}.json"
+        if not (self.root / name).is_file():
+            kept = self.versions()
+            held = f"{len(kept)} are, the newest {kept[0]}" if kept else "none is"
+            raise UnknownVersion(f"no model version {version!r} is kept ({held})")
+        return name
+
+    def doc(self, version: str) -> dict:
+        """``model-<version>.json`` of a kept version, as written; raises :class:`UnknownVersion` or
+        :class:`ModelError`."""
+        name = self._doc_name(version)
+        try:
+            doc = json.loads((self.root / name).read_text())
+        except (OSError, ValueError) as exc:
+            raise ModelError(f"invalid {name} in {self.root}: {type(exc).__name__}: {exc}") from exc
+        if not isinstance(doc, dict):
+            raise ModelError(f"invalid {name} in {self.root}: not a JSON object")
+        return doc
+
     def load(self, version: str | None = None) -> Model:
-        """The current model (``version`` None) or a kept version; raises :class:`ModelError` naming the problem."""
-        name = "model.json" if version is None else f"model-{check_name('model version', version)}.json"
+        """The current model (``version`` None) or a kept version; raises :class:`ModelError` naming the problem
+        (:class:`UnknownVersion` for a version not kept)."""
+        name = self._doc_name(version)
         try:
             doc = json.loads((self.root / name).read_text())
             sidecar = under(self.root, doc["sidecar"]).read_bytes()
@@ -143,28 +193,50 @@ class ModelStore:
             for v in self.versions():
                 try:
                     return self.load(v), str(exc)
-                except ModelError:
+                except (ModelError, InvalidName):
                     continue
             raise
 
     def versions(self) -> list[str]:
         """The versions kept, newest first."""
-        found = sorted(self.root.glob("model-*.json"), key=lambda p: p.stat().st_mtime, reverse=True)
-        return [p.name.removeprefix("model-").removesuffix(".json") for p in found]
+        found = []
+        for path in self.root.glob("model-*.json"):
+            try:
+                found.append((path.stat().st_mtime_ns, path.name.removeprefix("model-").removesuffix(".json")))
+            except FileNotFoundError:  # pruned meanwhile
+                continue
+        return [v for _, v in sorted(found, reverse=True)]
+
+    def current_version(self) -> str | None:
+        """The version ``model.json`` names, None where there is none or it cannot be read."""
+        try:
+            version = json.loads((self.root / "model.json").read_text()).get("version")
+        except (OSError, ValueError, AttributeError):
+            return None
+        return version if isinstance(version, str) else None
+
+    def catalogue(self) -> list[ModelVersion]:
+        """Every kept version, newest first, with whether it is current and its bodies' and joints' counts (what
+        its ``model-<version>.json`` says; one that cannot be read is left out)."""
+        current = self.current_version()
+        out = []
+        for v in self.versions():
+            try:
+                out.append(describe(self.doc(v), v == current))
+            except (ModelError, InvalidName, KeyError, TypeError, ValueError):
+                continue
+        return out
 
     def promote(self, version: str) -> Model:
-        """Make kept ``version`` the current model."""
+        """Make kept ``version`` the current model (validated completely first); nothing is removed. Raises
+        :class:`UnknownVersion` or :class:`ModelError`."""
         model = self.load(version)
-        _write(self.root / "model.json", (self.root / f"model-{version}.json").read_bytes())
+        _write(self.root / "model.json", (self.root / self._doc_name(version)).read_bytes())
         _fsync_dir(self.root)
         return model
 
     def _prune(self) -> None:
-        try:
-            current = json.loads((self.root / "model.json").read_text()).get("version")
-        except (OSError, ValueError):
-            current = None
-        keep = set(self.versions()[:KEEP]) | {current}
+        keep = set(self.versions()[: self.keep]) | {self.current_version()}
         for path in self.root.iterdir():
             prefix, _, rest = path.name.partition("-")
             if prefix not in ("model", "keypoints", "reference", "figures") or not rest:

@@ -181,7 +181,11 @@ def test_learned_model_estimates_held_out_frames(stack, learned, held_out):
         answers = []
         with httpx.Client(timeout=30) as client:
             for k in range(held_out.frames):
-                r = client.post(stack.api + "/v1/estimate", files=image_set_files(held_out, k))
+                r = client.post(
+                    stack.api + "/v1/estimate",
+                    files=image_set_files(held_out, k),
+                    headers={"X-Obik-Stream": "held-out"},
+                )
                 assert r.status_code == 200, r.text
                 answers.append(r.json())
         published = [got.get(timeout=10) for _ in answers]

@@ -12,7 +12,7 @@ from services.structure import store as store_module
 from services.structure.model_codec import ModelError, worse_than
 from services.structure.service import StructureService
 from services.structure.settings import StructureSettings
-from services.structure.store import KEEP, ModelStore
+from services.structure.store import ModelStore
 from shared.bus import BusSettings, open_session
 from shared.messages import TrackSet
 from shared.service import Stop
@@ -38,7 +38,8 @@ def test_a_save_that_dies_before_the_switch_leaves_the_current_model(
 
 
 def test_versions_are_kept_and_pruned(tmp_path, one_joint_model):
-    store = ModelStore(tmp_path)
+    KEEP = 3
+    store = ModelStore(tmp_path, keep=KEEP)
     saved = []
     for i in range(KEEP + 2):
         doc = dict(one_joint_model[1].doc, version=f"v{i}")

@@ -51,15 +51,14 @@ def _moving_joint(model, doc):
 
 
 def _errors_deg(ds, model, doc, frames, fresh=False):
-    """The joint errors (deg, inf where null) of the image sets of ``frames`` posted in order to one gateway, or
-    each to a new one (``fresh``: nothing to follow)."""
+    """The joint errors (deg, inf where null) of the image sets of ``frames`` posted in order on one stream, or
+    each without one (``fresh``: a cold start, nothing to follow)."""
     i, truth, sign = _moving_joint(model, doc)
     c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
+    headers = {} if fresh else {"X-Obik-Stream": "controller"}
     errors = []
     for k in frames:
-        if fresh:
-            c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
-        r = c.post("/v1/estimate", files=image_set_files(ds, int(k)))
+        r = c.post("/v1/estimate", files=image_set_files(ds, int(k)), headers=headers)
         assert r.status_code == 200, r.text
         value = r.json()["position"][i]
         errors.append(np.inf if value is None else abs(sign * value - truth.values[k]))
@@ -124,7 +123,6 @@ def test_two_clients_on_two_streams_each_get_their_own_joint_values(served):
         # each stream's next image set starts where its own last one left off
         last = holder.last(model.version, name)
         assert abs(sign * last.positions[i] - truth.values[frames[name][-1]]) < np.deg2rad(0.5), name
-    assert holder.last(model.version) is None  # nothing was posted without a stream
 
 
 def test_the_images_bear_out_a_joint_value_only_where_it_is(served):

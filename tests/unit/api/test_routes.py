@@ -192,11 +192,11 @@ def test_the_newest_image_set_is_where_the_next_estimate_starts(mechanism):
     _, _, model = mechanism
     holder = ModelHolder(model)
     early, late = holder.arrival(), holder.arrival()
-    holder.remember(model.version, np.array([0.2, 0.3]), {}, late)
-    holder.remember(model.version, np.array([0.1, 0.1]), {}, early)
-    np.testing.assert_allclose(holder.last(model.version).positions, [0.2, 0.3])
-    holder.remember(model.version, np.array([0.4, np.nan]), {}, holder.arrival())
-    np.testing.assert_allclose(holder.last(model.version).positions, [0.4, 0.3])
+    holder.remember(model.version, np.array([0.2, 0.3]), {}, late, "arm")
+    holder.remember(model.version, np.array([0.1, 0.1]), {}, early, "arm")
+    np.testing.assert_allclose(holder.last(model.version, "arm").positions, [0.2, 0.3])
+    holder.remember(model.version, np.array([0.4, np.nan]), {}, holder.arrival(), "arm")
+    np.testing.assert_allclose(holder.last(model.version, "arm").positions, [0.4, 0.3])
 
 
 def test_streams_are_followed_apart_and_bounded(mechanism):
@@ -210,7 +210,6 @@ def test_streams_are_followed_apart_and_bounded(mechanism):
     holder.remember(model.version, np.array([-0.1, 0.5]), {}, holder.arrival(), "b")
     np.testing.assert_allclose(holder.last(model.version, "a").positions, [0.2, 0.3])
     np.testing.assert_allclose(holder.last(model.version, "b").positions, [-0.1, 0.5])
-    assert holder.last(model.version) is None  # the default stream has seen nothing
     with pytest.raises(StreamsFull, match="2 streams are live"):
         holder.admit("c", now=5.0)
     holder.admit("b", now=9.0)

@@ -7,6 +7,7 @@ import pytest
 from shared import codec
 from shared import messages as m
 
+VERSION = m.ModelVersion(version="v1", created="2026-12-20T10:00:00+00:00", current=True, bodies=3, joints=2)
 CAM = m.CameraInfo(id="cam0", width=4, height=3, K=[1.0] * 9, D=[0.0] * 5, T_world_cam=[0.0] * 16)
 
 
@@ -50,6 +51,10 @@ def _examples(rng):
             model_version="v1", name=["j"], position=[0.5], type=["revolute"], residual_mm=1.0, latency_ms=2.0
         ),
         m.ModelMessage: m.ModelMessage(model={"format": "obik.model/1", "bodies": []}, sidecar=b"\x00\x01npz"),
+        m.ModelVersion: VERSION,
+        m.ModelVersions: m.ModelVersions(versions=[VERSION, msgspec.structs.replace(VERSION, version="v0")], keep=20),
+        m.MakeCurrent: m.MakeCurrent(version="v1"),
+        m.RegistryRefusal: m.RegistryRefusal(unknown=True, message="no model version 'v9' is kept"),
     }
 
 

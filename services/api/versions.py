@@ -1,0 +1,105 @@
+"""The model registry's routes (:mod:`services.api.registry`): ``GET {prefix}/models`` lists the kept versions,
+``GET {prefix}/models/{version}`` answers one version's ``model.json``, ``POST {prefix}/models/{version}/current``
+makes a kept version current again (a rollback). :func:`versions_router` builds them over a registry dependency,
+so that one mechanism's registry (``/v1/models``, from ``request.app.state.registry``) or several
+(``/v1/mechanisms/{name}/models``, a dependency taking the ``name``) are served by the same routes."""
+
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, HTTPException, Path, Request
+from fastapi.responses import JSONResponse
+
+from services.api.gateway import ModelHolder
+from services.api.registry import Registry, RegistryUnavailable
+from services.api.schemas import CurrentVersion, ModelVersionList
+from services.api.settings import ApiSettings
+from services.structure.model_codec import ModelError
+from services.structure.store import UnknownVersion
+from shared.messages import NAME_PATTERN, InvalidName, check_name
+
+VERSION = Path(description="a model version, as GET /v1/models lists them (1-64 letters, digits, '_', '.', '-')")
+REFUSALS: dict[int | str, dict[str, Any]] = {
+    404: {"description": "no such version is kept"},
+    409: {"description": "the version is kept but cannot be read"},
+    422: {"description": f"not a version name ({NAME_PATTERN})"},
+    503: {"description": "no registry answers: no bus yet, or no structure service on it"},
+}
+
+
+def registry_dep(request: Request) -> Registry:
+    """The default mechanism's registry: ``request.app.state.registry``; 503 where the gateway has none."""
+    registry = request.app.state.registry
+    if registry is None:
+        raise HTTPException(503, "this gateway has no model registry")
+    return registry
+
+
+@contextmanager
+def _refusals() -> Iterator[None]:
+    """The registry's refusals as HTTP answers: 422, 404, 409, 503."""
+    try:
+        yield
+    except InvalidName as exc:
+        raise HTTPException(422, str(exc)) from exc
+    except UnknownVersion as exc:
+        raise HTTPException(404, str(exc)) from exc
+    except ModelError as exc:
+        raise HTTPException(409, f"the version is kept but cannot be read: {exc}") from exc
+    except RegistryUnavailable as exc:
+        raise HTTPException(503, str(exc), headers={"Retry-After": "5"}) from exc
+
+
+def versions_router(prefix: str = "/v1", registry: Callable[..., Registry] = registry_dep) -> APIRouter:
+    """The registry's routes under ``prefix``, on the registry ``registry`` (a FastAPI dependency) gives."""
+    router = APIRouter(prefix=prefix, tags=["model registry"])
+    Reg = Annotated[Registry, Depends(registry)]
+    Version = Annotated[str, VERSION]
+
+    def holder(request: Request) -> ModelHolder:
+        return request.app.state.holder
+
+    def settings(request: Request) -> ApiSettings:
+        return request.app.state.settings
+
+    @router.get("/models", response_model=ModelVersionList, responses=REFUSALS)
+    def list_versions(reg: Reg) -> dict[str, Any]:
+        """Every kept model version, newest first: the newest ``keep`` (``STRUCTURE_MAX_VERSIONS``, 20) and the
+        current one."""
+        with _refusals():
+            listed = reg.versions()
+        current = next((v.version for v in listed.versions if v.current), None)
+        entries = [
+            {"version": v.version, "created": v.created, "current": v.current, "bodies": v.bodies, "joints": v.joints}
+            for v in listed.versions
+        ]
+        return {"current": current, "keep": listed.keep, "versions": entries}
+
+    @router.get("/models/{version}", responses=REFUSALS)
+    def get_version(version: Version, reg: Reg) -> dict[str, Any]:
+        """A kept version's ``model.json`` (the contract's model format)."""
+        with _refusals():
+            return reg.doc(check_name("model version", version))
+
+    @router.post(
+        "/models/{version}/current",
+        response_model=CurrentVersion,
+        responses={**REFUSALS, 202: {"model": CurrentVersion, "description": "current, not yet served here"}},
+    )
+    def make_current(
+        version: Version,
+        reg: Reg,
+        held: Annotated[ModelHolder, Depends(holder)],
+        configured: Annotated[ApiSettings, Depends(settings)],
+    ) -> JSONResponse:
+        """Make a kept version the current model again (a rollback; no version is removed). It is made current
+        on disk first (a restart serves it); 200 once this gateway estimates with it, 202 where it does not yet
+        within ``API_REGISTRY_TIMEOUT_S`` (its publication on ``obik/model`` is on its way, or a newer model
+        replaced it meanwhile)."""
+        with _refusals():
+            made = reg.make_current(check_name("model version", version))
+        serving = held.wait_serving(made.version, configured.registry_timeout_s)
+        return JSONResponse({"version": made.version, "serving": serving}, status_code=200 if serving else 202)
+
+    return router
