@@ -240,3 +240,36 @@ def test_a_chunked_body_over_the_limit_is_refused(mechanism):
     assert r.status_code == 413 and "over 1000 bytes" in r.json()["detail"]
     metrics = client(model).get("/metrics").text
     assert "obik_requests_total" in metrics
+
+
+def test_an_image_set_without_a_stream_is_a_cold_start(mechanism, monkeypatch):
+    """Without X-Obik-Stream an image set is estimated from itself alone: it starts from no stream's state, is
+    not counted against the streams' bound, and leaves nothing behind for anyone to continue."""
+    from services.api import routes
+    from shared.messages import JointState
+
+    _, _, model = mechanism
+    starts = []
+
+    def estimate(prepared, files, max_file_bytes, last, started):
+        starts.append(last)
+        state = JointState(model.version, ["joint_1", "joint_2"], [0.1, 0.2], ["revolute"] * 2, 0.5, 1.0)
+        return state, {}
+
+    monkeypatch.setattr(routes, "estimate_images", estimate)
+    holder = ModelHolder(model, max_streams=1)
+    c = TestClient(create_app(ApiSettings(), holder))
+    files = {"rgb_cam0": ("a.png", b"png", "image/png")}
+    assert c.post("/v1/estimate", files=files, headers={"X-Obik-Stream": "arm"}).status_code == 200
+    assert c.post("/v1/estimate", files=files, headers={"X-Obik-Stream": "arm"}).status_code == 200
+    assert starts[0] is None and starts[1] is not None  # the stream continues from its last image set
+    np.testing.assert_allclose(starts[1].positions, [0.1, 0.2])
+    r = c.post("/v1/estimate", files=files)  # the one stream allowed is live: a cold start is still answered
+    assert r.status_code == 200 and starts[2] is None
+    assert c.post("/v1/estimate", files=files).status_code == 200 and starts[3] is None  # nor continues the last
+    np.testing.assert_allclose(holder.last(model.version, "arm").positions, [0.1, 0.2])
+    assert c.post("/v1/estimate", files=files, headers={"X-Obik-Stream": "other"}).status_code == 429
+    r = c.post("/v1/estimate", files=files, headers={"X-Obik-Stream": "s" * 65})
+    assert r.status_code == 422 and "invalid stream" in r.json()["detail"]
+    header = c.get("/openapi.json").json()["paths"]["/v1/estimate"]["post"]["parameters"][0]
+    assert header["name"] == "x-obik-stream" and "cold start" in header["description"]
