@@ -8,7 +8,8 @@ without a valid user and password, and refuses, from every user but the owners b
 
 - put on a service's keys (``obik/model`` and the advanced publisher's ``obik/model/**``, frames, tracks,
   joints, each service's run status) or hold its queryables and liveliness tokens;
-- query ``obik/sim/control`` (start or stop a learning run): only the api and the operator may.
+- query ``obik/sim/control`` (start or stop a learning run) or ``obik/model/current`` (make a kept model version
+  current again): only the api and the operator may.
 
 Everything else (subscribing, querying the model, liveliness queries) stays open to authenticated users.
 """
@@ -41,7 +42,7 @@ OWNED: dict[str, tuple[str, ...]] = {
     **{topics.service(s): (s,) for s in SERVICES},
 }
 # key expressions -> the users that may query them
-QUERIED: dict[str, tuple[str, ...]] = {topics.SIM_CONTROL: ("api", OPERATOR)}
+QUERIED: dict[str, tuple[str, ...]] = {topics.SIM_CONTROL: ("api", OPERATOR), topics.MODEL_CURRENT: ("api", OPERATOR)}
 
 OWNER_MESSAGES = ["put", "delete", "declare_queryable", "reply", "liveliness_token"]
 

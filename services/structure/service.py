@@ -42,6 +42,8 @@ class StructureService:
         self.rejections = Rejections()
         self.current: Model | None = None
         self._lock = threading.Lock()  # the current model: on disk, here and on the bus, changed as one
+        self._report_lock = threading.Lock()
+        self._reporter: threading.Thread | None = None
         self._sub = session.declare_subscriber(topics.TRACKS, zenoh.handlers.FifoChannel(8))
         try:
             self.current, why = self.store.load_any()
@@ -54,20 +56,31 @@ class StructureService:
         except ModelError as exc:
             log.info("no model yet (%s)", exc)
         self._worker = spawn("structure-tracks", lambda: drain(self._sub, stop, self._on_tracks, self.rejections), stop)
-        self.registry = RegistryAnswers(session, self.store, self.make_current, self._reported, stop, self.rejections)
+        self.registry = RegistryAnswers(
+            session, self.store, self.make_current, self._report_later, stop, self.rejections
+        )
 
     def _on_tracks(self, sample: zenoh.Sample) -> None:
         self.learn(codec.decode(sample.payload.to_bytes(), TrackSet))
 
-    def _report(self, model: Model, figures: Mapping[str, np.ndarray]) -> None:
-        """The current model's report under the model directory; a report that cannot be drawn or written is
-        logged and the learning run goes on."""
+    def _report(self, model: Model, figures: Mapping[str, np.ndarray] | None = None) -> None:
+        """The current model's report under the model directory (``figures``: its arrays, else those kept with
+        it), unless another model was made current meanwhile; one report at a time. A report that cannot be drawn
+        or written is logged and the learning run goes on."""
         from services.structure import report
 
-        try:
-            self.store.write_report(report.build(model, figures))
-        except Exception:
-            log.exception("the report of model %s could not be written", model.version)
+        with self._report_lock:
+            if self.current is None or self.current.version != model.version:
+                return
+            try:
+                self.store.write_report(report.build(model, self.store.figures(model) if figures is None else figures))
+            except Exception:
+                log.exception("the report of model %s could not be written", model.version)
+
+    def _report_later(self, model: Model) -> None:
+        """The report of a model made current again, drawn off the registry's worker (it takes seconds)."""
+        self._reporter = threading.Thread(target=self._report, args=(model,), name="structure-report", daemon=True)
+        self._reporter.start()
 
     def learn(self, msg: TrackSet) -> Model | None:
         self.status(msg.run_id, "running", "structure", "learning")
@@ -120,11 +133,10 @@ class StructureService:
         log.info("model %s made current again", model.version)
         return model
 
-    def _reported(self, model: Model) -> None:
-        self._report(model, self.store.figures(model))
-
     def close(self) -> None:
         self.registry.close()
+        if self._reporter is not None:
+            self._reporter.join(timeout=60)
         self._worker.join(timeout=60)
         self._sub.undeclare()
         self.models.close()

@@ -95,6 +95,18 @@ def test_only_the_api_and_the_operator_start_runs_and_only_the_sim_answers(secur
         fake.undeclare()
 
 
+def test_only_the_api_and_the_operator_roll_the_model_back(secured):
+    endpoint, bus_dir = secured
+    with as_user(endpoint, bus_dir, "structure") as structure:
+        q = structure.declare_queryable(topics.MODEL_CURRENT, lambda query: query.reply(topics.MODEL_CURRENT, b"{}"))
+        time.sleep(0.5)
+        for user, answered in (("api", True), (OPERATOR, True), ("tracker", False), ("sim", False)):
+            with as_user(endpoint, bus_dir, user) as asker:
+                replies = [r.ok.payload.to_bytes() for r in asker.get(topics.MODEL_CURRENT, timeout=2) if r.ok]
+                assert replies == ([b"{}"] if answered else []), (user, replies)
+        q.undeclare()
+
+
 def test_a_service_presence_cannot_be_faked(secured):
     endpoint, bus_dir = secured
     with as_user(endpoint, bus_dir, "tracker") as tracker, as_user(endpoint, bus_dir, OPERATOR) as op:
