@@ -19,8 +19,8 @@ class ApiSettings(BaseSettings):
     max_streams: int = 64  # clients' streams of image sets followed at once (a new one beyond: 429)
     stream_idle_s: float = 300.0  # a stream without an image set for this long is forgotten
     model_dir: Path = Path(".obik/api-model")  # the model served, persisted so that a restart serves it without a bus
-    max_versions: int = Field(default=20, ge=1)  # versions kept in model_dir (and by obik serve), the current one besides
-    registry_timeout_s: float = Field(default=5.0, gt=0)  # for the structure service's answer, and the rolled-back model
+    max_versions: int = Field(default=20, ge=1)  # versions kept in model_dir (and obik serve's), the current besides
+    registry_timeout_s: float = Field(default=5.0, gt=0)  # for the structure service's answer and the rollback's model
     # A learning run fails when the service of its stage says nothing for this long (seconds; "api": from the
     # request until the simulator's first word) or leaves the bus.
     run_timeouts_s: dict[str, float] = {"api": 30.0, "sim": 600.0, "tracker": 1800.0, "structure": 1800.0}

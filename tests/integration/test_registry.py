@@ -106,6 +106,11 @@ def test_rollbacks_over_http_and_the_bus_survive_restarts(tmp_path):
             listed = httpx.get(api.url + "/v1/models", timeout=10).json()
             assert listed["current"] == "v1" and [v["version"] for v in listed["versions"]] == ["v2", "v1", "v0"]
             assert api.version() == "v1"
+            # back to a version the gateway kept a copy of: switched to in its own store, not written again
+            r = httpx.post(api.url + "/v1/models/v2/current", timeout=10)
+            assert r.status_code == 200 and r.json() == {"version": "v2", "serving": True}, r.text
+            assert ModelStore(tmp_path / "api").versions() == ["v1", "v0", "v2"]  # in the order it got them
+            assert ModelStore(tmp_path / "api").load().version == "v2"
         finally:
             api.stop()
             stop.set()
