@@ -13,6 +13,7 @@ from fastapi.responses import JSONResponse
 
 from services.api.gateway import ModelHolder
 from services.api.registry import Registry, RegistryUnavailable
+from services.api.routes import holder_dep, settings_dep
 from services.api.schemas import CurrentVersion, ModelVersionList
 from services.api.settings import ApiSettings
 from services.structure.model_codec import ModelError
@@ -51,17 +52,16 @@ def _refusals() -> Iterator[None]:
         raise HTTPException(503, str(exc), headers={"Retry-After": "5"}) from exc
 
 
-def versions_router(prefix: str = "/v1", registry: Callable[..., Registry] = registry_dep) -> APIRouter:
-    """The registry's routes under ``prefix``, on the registry ``registry`` (a FastAPI dependency) gives."""
+def versions_router(
+    prefix: str = "/v1",
+    registry: Callable[..., Registry] = registry_dep,
+    holder: Callable[..., ModelHolder] = holder_dep,
+) -> APIRouter:
+    """The registry's routes under ``prefix``, on the registry and the model holder that the FastAPI dependencies
+    ``registry`` and ``holder`` give (the default mechanism's: ``request.app.state``)."""
     router = APIRouter(prefix=prefix, tags=["model registry"])
     Reg = Annotated[Registry, Depends(registry)]
     Version = Annotated[str, VERSION]
-
-    def holder(request: Request) -> ModelHolder:
-        return request.app.state.holder
-
-    def settings(request: Request) -> ApiSettings:
-        return request.app.state.settings
 
     @router.get("/models", response_model=ModelVersionList, responses=REFUSALS)
     def list_versions(reg: Reg) -> dict[str, Any]:
@@ -91,7 +91,7 @@ def versions_router(prefix: str = "/v1", registry: Callable[..., Registry] = reg
         version: Version,
         reg: Reg,
         held: Annotated[ModelHolder, Depends(holder)],
-        configured: Annotated[ApiSettings, Depends(settings)],
+        configured: Annotated[ApiSettings, Depends(settings_dep)],
     ) -> JSONResponse:
         """Make a kept version the current model again (a rollback; no version is removed). It is made current
         on disk first (a restart serves it); 200 once this gateway estimates with it, 202 where it does not yet

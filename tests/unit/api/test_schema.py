@@ -11,9 +11,11 @@ from schemathesis.checks import not_a_server_error
 
 from services.api.app import create_app
 from services.api.gateway import ModelHolder
+from services.api.registry import LocalRegistry
 from services.api.settings import ApiSettings
 from services.structure.learn import learn
 from services.structure.model import build_model
+from services.structure.store import ModelStore
 from tests.unit.structure.synthetic import Joint, chain
 
 
@@ -37,16 +39,24 @@ class AcceptingRuns:
 
 
 @pytest.fixture(scope="module")
-def gateway_schema():
+def gateway_schema(tmp_path_factory):
     m = chain([Joint("revolute", (0, 0, 1), (0, 0, 0.15)), Joint("revolute", (0, 1, 0), (0, 0, 0.45))])
-    model = build_model(learn(m.tracks), m.tracks, [])
-    app = create_app(ApiSettings(), ModelHolder(model), AcceptingRuns())
+    store = ModelStore(tmp_path_factory.mktemp("model"))
+    holder = ModelHolder(store.save(build_model(learn(m.tracks), m.tracks, [])))
+    app = create_app(ApiSettings(), holder, AcceptingRuns(), LocalRegistry(store, holder))
     return schemathesis.openapi.from_asgi("/openapi.json", app)
 
 
 def test_no_request_gets_a_server_error(gateway_schema):
     operations = [result.ok() for result in gateway_schema.get_all_operations()]
-    assert {op.path for op in operations} >= {"/v1/model", "/v1/learn", "/v1/estimate/keypoints"}
+    assert {op.path for op in operations} >= {
+        "/v1/model",
+        "/v1/learn",
+        "/v1/estimate/keypoints",
+        "/v1/models",
+        "/v1/models/{version}",
+        "/v1/models/{version}/current",
+    }
     for op, mode in itertools.product(operations, schemathesis.GenerationMode):
 
         @given(case=op.as_strategy(mode))
