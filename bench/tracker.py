@@ -53,7 +53,7 @@ def main() -> None:
         links, reachable = {n: 0 for n in gt.link_names}, {n: 0 for n in gt.link_names}
         for cam in ds.cameras:
             rgb, depth = ds.load_camera(cam.id, range(ds.frames))
-            queries, _ = select_queries(rgb, args.points, mask=query_mask(depth[0], LiftConfig()))
+            queries, _ = select_queries(rgb, args.points, mask=query_mask(depth[0], LiftConfig()), depth=depth)
             # warm: the first call loads the compiled kernels (about 0.25 s)
             complete(backend().track(rgb[:2], queries), rgb[:2], depth[:2], cam.K)
             t = time.perf_counter()

@@ -17,12 +17,12 @@ from typing import TypeVar
 import numpy as np
 
 from services.estimation.predict import guess, predicted_warps
-from services.estimation.search import View, place_unseen, unsupported
+from services.estimation.search import SEARCH_MIN_FOUND, View, place_unseen, unsupported
 from services.structure.estimator import Estimate, estimate, spread
 from services.structure.model_codec import Model
 from services.tracker.klt import SPARSE, KltTracker
 from services.tracker.lift import LiftConfig, sample_depth
-from services.tracker.relocate import Reference, Relocator, Sighting
+from services.tracker.relocate import Reference, Relocator, Sighting, for_matching
 from shared.dataset import depth_from_mm
 from shared.geometry import pixel_to_world
 from shared.messages import JointState
@@ -30,7 +30,7 @@ from shared.rig import Camera, cameras_from_dicts
 
 BASE_KEYPOINTS = 30  # per camera
 BODY_KEYPOINTS = 40  # per camera and moving body
-JUMP_KEYPOINTS = 10  # a body seen with this many keypoints ...
+JUMP_KEYPOINTS = SEARCH_MIN_FOUND  # a body seen with as many keypoints as place it ...
 JUMP_SHARE = 0.25  # ... and then with under this share of them has jumped
 SECOND_LOOK_PX = 8.0  # a lost keypoint the first estimate moves this far (pixels) is searched for once more
 P = TypeVar("P")
@@ -209,7 +209,10 @@ def estimate_image_set(
     est = estimate_looks(model, looks, None if last is None else last.positions)
     q = est.positions
     refs = prepared.references
-    views = [View(x.camera, x.sel, refs[x.camera.id].gray, refs[x.camera.id].queries, x.seen.gray) for x in looks]
+    views = [
+        View(x.camera, x.sel, refs[x.camera.id].smooth, refs[x.camera.id].queries, for_matching(x.seen.gray))
+        for x in looks
+    ]
     patch = prepared.tracker.tracker.config.search_patch
     cold = last is None  # nothing was followed: what the first look found from the reference pixels is checked
     lost = np.ones(len(q), bool) if last is None else jumped(model, looks, last)

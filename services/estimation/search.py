@@ -22,7 +22,9 @@ from services.tracker.relocate import RECOVER_RADIUS_PX, match_warped
 from shared.rig import Camera
 
 SEARCH_STEP_PX = float(RECOVER_RADIUS_PX)  # the most the child's keypoints move between two candidate values
-SEARCH_KEYPOINTS = 12  # per camera, of the child's keypoints, matched at each candidate
+SEARCH_KEYPOINTS = 24  # per camera, of the child's keypoints, matched at each candidate ...
+LEVER_SHARE = 0.3  # ... of those the joint moves in the images at least this share as fast as the fastest
+LEVER_STEP = 1e-3  # rad or m: the change of a joint value over which its keypoints' image speed is taken
 SEARCH_WIDEN = 0.25  # the learned range is widened by this share of its span on each side
 SEARCH_MAX_CANDIDATES = 90
 SEARCH_MIN_FOUND = 6  # keypoints, over all cameras, a candidate must match to place a joint
@@ -32,7 +34,8 @@ SUPPORT_PX = 3.0  # a joint value is borne out by keypoints matched this close t
 @dataclass(frozen=True)
 class View:
     """One camera's part of an image set: its model keypoints ``sel``, the reference frame (H, W) grey and
-    where they are in it (``queries`` (len(sel), 2) pixels), and the new image (H, W) grey."""
+    where they are in it (``queries`` (len(sel), 2) pixels), and the new image (H, W) grey; both images as
+    :func:`~services.tracker.relocate.for_matching` gives them."""
 
     camera: Camera
     sel: np.ndarray
@@ -74,10 +77,19 @@ def matches(model: Model, views: Sequence[View], q: np.ndarray, patch: int, with
     return n
 
 
-def child_views(model: Model, views: Sequence[View], child: int) -> list[View]:
-    """The ``views`` cut to up to ``SEARCH_KEYPOINTS`` of body ``child``'s keypoints each (none: left out)."""
-    body = model.kinematics.body
-    return [v.subset(spread(m, SEARCH_KEYPOINTS)) for v in views if len(m := np.flatnonzero(body[v.sel] == child))]
+def child_views(model: Model, views: Sequence[View], j: int, q: np.ndarray) -> list[View]:
+    """The ``views`` cut to up to ``SEARCH_KEYPOINTS`` each of the keypoints of joint ``j``'s child body that the
+    joint moves in the images at least ``LEVER_SHARE`` as fast as the child's fastest, around joint values ``q``
+    (NaN as 0): one near the axis of a revolute joint stays where it was over a wide range of values, and
+    would bear out any of them. Views left with none are left out."""
+    body, child = model.kinematics.body, model.kinematics.children[j]
+    mine = [v.subset(np.flatnonzero(body[v.sel] == child)) for v in views]
+    mine = [v for v in mine if len(v.sel)]
+    Q = with_joint(q, j, np.nan_to_num(q[j]) + np.array([-LEVER_STEP, LEVER_STEP]))
+    speed = [np.linalg.norm(np.subtract(*guess(model, v.camera, v.sel, Q)), axis=1) for v in mine]
+    fastest = max((float(s.max()) for s in speed), default=0.0)
+    out = [v.subset(spread(np.flatnonzero(s >= LEVER_SHARE * fastest), SEARCH_KEYPOINTS)) for v, s in zip(mine, speed)]
+    return [v for v in out if len(v.sel)]
 
 
 def with_joint(q: np.ndarray, j: int, values: np.ndarray) -> np.ndarray:
@@ -96,7 +108,7 @@ def unsupported(model: Model, views: Sequence[View], q: np.ndarray, patch: int) 
     for j, child in enumerate(k.children):
         if np.isfinite(q[j]):
             out[j] = (
-                matches(model, child_views(model, views, child), np.nan_to_num(q), patch, SUPPORT_PX) < SEARCH_MIN_FOUND
+                matches(model, child_views(model, views, j, q), np.nan_to_num(q), patch, SUPPORT_PX) < SEARCH_MIN_FOUND
             )
     return out
 
@@ -118,7 +130,7 @@ def place_unseen(
             continue
         if parent not in placed or not which[j]:
             continue
-        mine = child_views(model, views, child)
+        mine = child_views(model, views, j, q)
         if not mine:
             continue
 

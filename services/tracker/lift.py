@@ -35,7 +35,8 @@ class LiftConfig:
     edge_rel: float = 0.02
     jump_abs: float = 0.05
     jump_per_frame: float = 0.04
-    query_margin: int = 9  # px: the window around a query that must lie on one surface (about the tracker patch)
+    query_margin: int = 9  # px: the window around a query that must lie on one surface (about the tracker patch) ...
+    thin_margin: int = 3  # ... or this one, on a surface too thin for that window anywhere (a rod, a finger)
     plane_band_abs: float = 0.005  # metres: window pixels this near the cell's depth (plus plane_band_rel of it) ...
     plane_band_rel: float = 0.01  # ... are on its surface and fit its plane
 
@@ -52,10 +53,24 @@ def smooth_depth_mask(depth: np.ndarray, config: LiftConfig) -> np.ndarray:
 def query_mask(depth: np.ndarray, config: LiftConfig) -> np.ndarray:
     """(H, W) bool: where a query point may be selected: the smooth depth mask, shrunk by ``query_margin`` so that
     the patch around a query lies on one surface. A patch that straddles a silhouette holds the background,
-    which moves differently: such tracks drift or are cut soon (``bench.tracker`` measures the margin's effect)."""
+    which moves differently: such tracks drift or are cut soon (``bench.tracker`` measures the margin's effect).
+    A surface too thin to hold that window anywhere (a rod, a finger, a hook seen from afar) would get no query
+    at all: where no pixel the wide margin allows lies within a window at about the same depth (a depth
+    discontinuity's step apart), the ``thin_margin`` is enough."""
     smooth = smooth_depth_mask(depth, config).astype(np.uint8)
-    box = np.ones((config.query_margin, config.query_margin), np.uint8)
-    return cv2.erode(smooth, box, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    wide = _erode(smooth, config.query_margin).astype(bool)
+    thin = _erode(smooth, config.thin_margin).astype(bool)
+    d = np.nan_to_num(depth.astype(np.float32), nan=0.0)
+    box = np.ones((2 * config.query_margin + 1,) * 2, np.uint8)
+    hi = cv2.dilate(np.where(wide, d, -1e6).astype(np.float32), box)
+    lo = cv2.erode(np.where(wide, d, 1e6).astype(np.float32), box)
+    step = config.edge_abs + config.edge_rel * d
+    return wide | (thin & ((d < lo - step) | (d > hi + step)))
+
+
+def _erode(mask: np.ndarray, size: int) -> np.ndarray:
+    box = np.ones((size, size), np.uint8)
+    return cv2.erode(mask, box, borderType=cv2.BORDER_CONSTANT, borderValue=0)
 
 
 def sample_depth(depth: np.ndarray, uv: np.ndarray, config: LiftConfig) -> np.ndarray:

@@ -77,7 +77,7 @@ def track_camera(rgb: np.ndarray, depth: np.ndarray, camera: Camera, tracker: Tr
             f"camera {camera.id}: RGB {rgb.shape[1:3]} and depth {depth.shape[1:]} differ in size or length"
         )
     mask = query_mask(depth[config.ref_frame], config.lift)
-    queries, _ = select_queries(rgb, config.points_per_camera, config.ref_frame, mask=mask)
+    queries, _ = select_queries(rgb, config.points_per_camera, config.ref_frame, mask=mask, depth=depth)
     t2d = tracker.track(rgb, queries, config.ref_frame)
     if t2d.points is not None:
         return Tracks3D.create(t2d.points, t2d.visible, np.zeros(len(queries)), t2d.uv, t2d.descriptors, (camera.id,))

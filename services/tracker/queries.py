@@ -1,10 +1,15 @@
-"""Query selection in the reference frame: ORB corners, spread over the image by a grid with one corner per cell
+"""Query selection in the reference frame: corners spread over the image by a grid with one corner per cell
 (non-maximum suppression), with part of the budget reserved for regions that move during the sequence (where the
-mechanism is) so that small moving links get tracks even when a textured floor fills most of the view. The
-moving regions' corners are detected on their own, under their own cap of ORB's strongest corners: a floor's
-tens of thousands of strong corners would otherwise leave a faintly textured link none. Still corners on a
-texture of streaks are left out (:func:`_two_dimensional`): the still scene has corners to spare, and such
-tracks slide along the streaks unseen; a link's are kept, as they may be all it has."""
+mechanism is) so that small moving links get tracks even when a textured floor fills most of the view.
+
+- Moving regions are the pixels whose content changes within a few frames of the reference, not counting frames
+  in which something nearer covers them (with depth): a floor the arm is about to sweep over is not moving.
+- Their corners are found on their own, under their own cap (a floor's tens of thousands of strong corners would
+  otherwise leave a faintly textured or thin link none): ORB's and the tracker's own measure's (Shi-Tomasi), as
+  ORB's FAST test finds none on a link a few pixels across and its pyramid finds more on a link seen small.
+- The still scene's corners are ORB's strongest; those on a texture of streaks are left out
+  (:func:`_two_dimensional`): the still scene has corners to spare, and such tracks slide along the streaks unseen.
+"""
 
 from __future__ import annotations
 
@@ -17,7 +22,10 @@ from services.tracker.interface import TrackerError
 ORB_PATCH = 31
 MOTION_STD = 6.0  # grey levels of temporal standard deviation that count as motion
 MOTION_SHARE = 0.6
+OCCLUSION_ABS, OCCLUSION_REL = 0.05, 0.02  # metres, and share of the depth: a surface this much nearer covers a pixel
 MIN_DISTANCE = 3.0  # px between two queries
+EDGE = ORB_PATCH // 2 + 1  # px from the border: a query nearer has no ORB descriptor
+MAX_CORNERS, CORNER_QUALITY, CORNER_BLOCK = 20000, 0.001, 5  # moving regions' corners: how many, how weak, window
 APERTURE_WINDOW = 15  # px: the window (about a tracker's patch) over which a corner must be a corner ...
 MIN_CORNERNESS = 0.05  # ... its gradients' smaller eigenvalue at least this share of the larger one
 
@@ -30,13 +38,19 @@ def gray(frame: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
 
 
-def motion_mask(frames: np.ndarray, ref_frame: int = 0, lag: int = 8) -> np.ndarray:
+def motion_mask(frames: np.ndarray, ref_frame: int = 0, lag: int = 8, depth: np.ndarray | None = None) -> np.ndarray:
     """(H, W) bool: pixels of the reference frame that change within ``lag`` frames of it (what is moving
-    there, not what something moves onto later)."""
+    there, not what something moves onto later). With ``depth`` (T, H, W) metres, a frame in which something
+    nearer covers a pixel does not count for it: a floor the arm is about to pass over is not moving."""
     near = range(max(0, ref_frame - lag), min(len(frames), ref_frame + lag + 1))
     stack = np.stack([gray(frames[i]).astype(np.float32) for i in near])
-    change = np.abs(stack - stack[ref_frame - near.start]).max(0)
-    return cv2.GaussianBlur(change, (0, 0), 3) > MOTION_STD
+    change = np.abs(stack - stack[ref_frame - near.start])
+    if depth is not None:
+        d = np.stack([depth[i] for i in near]).astype(np.float32)
+        d0 = np.nan_to_num(d[ref_frame - near.start], nan=np.inf)  # where the reference's depth is unknown ...
+        d = np.nan_to_num(d, nan=-np.inf)  # ... or a frame's, that frame does not count
+        change[d < d0 - (OCCLUSION_ABS + OCCLUSION_REL * np.where(np.isfinite(d0), d0, 0))] = 0
+    return cv2.GaussianBlur(change.max(0), (0, 0), 3) > MOTION_STD
 
 
 def _grid_nms(pts: np.ndarray, response: np.ndarray, n: int, shape: tuple[int, int]) -> np.ndarray:
@@ -59,27 +73,28 @@ def _grid_nms(pts: np.ndarray, response: np.ndarray, n: int, shape: tuple[int, i
 
 
 def select_queries(
-    frames: np.ndarray, n: int, ref_frame: int = 0, mask: np.ndarray | None = None
+    frames: np.ndarray,
+    n: int,
+    ref_frame: int = 0,
+    mask: np.ndarray | None = None,
+    depth: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Query pixels (M, 2) float32 (M <= n) and their ORB descriptors (M, 32) uint8 in ``frames[ref_frame]``.
-    ``mask`` (H, W) bool limits where queries may lie (valid depth, say)."""
+    ``mask`` (H, W) bool limits where queries may lie (valid depth, say); ``depth`` (T, H, W) metres, where
+    known, tells what moves from what is covered (:func:`motion_mask`)."""
     ref = gray(frames[ref_frame])
     allowed = np.ones(ref.shape, bool) if mask is None else mask.astype(bool)
-    moving_px = motion_mask(frames, ref_frame) if len(frames) > 1 else np.zeros(ref.shape, bool)
-    det = orb()
-    found = []  # moving regions first, each searched on its own: the still scene's corners, often many more and
-    for region in (allowed & moving_px, allowed & ~moving_px):  # stronger, never crowd out a link's under the cap
-        kps = det.detect(ref, region.astype(np.uint8) * 255) if region.any() else ()
-        kps, desc = det.compute(ref, kps) if kps else ((), None)
-        found.append((kps, desc))
-    if sum(len(k) for k, _ in found) < 3:
+    moving_px = motion_mask(frames, ref_frame, depth=depth) if len(frames) > 1 else np.zeros(ref.shape, bool)
+    # moving regions first, each searched on its own: the still scene's corners, often many more and stronger,
+    # never crowd out a link's under the cap
+    found = [_moving_corners(ref, allowed & moving_px), _still_corners(ref, allowed & ~moving_px)]
+    if sum(len(p) for p, _ in found) < 3:
         raise TrackerError("featureless reference image: fewer than 3 keypoints found")
-    pts = np.array([k.pt for kps, _ in found for k in kps], np.float32)
-    resp = np.array([k.response for kps, _ in found for k in kps], np.float32)
-    desc = np.concatenate([d for _, d in found if d is not None])
+    pts = np.concatenate([p for p, _ in found]).astype(np.float32)
+    resp = np.concatenate([r for _, r in found]).astype(np.float32)
     moving = np.arange(len(pts)) < len(found[0][0])
     keep = moving | _two_dimensional(ref, pts)
-    pts, resp, desc, moving = pts[keep], resp[keep], desc[keep], moving[keep]
+    pts, resp, moving = pts[keep], resp[keep], moving[keep]
     n_moving = min(round(MOTION_SHARE * n), int(moving.sum()))
     chosen = []
     if n_moving:
@@ -88,7 +103,30 @@ def select_queries(
     idx = np.flatnonzero(~moving)
     chosen.append(idx[_grid_nms(pts[idx], resp[idx], n - sum(len(c) for c in chosen), ref.shape)])
     keep = _min_distance(pts, resp, np.concatenate(chosen), MIN_DISTANCE)
-    return pts[keep], desc[keep]
+    return pts[keep], describe(ref, pts[keep])
+
+
+def _moving_corners(ref: np.ndarray, region: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Corners (M, 2) and their strengths (M,) in ``region`` of grey image ``ref``: ORB's and those of the
+    tracker's own measure (Shi-Tomasi: the smaller eigenvalue of the gradients' structure tensor), which finds
+    the few corners of a thin or faintly textured link that ORB's FAST test misses, where ORB's pyramid finds
+    more on a link seen small. All are ranked by that one measure; off the border ORB's descriptor needs."""
+    inner = np.zeros_like(region)
+    inner[EDGE:-EDGE, EDGE:-EDGE] = region[EDGE:-EDGE, EDGE:-EDGE]
+    if not inner.any():
+        return np.zeros((0, 2)), np.zeros(0)
+    found = cv2.goodFeaturesToTrack(
+        ref, MAX_CORNERS, CORNER_QUALITY, MIN_DISTANCE, mask=inner.astype(np.uint8) * 255, blockSize=CORNER_BLOCK
+    )
+    pts = np.concatenate([np.zeros((0, 2)) if found is None else found.reshape(-1, 2), _still_corners(ref, inner)[0]])
+    strength = cv2.cornerMinEigenVal(ref, CORNER_BLOCK)
+    return pts, strength[np.rint(pts[:, 1]).astype(int), np.rint(pts[:, 0]).astype(int)]
+
+
+def _still_corners(ref: np.ndarray, region: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ORB's corners (M, 2) and responses (M,) in ``region`` of grey image ``ref``: the still scene's strongest."""
+    kps = orb().detect(ref, region.astype(np.uint8) * 255) if region.any() else ()
+    return np.array([k.pt for k in kps]).reshape(-1, 2), np.array([k.response for k in kps])
 
 
 def _two_dimensional(img: np.ndarray, pts: np.ndarray) -> np.ndarray:

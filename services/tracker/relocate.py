@@ -16,6 +16,7 @@ from services.tracker.search import due
 RECOVER_RADIUS_PX = 32  # how far from where a model puts a lost point it is searched for (a first estimate's error)
 RECOVER_NCC = 0.75  # the NCC a warped reference patch must reach there ...
 RECOVER_MARGIN = 0.1  # ... and by how much it must beat its best look-alike in the window
+MATCH_SMOOTH_PX = 0.7  # Gaussian sigma both images are smoothed with before warped patches are matched
 
 
 @dataclass(frozen=True)
@@ -23,6 +24,7 @@ class Reference:
     """A reference frame prepared for :meth:`Relocator.relocate`."""
 
     gray: np.ndarray  # (H, W) uint8
+    smooth: np.ndarray  # (H, W) uint8, ``gray`` as :func:`match_warped` takes it
     queries: np.ndarray  # (N, 2) float32 pixels
     patches: np.ndarray  # (N, P, P) float32, around the queries
     neighbours: np.ndarray  # (N, K) nearest other queries
@@ -52,7 +54,11 @@ class Relocator:
         g = gray(image)
         queries = np.asarray(queries, np.float32).reshape(-1, 2)
         return Reference(
-            g, queries, align.patches(g, queries, self.tracker.config.patch), self.tracker.neighbour_graph(queries)
+            g,
+            for_matching(g),
+            queries,
+            align.patches(g, queries, self.tracker.config.patch),
+            self.tracker.neighbour_graph(queries),
         )
 
     def relocate(self, ref: Reference, image: np.ndarray, guess: np.ndarray, last: Sighting | None = None) -> Sighting:
@@ -100,12 +106,22 @@ class Relocator:
         c = self.tracker.config
         uv = np.stack([ref.queries, seen.uv]).astype(np.float32)
         vis = np.stack([np.ones(len(ref.queries), bool), seen.visible])
-        pos, ok = match_warped(ref.gray, ref.queries[lost], seen.gray, guess[lost], warps[lost], c.search_patch)
+        pos, ok = match_warped(
+            ref.smooth, ref.queries[lost], for_matching(seen.gray), guess[lost], warps[lost], c.search_patch
+        )
         idx = lost[ok]
         uv[1, idx], vis[1, idx] = pos[ok], True
         recent = seen.recent.copy()
         self.tracker.verify(seen.gray, 1, idx, uv, vis, 0, ref.patches, ref.neighbours, recent, warps[idx])
         return Sighting(seen.gray, uv[1], vis[1], np.where(vis[1], 0, seen.missed), seen.count, recent)
+
+
+def for_matching(gray: np.ndarray) -> np.ndarray:
+    """A grey image (H, W) uint8 smoothed as :func:`match_warped` takes it: a texture finer than the warp's
+    resampling (dots a pixel or two across) matches its own warped copy poorly otherwise (at 320x240, the
+    arm's patches at the true joint value reach the NCC asked in about a quarter of the keypoints unsmoothed,
+    in over half smoothed; ``tests/unit/api/test_images.py`` tells the difference)."""
+    return cv2.GaussianBlur(gray, (0, 0), MATCH_SMOOTH_PX)
 
 
 def match_warped(
@@ -116,7 +132,8 @@ def match_warped(
     warps: np.ndarray,
     patch: int,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Where each of the ``reference`` image's points ``queries`` (L, 2) is in ``image``: its ``patch``-wide
+    """Where each of the ``reference`` image's points ``queries`` (L, 2) is in ``image`` (both as
+    :func:`for_matching` gives them): its ``patch``-wide
     patch, warped by ``warps`` (L, 2, 2), matched (NCC) at every pixel within ``RECOVER_RADIUS_PX`` of its
     ``guess`` (L, 2). Returns the best positions (L, 2) and whether each is a match (L,): NCC at least
     ``RECOVER_NCC`` and ``RECOVER_MARGIN`` above the best elsewhere in the window, farther than a patch's

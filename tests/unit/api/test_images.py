@@ -20,6 +20,7 @@ from services.structure.learn import learn
 from services.structure.model import build_model
 from services.structure.store import ModelStore
 from services.tracker.klt_config import SPARSE
+from services.tracker.relocate import for_matching
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset, depth_to_mm
 from tests.conftest import image_set_files
@@ -143,9 +144,9 @@ def test_the_images_bear_out_a_joint_value_only_where_it_is(served):
             View(
                 c,
                 prepared.keypoints[c.id],
-                prepared.references[c.id].gray,
+                prepared.references[c.id].smooth,
                 prepared.references[c.id].queries,
-                cv2.cvtColor(ds.rgb(c.id, k), cv2.COLOR_RGB2GRAY),
+                for_matching(cv2.cvtColor(ds.rgb(c.id, k), cv2.COLOR_RGB2GRAY)),
             )
             for c in ds.cameras
         ]

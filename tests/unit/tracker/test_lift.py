@@ -126,6 +126,18 @@ def test_rgb_and_depth_of_different_sizes_are_refused():
         track_camera(np.zeros((3, 48, 64, 3), np.uint8), np.zeros((3, 40, 64), np.float32), cam, None, TrackConfig())  # type: ignore[arg-type]
 
 
+def test_a_surface_too_thin_for_the_query_window_still_gets_query_pixels():
+    """A rod 8 px wide in front of the floor: the 9 px window fits nowhere on it, the thin margin does; a wide
+    surface keeps the wide margin."""
+    depth = np.full((48, 64), 2.0, np.float32)
+    depth[:, 20:28] = 1.0  # the rod, columns 20-27
+    mask = query_mask(depth, LiftConfig(query_margin=9, thin_margin=3))
+    assert mask[24, 22:26].any() and not mask[24, 20] and not mask[24, 27]  # its middle, off its silhouettes
+    assert not mask[24, 14:20].any() and mask[24, 10]  # the floor beside it: the wide margin
+    wide_only = query_mask(depth, LiftConfig(query_margin=9, thin_margin=9))
+    assert not wide_only[:, 20:28].any()
+
+
 def test_sampling_depth_where_nothing_is_sampled_gives_nothing():
     depth = _step_depth()
     assert sample_depth(depth, np.zeros((0, 2), np.float32), LiftConfig()).shape == (0,)

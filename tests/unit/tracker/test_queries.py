@@ -3,7 +3,8 @@
 import cv2
 import numpy as np
 
-from services.tracker.queries import MOTION_SHARE, select_queries
+from services.tracker.lift import LiftConfig, query_mask
+from services.tracker.queries import MOTION_SHARE, motion_mask, select_queries
 
 H, W = 480, 640
 LINK = (slice(200, 260), slice(300, 380))  # rows, columns of the link in the reference frame
@@ -45,3 +46,46 @@ def test_still_corners_on_a_texture_of_streaks_are_left_out():
     q, _ = select_queries(frames[:1], 400)
     assert len(q) > 300
     assert (q[:, 0] > W // 2 + 10).sum() <= 3
+
+
+def _covering_frames(rng):
+    """A floor of dots; from frame 2 a nearer plate (depth 1 m against the floor's 2 m) slides over its right half."""
+    floor = cv2.GaussianBlur(rng.random((H, W)).astype(np.float32), (0, 0), 1.5)
+    floor = (255 * (floor - floor.min()) / np.ptp(floor)).astype(np.uint8)
+    frames, depth = [], []
+    for k in range(5):
+        img, d = floor.copy(), np.full((H, W), 2.0, np.float32)
+        if k >= 2:
+            img[:, W // 2 :], d[:, W // 2 :] = 30, 1.0
+        frames.append(np.repeat(img[..., None], 3, axis=2))
+        depth.append(d)
+    return np.stack(frames), np.stack(depth)
+
+
+def test_a_surface_about_to_be_covered_is_not_moving_when_depth_tells():
+    frames, depth = _covering_frames(np.random.default_rng(2))
+    assert motion_mask(frames, 0)[:, W // 2 + 20 :].all()  # by its pixels alone, the floor there changes
+    assert not motion_mask(frames, 0, depth=depth).any()  # but something nearer covers it: it does not move
+    depth[3, :, W // 2 :] = np.nan  # nor where a frame's depth is unknown
+    assert not motion_mask(frames, 0, depth=depth).any()
+
+
+def test_a_thin_moving_bar_gets_queries():
+    """A bar 9 px tall moving in front of a still floor of strong corners (a hook seen from afar): the query
+    mask's thin margin and the moving region's own corners give it queries, each with an ORB descriptor."""
+    rng = np.random.default_rng(3)
+    floor = rng.integers(0, 256, (H, W)).astype(np.float32)
+    bar = cv2.GaussianBlur(rng.standard_normal((9, 200)).astype(np.float32), (0, 0), 1.2)
+    bar = 120 + 25 * bar / bar.std()
+    frames, depth = [], []
+    for shift in (0, 3, 6):
+        img, d = floor.copy(), np.full((H, W), 2.0, np.float32)
+        img[240:249, 200 + shift : 400 + shift], d[240:249, 200 + shift : 400 + shift] = bar, 1.0
+        frames.append(np.repeat(np.clip(img, 0, 255).astype(np.uint8)[..., None], 3, axis=2))
+        depth.append(d)
+    frames = np.stack(frames)
+    depth = np.stack(depth)
+    q, desc = select_queries(frames, 300, mask=query_mask(depth[0], LiftConfig()), depth=depth)
+    on_bar = (q[:, 1] >= 240) & (q[:, 1] < 249) & (q[:, 0] >= 200) & (q[:, 0] < 400)
+    assert on_bar.sum() >= 5  # measured 7 (none before the thin margin and the moving corners)
+    assert len(desc) == len(q) and desc[on_bar].any(1).all()  # every one has an ORB descriptor
