@@ -27,7 +27,7 @@ from shared.masked import MAD_TO_SIGMA, frame_median
 from shared.rig import Camera
 from shared.tracks import Tracks3D
 
-FLOOR_M = 0.0005  # no track is trusted below half a millimetre per axis
+FLOOR_M = 0.0003  # no track is trusted below 0.3 mm per axis (1 mm depth steps alone leave 0.29 mm)
 
 
 @dataclass(frozen=True)

@@ -7,8 +7,10 @@ mechanism is) so that small moving links get tracks even when a textured floor f
 - Their corners are found on their own, under their own cap (a floor's tens of thousands of strong corners would
   otherwise leave a faintly textured or thin link none): ORB's and the tracker's own measure's (Shi-Tomasi), as
   ORB's FAST test finds none on a link a few pixels across and its pyramid finds more on a link seen small.
-- The still scene's corners are ORB's strongest; those on a texture of streaks are left out
-  (:func:`_two_dimensional`): the still scene has corners to spare, and such tracks slide along the streaks unseen.
+- The still scene's corners are ORB's strongest.
+- Corners on a texture of streaks or on one straight edge (a checker's border) are left out, moving or still
+  (:func:`_two_dimensional`): such tracks slide along them unseen. On the zoo's SCARA and gantry, 70-100% of the
+  moving tracks so placed ended over 2 px from the truth (median 4-50 px), against 6-20% of the others.
 """
 
 from __future__ import annotations
@@ -93,7 +95,7 @@ def select_queries(
     pts = np.concatenate([p for p, _ in found]).astype(np.float32)
     resp = np.concatenate([r for _, r in found]).astype(np.float32)
     moving = np.arange(len(pts)) < len(found[0][0])
-    keep = moving | _two_dimensional(ref, pts)
+    keep = _two_dimensional(ref, pts)
     pts, resp, moving = pts[keep], resp[keep], moving[keep]
     n_moving = min(round(MOTION_SHARE * n), int(moving.sum()))
     chosen = []
