@@ -24,6 +24,7 @@ from services.tracker.interface import TrackerError
 ORB_PATCH = 31
 MOTION_STD = 6.0  # grey levels of temporal standard deviation that count as motion
 MOTION_SHARE = 0.6
+MOTION_LAG, SHORT_LAG = 40, 8  # frames around the reference in which motion is looked for, with depth and without
 OCCLUSION_ABS, OCCLUSION_REL = 0.05, 0.02  # metres, and share of the depth: a surface this much nearer covers a pixel
 MIN_DISTANCE = 3.0  # px between two queries
 EDGE = ORB_PATCH // 2 + 1  # px from the border: a query nearer has no ORB descriptor
@@ -40,38 +41,46 @@ def gray(frame: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
 
 
-def motion_mask(frames: np.ndarray, ref_frame: int = 0, lag: int = 8, depth: np.ndarray | None = None) -> np.ndarray:
-    """(H, W) bool: pixels of the reference frame that change within ``lag`` frames of it (what is moving
-    there, not what something moves onto later). With ``depth`` (T, H, W) metres, a frame in which something
-    nearer covers a pixel does not count for it: a floor the arm is about to pass over is not moving."""
-    near = range(max(0, ref_frame - lag), min(len(frames), ref_frame + lag + 1))
-    stack = np.stack([gray(frames[i]).astype(np.float32) for i in near])
-    change = np.abs(stack - stack[ref_frame - near.start])
-    if depth is not None:
-        d = np.stack([depth[i] for i in near]).astype(np.float32)
-        d0 = np.nan_to_num(d[ref_frame - near.start], nan=np.inf)  # where the reference's depth is unknown ...
-        d = np.nan_to_num(d, nan=-np.inf)  # ... or a frame's, that frame does not count
-        change[d < d0 - (OCCLUSION_ABS + OCCLUSION_REL * np.where(np.isfinite(d0), d0, 0))] = 0
-    return cv2.GaussianBlur(change.max(0), (0, 0), 3) > MOTION_STD
+def motion_mask(frames: np.ndarray, ref_frame: int = 0, depth: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) bool: pixels of the reference frame that change within ``MOTION_LAG`` frames of it, or only
+    ``SHORT_LAG`` without ``depth`` (what is moving there, not what something moves onto later). With ``depth``
+    (T, H, W) metres, a frame in which something nearer covers a pixel does not count for it (a floor the arm
+    passes over is not moving), so the longer look is safe, and finds the links that start moving slowly (the
+    tree's turret, 2 queries of 600 in two views within 8 frames, 38-48 within 40)."""
+    lag = SHORT_LAG if depth is None else MOTION_LAG
+    ref = gray(frames[ref_frame]).astype(np.float32)
+    d0 = None if depth is None else np.nan_to_num(depth[ref_frame].astype(np.float32), nan=np.inf)
+    cover = None if d0 is None else d0 - (OCCLUSION_ABS + OCCLUSION_REL * np.where(np.isfinite(d0), d0, 0))
+    change = np.zeros_like(ref)
+    for i in range(max(0, ref_frame - lag), min(len(frames), ref_frame + lag + 1)):
+        c = np.abs(gray(frames[i]).astype(np.float32) - ref)
+        if depth is not None:  # where the reference's depth is unknown, or a frame's, that frame does not count
+            c[np.nan_to_num(depth[i].astype(np.float32), nan=-np.inf) < cover] = 0
+        np.maximum(change, c, out=change)
+    return cv2.GaussianBlur(change, (0, 0), 3) > MOTION_STD
 
 
 def _grid_nms(pts: np.ndarray, response: np.ndarray, n: int, shape: tuple[int, int]) -> np.ndarray:
-    """Indices of at most ``n`` points, the strongest per grid cell, cells sized so ~n cells are occupied."""
+    """Indices of at most ``n`` points spread evenly over where ``pts`` are: the strongest of each cell of the
+    coarsest grid that has ``n`` cells occupied (found by bisection of the cell size), thinned evenly in cell
+    order where it has more. Not the ``n`` strongest: a faintly textured link beside a strongly textured one
+    keeps its share of its area (the tree's turret, 2 queries of 600 in one view that way)."""
     if len(pts) <= n:
         return np.argsort(-response)
-    h, w = shape
-    cell = max(4.0, np.sqrt(h * w / (n * 1.5)))
-    for _ in range(8):
+
+    def winners(cell: float) -> np.ndarray:
         key = (pts[:, 1] // cell).astype(np.int64) * 100000 + (pts[:, 0] // cell).astype(np.int64)
         order = np.lexsort((-response, key))
         first = np.ones(len(order), bool)
         first[1:] = key[order][1:] != key[order][:-1]
-        keep = order[first]
-        if len(keep) >= n or cell <= 4.0:
-            break
-        cell *= 0.8
-    keep = keep[np.argsort(-response[keep])][:n]
-    return keep
+        return order[first]  # in cell order
+
+    lo, hi = 1.0, float(max(shape))  # cells of lo px hold every point apart; one of hi px holds them all
+    for _ in range(16):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if len(winners(mid)) >= n else (lo, mid)
+    keep = winners(lo)
+    return keep[np.linspace(0, len(keep) - 1, min(n, len(keep))).astype(int)]
 
 
 def select_queries(
