@@ -8,7 +8,8 @@ without a valid user and password, and refuses, from every user but the owners b
 
 - put on a service's keys (``obik/model`` and the advanced publisher's ``obik/model/**``, frames, tracks,
   joints, each service's run status) or hold its queryables and liveliness tokens;
-- query ``obik/sim/control`` (start or stop a learning run): only the api and the operator may.
+- query ``obik/sim/control`` (start or stop a learning run): only the api and the operator may; query
+  ``obik/sim/command`` (move the live mechanism): only the operator (the command line's servo) may.
 
 Everything else (subscribing, querying the model, liveliness queries) stays open to authenticated users.
 """
@@ -35,13 +36,15 @@ OWNED: dict[str, tuple[str, ...]] = {
     topics.SIM_FRAMES: ("sim",),
     topics.SIM_CONTROL: ("sim",),
     topics.SIM_RIG: ("sim",),
+    topics.SIM_LIVE: ("sim",),
+    topics.SIM_COMMAND: ("sim",),
     topics.TRACKS: ("tracker",),
     topics.JOINTS: ("api",),
     **{topics.run_status(s): (s,) for s in SERVICES},
     **{topics.service(s): (s,) for s in SERVICES},
 }
 # key expressions -> the users that may query them
-QUERIED: dict[str, tuple[str, ...]] = {topics.SIM_CONTROL: ("api", OPERATOR)}
+QUERIED: dict[str, tuple[str, ...]] = {topics.SIM_CONTROL: ("api", OPERATOR), topics.SIM_COMMAND: (OPERATOR,)}
 
 OWNER_MESSAGES = ["put", "delete", "declare_queryable", "reply", "liveliness_token"]
 

@@ -95,7 +95,8 @@ class FrameSet(msgspec.Struct, frozen=True):
     """All cameras at one timestep. ``rgb``: (C, H, W, 3) uint8; ``depth_mm``: (C, H, W) uint16, 0 = invalid;
     ``cameras``: their calibration, in the order of the arrays. ``segment`` says whether the frame belongs to
     the static (noise) part or the motion part of a run; the last frame of a run has ``last`` set and
-    ``total`` says how many frames the run has."""
+    ``total`` says how many frames the run has. Live frame sets (``obik/sim/live``) have ``run_id`` "live",
+    ``total`` 0 (no end), ``segment`` "motion" and ``stamp`` the wall-clock second they were rendered."""
 
     run_id: Name
     seq: int
@@ -132,7 +133,9 @@ class TrackSet(msgspec.Struct, frozen=True):
 
 
 class JointState(msgspec.Struct, frozen=True):
-    """A joint estimate, shaped like ROS ``sensor_msgs/JointState`` (the HTTP response and ``obik/joints``)."""
+    """A joint estimate, shaped like ROS ``sensor_msgs/JointState`` (the HTTP response and ``obik/joints``).
+    ``latency_ms``: from the image set's arrival (HTTP) or, for a live frame set, from its ``stamp`` to the
+    estimate's publication. ``stamp`` and ``seq``: the live frame set estimated (None for HTTP image sets)."""
 
     model_version: str
     name: list[str]
@@ -142,6 +145,32 @@ class JointState(msgspec.Struct, frozen=True):
     latency_ms: float
     bodies_seen: list[int] = []
     bodies_missing: list[int] = []
+    stamp: float | None = None  # seconds since the epoch, when the frame set was rendered (or captured)
+    seq: int | None = None
+
+
+class JointCommand(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Position targets for the live simulator (``obik/sim/command``), by the simulator's joint names: radians
+    (revolute) or metres (prismatic), within each joint's range. Joints not named keep their targets. An empty
+    ``positions`` asks for the state without moving anything."""
+
+    positions: dict[str, float] = {}
+
+
+class SimState(msgspec.Struct, frozen=True):
+    """How the live simulator's mechanism stands (the reply to a :class:`JointCommand`): the joints in one order,
+    their ``positions`` now and the ``targets`` they move to, at ``stamp`` (seconds since the epoch). ``driven``
+    per joint: "actuator" (an MJCF position actuator drives it) or "kinematic" (moved at up to the simulator's
+    speed limit). ``mode``: "trajectory" (playing its trajectory) or "commanded"."""
+
+    names: list[str]
+    types: list[str]
+    positions: list[float]
+    targets: list[float]
+    ranges: list[tuple[float, float]]
+    driven: list[str]
+    mode: Literal["trajectory", "commanded"]
+    stamp: float
 
 
 class ModelMessage(msgspec.Struct, frozen=True):
@@ -162,5 +191,7 @@ MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (
     FrameSet,
     TrackSet,
     JointState,
+    JointCommand,
+    SimState,
     ModelMessage,
 )

@@ -41,6 +41,17 @@ class Stop(threading.Event):
 Start = Callable[[zenoh.Session, Stop], Closeable | None]
 
 
+class Both:
+    """Two parts of one service, closed in reverse order."""
+
+    def __init__(self, first: Closeable, second: Closeable) -> None:
+        self.first, self.second = first, second
+
+    def close(self) -> None:
+        self.second.close()
+        self.first.close()
+
+
 class Rejections:
     """Counts of bus samples that handlers refused, by key expression (thread-safe); ``on_reject`` (optional) is
     told each one too, e.g. to count it in a metric."""

@@ -1,7 +1,8 @@
 """Zenoh key expressions: every key obik uses is built here and nowhere else.
 
 Public (see the contracts): ``obik/model``, ``obik/model/latest``, ``obik/joints``, ``obik/service/<name>``.
-Internal (a learning run over the bus): frames, tracks, run control and run status.
+Internal (a learning run over the bus): frames, tracks, run control and run status; the live simulator's frames
+and joint commands.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ JOINTS = "obik/joints"
 SIM_FRAMES = "obik/sim/frames"
 SIM_RIG = "obik/sim/rig"
 SIM_CONTROL = "obik/sim/control"
+SIM_LIVE = "obik/sim/live"  # live frame sets (not recorded by the tracker)
+SIM_COMMAND = "obik/sim/command"  # queryable: JointCommand in, SimState or a refusal out
 
 TRACKS = "obik/tracker/tracks"
 

@@ -136,16 +136,24 @@ class Simulation:
         calling thread (the renderer's GL context belongs to it)."""
         qpos = self.qpos if qpos is None else qpos
         rng = np.random.default_rng([self.config.seed, 1 + seed_offset])
-        renderer = RigRenderer(self.scene, self.cameras, shadows=self.config.shadows)
+        renderer = self.renderer()
         try:
             for k, q in enumerate(qpos):
                 self.scene.set_qpos(q)
-                views = renderer.render()
-                rgb = np.stack([noise.noisy_rgb(im, self.config.rgb_noise, rng) for im in views.rgb])
-                if self.config.depth_noise == "default":
-                    depth = [noise.noisy_depth(d, c.K, rng) for d, c in zip(views.depth, self.cameras, strict=True)]
-                else:
-                    depth = list(views.depth)
-                yield Frame(k, rgb, np.stack([depth_to_mm(d) for d in depth]))
+                yield self.render(renderer, k, rng)
         finally:
             renderer.close()
+
+    def renderer(self) -> RigRenderer:
+        """A renderer of the rig (close it); it belongs to the calling thread."""
+        return RigRenderer(self.scene, self.cameras, shadows=self.config.shadows)
+
+    def render(self, renderer: RigRenderer, index: int, rng: np.random.Generator) -> Frame:
+        """Frame ``index``: the scene as it stands, rendered with the configured sensor noise."""
+        views = renderer.render()
+        rgb = np.stack([noise.noisy_rgb(im, self.config.rgb_noise, rng) for im in views.rgb])
+        if self.config.depth_noise == "default":
+            depth = [noise.noisy_depth(d, c.K, rng) for d, c in zip(views.depth, self.cameras, strict=True)]
+        else:
+            depth = list(views.depth)
+        return Frame(index, rgb, np.stack([depth_to_mm(d) for d in depth]))

@@ -47,7 +47,25 @@ def _examples(rng):
             truth=_truth(rng, 5),
         ),
         m.JointState: m.JointState(
-            model_version="v1", name=["j"], position=[0.5], type=["revolute"], residual_mm=1.0, latency_ms=2.0
+            model_version="v1",
+            name=["j"],
+            position=[0.5],
+            type=["revolute"],
+            residual_mm=1.0,
+            latency_ms=2.0,
+            stamp=1.5e9,
+            seq=7,
+        ),
+        m.JointCommand: m.JointCommand(positions={"shoulder": 0.5, "lift": -0.02}),
+        m.SimState: m.SimState(
+            names=["shoulder", "lift"],
+            types=["revolute", "prismatic"],
+            positions=[0.1, 0.0],
+            targets=[0.5, -0.02],
+            ranges=[(-1.0, 1.0), (-0.1, 0.1)],
+            driven=["kinematic", "actuator"],
+            mode="commanded",
+            stamp=1.5e9,
         ),
         m.ModelMessage: m.ModelMessage(model={"format": "obik.model/1", "bodies": []}, sidecar=b"\x00\x01npz"),
     }

@@ -1,0 +1,138 @@
+"""The sim service's live mode (``SIM_LIVE``): a worker renders the mechanism at ``SIM_FPS`` as it moves
+(:class:`~services.sim.live.Mechanism`) and publishes one ``FrameSet`` per timestep on ``obik/sim/live``, the
+simulator's joints riding beside (``FrameSet.truth``); a queryable on ``obik/sim/command`` takes
+``JointCommand``s and answers a ``SimState``, or refuses the command saying why (nothing moves then).
+
+Frames go out with drop-on-congestion and are never queued here: a frame set that cannot be rendered by its
+time is skipped, not caught up on (the mechanism moves in wall-clock time either way).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from services.sim.live import CommandRefused, Mechanism, Speeds, check_command
+from services.sim.settings import SimSettings
+from services.sim.simulator import SimConfig, Simulation
+from shared import codec, topics
+from shared.messages import FrameSet, JointCommand, SimJoints, SimState
+from shared.service import Stop, guarded, spawn
+
+log = logging.getLogger(__name__)
+
+LIVE_RUN = "live"
+RATE_LOG_S = 30.0  # how often the reached rate is logged
+
+
+class LiveSim:
+    def __init__(self, session: zenoh.Session, settings: SimSettings, stop: Stop) -> None:
+        self.settings = settings
+        self._stop = stop
+        self._frames = session.declare_publisher(topics.SIM_LIVE, congestion_control=zenoh.CongestionControl.DROP)
+        self._lock = threading.Lock()
+        self._mechanism: Mechanism | None = None  # set once the worker has prepared the scene
+        self._commands = session.declare_queryable(topics.SIM_COMMAND, guarded(self._on_command))
+        self._worker = spawn("sim-live", self._run, stop)
+
+    def config(self) -> SimConfig:
+        s = self.settings
+        return SimConfig(
+            mjcf=s.mjcf,
+            rig=s.rig,
+            trajectory=s.live_trajectory or "multisine",
+            frames=max(s.live_frames, 2),
+            width=s.width,
+            height=s.height,
+            depth_noise=s.depth_noise,
+        )
+
+    def _on_command(self, query: zenoh.Query) -> None:
+        try:
+            command = codec.decode(query.payload.to_bytes() if query.payload else b"", JointCommand)
+        except codec.CodecError as exc:
+            query.reply_err(f"command refused: {exc}")
+            return
+        with self._lock:
+            mechanism = self._mechanism
+            if mechanism is None:
+                query.reply_err("command refused: the live simulator is still preparing its scene")
+                return
+            try:
+                mechanism.command(check_command(command.positions, mechanism.joints))
+            except CommandRefused as exc:
+                log.info("refused a command: %s", exc)
+                query.reply_err(f"command refused: {exc}")
+                return
+            state = sim_state(mechanism)
+        query.reply(query.key_expr, codec.encode(state))
+
+    def _run(self) -> None:
+        s = self.settings
+        sim = Simulation.prepare(self.config())
+        trajectory = sim.qpos if s.live_trajectory else None
+        mechanism = Mechanism(sim.scene, trajectory, s.fps, Speeds(s.live_speed_rad_s, s.live_speed_m_s))
+        with self._lock:
+            self._mechanism = mechanism
+        cameras = [c.to_info() for c in sim.cameras]
+        names, types = [j.name for j in sim.scene.joints], [j.type for j in sim.scene.joints]
+        rng = np.random.default_rng([0, 7])
+        renderer = sim.renderer()
+        period = 1.0 / s.fps
+        log.info("live: %d cameras at %dx%d, up to %.1f frame sets/s", len(cameras), s.width, s.height, s.fps)
+        try:
+            seq, counted, since = 0, 0, time.monotonic()
+            last = due = time.monotonic()
+            while not self._stop.is_set():
+                if (wait := due - time.monotonic()) > 0:
+                    self._stop.wait(wait)
+                    continue
+                now, stamp = time.monotonic(), time.time()
+                with self._lock:
+                    q = mechanism.advance(now - last)
+                last = now
+                axes, anchors = sim.scene.joint_axes_world()
+                frame = sim.render(renderer, seq, rng)
+                msg = FrameSet(
+                    run_id=LIVE_RUN,
+                    seq=seq,
+                    total=0,
+                    stamp=stamp,
+                    segment="motion",
+                    last=False,
+                    cameras=cameras,
+                    rgb=frame.rgb,
+                    depth_mm=frame.depth_mm,
+                    truth=SimJoints(names, types, q, axes, anchors),
+                )
+                self._frames.put(codec.encode(msg))
+                seq, counted = seq + 1, counted + 1
+                due = max(due + period, time.monotonic())  # late: the next frame set now, none caught up on
+                if (elapsed := time.monotonic() - since) >= RATE_LOG_S:
+                    log.info("live: %.1f frame sets/s", counted / elapsed)
+                    counted, since = 0, time.monotonic()
+        finally:
+            renderer.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._worker.join(timeout=10)
+        self._commands.undeclare()
+        self._frames.undeclare()
+
+
+def sim_state(mechanism: Mechanism) -> SimState:
+    return SimState(
+        names=[j.name for j in mechanism.joints],
+        types=[j.type for j in mechanism.joints],
+        positions=[float(v) for v in mechanism.positions],
+        targets=[float(v) for v in mechanism.targets],
+        ranges=[(float(lo), float(hi)) for lo, hi in zip(mechanism.lo, mechanism.hi, strict=True)],
+        driven=mechanism.driven,
+        mode=mechanism.mode,
+        stamp=time.time(),
+    )
