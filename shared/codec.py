@@ -21,9 +21,9 @@ _LEN = struct.Struct("<I")
 M = TypeVar("M", bound=msgspec.Struct)
 
 
-def json_number(x: float) -> float | None:
-    """``x`` as a JSON number: None (null) where it is not finite, which JSON cannot carry."""
-    return float(x) if math.isfinite(x) else None
+def json_number(x: float | None) -> float | None:
+    """``x`` as a JSON number: None (null) where it is None or not finite, which JSON cannot carry."""
+    return float(x) if x is not None and math.isfinite(x) else None
 
 
 class CodecError(ValueError):

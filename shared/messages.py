@@ -139,7 +139,7 @@ class JointState(msgspec.Struct, frozen=True):
 
     model_version: str
     name: list[str]
-    position: list[float]
+    position: list[float | None]  # null (None) where a joint is not observable: NaN in Python encodes as null
     type: list[str]
     residual_mm: float
     latency_ms: float

@@ -1,5 +1,6 @@
 """Composition root of the api service: the gateway on ``API_HOST:API_PORT`` through uvicorn, the latest model
-from ``obik/model`` (persisted under ``API_MODEL_DIR``), estimates published on ``obik/joints``.
+from ``obik/model`` (persisted under ``API_MODEL_DIR``), estimates published on ``obik/joints``: those of HTTP
+image sets and (``API_LIVE``) those of the live simulator's frame sets.
 
 HTTP comes up first, with the persisted model, and the bus joins when its router answers: a gateway restarted
 while the router is down still serves the model it had."""
@@ -11,16 +12,18 @@ import threading
 import time
 
 import uvicorn
+import zenoh
 
 from services.api.app import create_app
 from services.api.bus import GatewayBus, load_persisted
 from services.api.gateway import ModelHolder
+from services.api.live import LiveFollower
 from services.api.settings import ApiSettings
 from services.structure.store import ModelStore
 from shared.bus import BusSettings
 from shared.messages import JointState, LearnRequest, RunStatus
 from shared.runs import RunBook
-from shared.service import configure_logging, run_service
+from shared.service import Both, Closeable, Stop, configure_logging, run_service
 
 STARTUP_S = 10.0
 
@@ -76,14 +79,15 @@ def main() -> int:
     if not server.started:
         print(f"api: cannot serve on {settings.host}:{settings.port} (is the port in use?)", file=sys.stderr)
         return 2
+
+    def start(session: zenoh.Session, stop: Stop) -> Closeable:
+        bus = slot.attach(GatewayBus(session, holder, store, stop, RunBook(settings.run_timeouts_s)))
+        if not settings.live:
+            return bus
+        return Both(bus, LiveFollower(session, holder, bus.publish, stop, bus.rejections))
+
     try:
-        return run_service(
-            "api",
-            BusSettings(),
-            lambda session, stop: slot.attach(
-                GatewayBus(session, holder, store, stop, RunBook(settings.run_timeouts_s))
-            ),
-        )
+        return run_service("api", BusSettings(), start)
     finally:
         server.should_exit = True
         thread.join(timeout=10)

@@ -18,6 +18,7 @@ class ApiSettings(BaseSettings):
     max_in_flight: int = 8  # estimates running or waiting; beyond it requests get 503 instead of growing latency
     max_streams: int = 64  # clients' streams of image sets followed at once (a new one beyond: 429)
     stream_idle_s: float = 300.0  # a stream without an image set for this long is forgotten
+    live: bool = True  # estimate the live simulator's frame sets (obik/sim/live) and publish them on obik/joints
     model_dir: Path = Path(".obik/api-model")  # the model served, persisted so that a restart serves it without a bus
     # A learning run fails when the service of its stage says nothing for this long (seconds; "api": from the
     # request until the simulator's first word) or leaves the bus.

@@ -100,6 +100,13 @@ def test_small_messages_are_plain_json(rng):
     assert json.loads(payload)["position"] == [0.5]
 
 
+def test_a_joint_not_observable_travels_as_null_and_decodes(rng):
+    msg = msgspec.structs.replace(_examples(rng)[m.JointState], position=[float("nan")])
+    payload = codec.encode(msg)
+    assert json.loads(payload)["position"] == [None]
+    assert codec.decode(payload, m.JointState).position == [None]
+
+
 def test_array_messages_use_the_binary_framing(rng):
     msg = _examples(rng)[m.FrameSet]
     payload = codec.encode(msg)

@@ -1,0 +1,104 @@
+"""The gateway following the live simulator: every frame set on ``obik/sim/live`` is estimated with the model
+served, the way an uploaded image set is (:func:`~services.estimation.image_sets.estimate_image_set`, the
+gateway's stream ``sim-live`` in its :class:`~services.api.gateway.ModelHolder`), and its ``JointState``
+published on ``obik/joints`` with the frame set's ``stamp`` and ``seq`` and the latency from that stamp.
+
+Only the newest frame set waits (a ring of one): those that arrive while one is estimated replace each other,
+so a slow estimator drops frames and never queues them.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+
+import msgspec
+import numpy as np
+import zenoh
+
+from services.api.gateway import ModelHolder
+from services.estimation.image_sets import EstimationError, Last, Prepared, estimate_image_set
+from services.tracker.queries import gray
+from services.tracker.relocate import Sighting
+from shared import codec, topics
+from shared.messages import FrameSet, JointState
+from shared.rig import Camera
+from shared.service import Rejections, Stop, guarded, spawn
+
+log = logging.getLogger(__name__)
+
+LIVE_STREAM = "sim-live"
+POLL_S = 0.005
+
+
+def estimate_frame_set(
+    prepared: Prepared, frames: FrameSet, last: Last | None, now: Callable[[], float] = time.time
+) -> tuple[JointState, dict[str, Sighting]]:
+    """Joint values from one frame set with ``prepared``'s model, followed from ``last`` (the stream's
+    :class:`~services.estimation.image_sets.Last`, or None): the cameras the model has, each image turned grey.
+    The answer carries the frame set's stamp and seq, and its latency counts from that stamp (``now``: the clock
+    of the stamps). Raises :class:`EstimationError` for frame sets the model cannot estimate from."""
+    index = {c.id: i for i, c in enumerate(frames.cameras) if c.id in prepared.cameras}
+    if not index:
+        raise EstimationError(
+            f"the frame set's cameras {[c.id for c in frames.cameras]} are none of the model's {sorted(prepared.cameras)}"
+        )
+    n = len(frames.cameras)
+    if frames.rgb.shape[:1] != (n,) or frames.rgb.ndim != 4 or frames.depth_mm.shape != frames.rgb.shape[:3]:
+        raise EstimationError(f"frame set arrays rgb {frames.rgb.shape}, depth {frames.depth_mm.shape} for {n} cameras")
+
+    def decode(camera: Camera, i: int) -> tuple[np.ndarray, np.ndarray]:
+        rgb, depth = frames.rgb[i], frames.depth_mm[i]
+        if rgb.shape != (camera.height, camera.width, 3) or depth.dtype != np.uint16:
+            raise EstimationError(
+                f"camera {camera.id}: the frame set's image is {rgb.shape} {depth.dtype}; the model's camera is "
+                f"{camera.width}x{camera.height} with uint16 depth"
+            )
+        return gray(rgb), depth
+
+    state, sightings = estimate_image_set(prepared, index, decode, last)
+    latency_ms = (now() - frames.stamp) * 1000
+    return msgspec.structs.replace(state, stamp=frames.stamp, seq=frames.seq, latency_ms=latency_ms), sightings
+
+
+class LiveFollower:
+    """Subscribes to ``obik/sim/live`` (newest sample only) and estimates each frame set taken in a worker."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        holder: ModelHolder,
+        publish: Callable[[JointState], None],
+        stop: Stop,
+        rejections: Rejections | None = None,
+    ) -> None:
+        self.holder = holder
+        self._publish = publish
+        self._stop = stop
+        self._frames = session.declare_subscriber(topics.SIM_LIVE, zenoh.handlers.RingChannel(1))
+        self._take = guarded(self._estimate, rejections)
+        self._worker = spawn("api-live", self._run, stop)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            sample = self._frames.try_recv()
+            if sample is None:
+                self._stop.wait(POLL_S)
+            else:
+                self._take(sample)
+
+    def _estimate(self, sample: zenoh.Sample) -> None:
+        frames = codec.decode(sample.payload.to_bytes(), FrameSet)
+        served = self.holder.served()
+        if served is None:
+            return  # no model yet: nothing to estimate with
+        version, arrival = served.model.version, self.holder.arrival()
+        state, sightings = estimate_frame_set(served, frames, self.holder.last(version, LIVE_STREAM))
+        self.holder.remember(version, np.array(state.position, float), sightings, arrival, LIVE_STREAM)
+        self._publish(state)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._worker.join(timeout=10)
+        self._frames.undeclare()

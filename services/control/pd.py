@@ -1,0 +1,136 @@
+"""The servo's pure core: a PD law on joint estimates (position-based visual servoing in joint space) and when
+to stop. No bus, no clock: every time is given.
+
+The mechanism takes position targets. Each estimate ``q`` (J,) at stamp ``t`` gives the error ``e = target - q``
+and its rate ``de/dt`` from the previous estimate, low-pass filtered (time constant ``rate_filter_s``); the
+commanded velocity is ``v = Kp e + Kd de/dt`` (clipped to ``max_speed``), integrated into the position target
+sent: ``c <- clip(c + v dt, lo, hi)``, ``dt`` the time between the two estimates. On a mechanism that follows
+its targets, ``dq/dt = v`` and the loop is about first order with time constant ``(1 + Kd) / Kp``: no
+overshoot, and the integration takes the error to zero. The filter keeps the derivative from feeding the
+estimates' delay back at full gain (with ``Kd >= 1`` and a delay of one estimate, an unfiltered difference
+would oscillate).
+
+The loop stops when every joint's error has stayed within ``tolerance`` for ``hold`` estimates in a row
+(converged), when ``timeout_s`` has passed, or when no fresh estimate came for ``stale_s`` (lost): an estimate
+older than ``stale_s`` when it arrives, or one that does not see every controlled joint, is never acted on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+
+Verdict = Literal["converged", "timeout", "lost"]
+MAX_STEP_S = 0.5  # a longer gap between two estimates moves the target as if it were this long
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Per joint (J,): ``kp`` 1/s, ``kd`` (dimensionless), ``max_speed`` rad/s or m/s."""
+
+    kp: np.ndarray
+    kd: np.ndarray
+    max_speed: np.ndarray
+    rate_filter_s: float = 0.5
+
+    @classmethod
+    def of(cls, joints: int, kp: float | list[float], kd: float | list[float], max_speed: float) -> Gains:
+        """Gains for ``joints`` joints: one value for all, or one per joint; raises ``ValueError``."""
+        out = []
+        for name, value in (("kp", kp), ("kd", kd)):
+            a = np.broadcast_to(np.asarray(value, float), (joints,)) if np.ndim(value) == 0 else np.asarray(value)
+            if a.shape != (joints,) or not np.isfinite(a).all() or (a < 0).any():
+                raise ValueError(f"{name} must be one non-negative number or {joints} of them, got {value}")
+            out.append(a.astype(float))
+        if not np.isfinite(max_speed) or max_speed <= 0:
+            raise ValueError(f"max_speed must be a positive number, got {max_speed}")
+        return cls(out[0], out[1], np.full(joints, float(max_speed)))
+
+
+@dataclass(frozen=True)
+class Stopping:
+    tolerance: np.ndarray  # (J,) rad or m
+    hold: int = 3  # estimates in a row within tolerance
+    timeout_s: float = 60.0
+    stale_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class ServoState:
+    """The loop between estimates: the position target last sent (``command``), the last estimate acted on (its
+    stamp and error), how many estimates in a row were within tolerance, and when the loop started and last got
+    a fresh estimate (the caller's clock)."""
+
+    command: np.ndarray
+    started: float
+    fresh: float
+    stamp: float | None = None
+    error: np.ndarray | None = None
+    rate: np.ndarray | None = None  # de/dt, filtered
+    within: int = 0
+
+    @classmethod
+    def start(cls, command: np.ndarray, now: float) -> ServoState:
+        return cls(np.asarray(command, float).copy(), now, now)
+
+
+def pd_velocity(error: np.ndarray, rate: np.ndarray, gains: Gains) -> np.ndarray:
+    """``Kp e + Kd de/dt``, clipped to the gains' speed limits."""
+    return np.clip(gains.kp * error + gains.kd * rate, -gains.max_speed, gains.max_speed)
+
+
+def usable(q: np.ndarray, stamp: float, now: float, stopping: Stopping) -> bool:
+    """Whether an estimate may be acted on: every joint seen and not older than ``stale_s`` at ``now``."""
+    return bool(np.isfinite(q).all()) and now - stamp <= stopping.stale_s
+
+
+def step(
+    state: ServoState,
+    q: np.ndarray,
+    stamp: float,
+    now: float,
+    target: np.ndarray,
+    gains: Gains,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    stopping: Stopping,
+) -> ServoState:
+    """The loop after a usable estimate ``q`` (J,) of stamp ``stamp``: the new position target
+    (``state.command``, within ``[lo, hi]``), the error and the count within tolerance. An estimate not newer
+    than the last one acted on changes nothing."""
+    if state.stamp is not None and stamp <= state.stamp:
+        return state
+    error = np.asarray(target, float) - np.asarray(q, float)
+    if state.stamp is None or state.error is None or state.rate is None:
+        dt, rate = 0.0, np.zeros_like(error)
+    else:
+        gap = stamp - state.stamp
+        dt = min(gap, MAX_STEP_S)
+        rate = state.rate + dt / (gains.rate_filter_s + dt) * ((error - state.error) / gap - state.rate)
+    command = np.clip(state.command + pd_velocity(error, rate, gains) * dt, lo, hi)
+    within = state.within + 1 if (np.abs(error) <= stopping.tolerance).all() else 0
+    return replace(state, command=command, stamp=stamp, error=error, rate=rate, within=within, fresh=now)
+
+
+def verdict(state: ServoState, now: float, stopping: Stopping) -> Verdict | None:
+    """Why the loop stops at ``now``, or None while it goes on."""
+    if state.within >= stopping.hold:
+        return "converged"
+    if now - state.fresh > stopping.stale_s:
+        return "lost"
+    if now - state.started > stopping.timeout_s:
+        return "timeout"
+    return None
+
+
+def settling_time(t: np.ndarray, error: np.ndarray, band: np.ndarray) -> float | None:
+    """The time (from ``t[0]``) after which every joint's error (T, J) stayed within ``band`` (J,) to the end,
+    None where the last one is outside it."""
+    outside = (np.abs(error) > band).any(1)
+    if outside[-1]:
+        return None
+    if not outside.any():
+        return 0.0
+    return float(t[np.flatnonzero(outside)[-1] + 1] - t[0])
