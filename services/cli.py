@@ -196,8 +196,23 @@ def build_parser() -> argparse.ArgumentParser:
     png.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the bus")
     png.set_defaults(func=_cmd_ping)
 
+    srv = sub.add_parser("servo", help="close a PD loop on live joint estimates (a live simulator on the bus)")
+    srv.add_argument(
+        "--target",
+        required=True,
+        help="NAME=VALUE,...: the mechanism's joints (rad, m), or learned joints (joint_1, ...: 0 at the reference)",
+    )
+    srv.add_argument("--kp", default="1", help="proportional gain 1/s, one or one per joint (comma-separated)")
+    srv.add_argument("--kd", default="0.5", help="derivative gain, one or one per joint")
+    srv.add_argument("--max-speed", type=float, default=0.4, help="rad/s (or m/s)")
+    srv.add_argument("--tolerance-deg", type=float, default=0.2, help="converged within this, 3 estimates in a row")
+    srv.add_argument("--timeout", type=float, default=60.0, help="seconds")
+    srv.add_argument("--plot", type=Path, help="write a plot of estimate, truth and target against time")
+    srv.set_defaults(func=_later("services.control.cli", "run_servo"))
+
     demo = sub.add_parser("demo", help="the end-to-end demo (what the README's first command runs)")
-    demo.add_argument("--out", type=Path, default=Path(".obik/demo"), help="working directory (recreated)")
+    demo.add_argument("scenario", nargs="?", choices=("servo",), help="servo: the ICINCO visual servoing demo")
+    demo.add_argument("--out", type=Path, help="working directory (recreated; default .obik/demo or .obik/demo-servo)")
     demo.add_argument("--frames", type=_positive_int, default=150)
     demo.add_argument("--mjcf", type=Path, help="a user MJCF to run the demo on (default: the built-in UR5-class arm)")
     demo.set_defaults(func=_later("services.demo", "run_demo"))

@@ -61,7 +61,7 @@ def held_out_simulation(mjcf: Path | None, rig: Path, frames: int, seed: int, lo
     return Simulation(look.scene, motion.cameras, motion.qpos, motion.config, motion.motions)
 
 
-def _follow_run(session, run_id: str, request: LearnRequest) -> None:
+def follow_run(session, run_id: str, request: LearnRequest) -> None:
     """Start the run and print its progress until the structure service is done (or anything fails)."""
     with RunFollower(session) as follower:
         if (why := request_run(session, request)) is not None:
@@ -157,13 +157,18 @@ def _check_mjcf(mjcf: Path | None) -> Path | None:
 
 def run_demo(args: argparse.Namespace) -> int:
     """The demo (module docstring). ``args``: ``out`` (recreated), ``frames`` (excitation frames), ``mjcf`` (a
-    user's MJCF, or None for the built-in arm). The local stack listens on a free port of 127.0.0.1."""
+    user's MJCF, or None for the built-in arm); ``scenario`` "servo": :mod:`services.control.demo` instead. The
+    local stack listens on a free port of 127.0.0.1."""
+    if getattr(args, "scenario", None) == "servo":
+        from services.control.demo import run_servo_demo
+
+        return run_servo_demo(args)
     from services.sim.recorder import record
     from services.structure.store import ModelStore
     from shared.rig import cameras_from_dicts, save_rig
 
     mjcf = _check_mjcf(getattr(args, "mjcf", None))
-    out = Path(args.out)
+    out = Path(args.out or ".obik/demo")
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     cfg = stack.StackConfig(run_dir=out / "stack", port=free_local_port())
@@ -193,7 +198,7 @@ def run_demo(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         with open_session(BusSettings(connect=[cfg.endpoint], connect_timeout_ms=5000)) as session:
-            _follow_run(session, run_id, request)
+            follow_run(session, run_id, request)
     finally:
         stack.down(cfg)
     print(f"recording a held-out sequence (seed {HELD_OUT_SEED}) ...", file=sys.stderr)
