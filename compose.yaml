@@ -64,6 +64,9 @@ services:
       SIM_WIDTH: ${SIM_WIDTH:-640}
       SIM_HEIGHT: ${SIM_HEIGHT:-480}
       SIM_DATASET_ROOT: /data/datasets
+      SIM_FPS: ${SIM_FPS:-30}
+      SIM_LIVE: ${SIM_LIVE:-false}  # true: live frame sets on obik/sim/live, joint commands on obik/sim/command
+      SIM_LIVE_TRAJECTORY: ${SIM_LIVE_TRAJECTORY:-}
     volumes:
       - datasets:/data/datasets  # recorded datasets to replay (LearnRequest.dataset, relative to it)
       - bus:/data/bus:ro

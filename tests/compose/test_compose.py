@@ -23,13 +23,14 @@ import numpy as np
 import pytest
 import yaml
 
+from services.sim.ground_truth import ground_truth_doc
 from services.sim.recorder import record
 from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
 from shared import codec, topics
 from shared.bus import BusSettings, alive_services, open_session
 from shared.dataset import Dataset
-from shared.messages import ModelMessage, RunStatus
+from shared.messages import FrameSet, JointState, ModelMessage, RunStatus
 from shared.model_channel import fetch_latest
 from tests.conftest import free_port, image_set_files, wait_for
 
@@ -105,7 +106,15 @@ def stack(tmp_path_factory):
             pytest.fail(why)
         pytest.skip(why)
     zenoh_port, api_port = free_port(), free_port()
-    env = {**os.environ, "OBIK_TEST_ZENOH_PORT": str(zenoh_port), "OBIK_TEST_API_PORT": str(api_port)}
+    env = {
+        **os.environ,
+        "OBIK_TEST_ZENOH_PORT": str(zenoh_port),
+        "OBIK_TEST_API_PORT": str(api_port),
+        # the simulator live beside the learning run, moving as the learning run does (a model of it scores it)
+        "SIM_LIVE": "true",
+        "SIM_FPS": "10",
+        "SIM_LIVE_TRAJECTORY": TRAJECTORY,
+    }
     file = _render(tmp_path_factory.mktemp("compose") / "compose.yaml", env)
     s = Stack(
         f"obiktest{os.getpid()}",
@@ -191,6 +200,40 @@ def test_learned_model_estimates_held_out_frames(stack, learned, held_out):
     errors = np.degrees(ev.value_error(truth.values, values))
     assert np.isfinite(errors).mean() >= 0.8, errors
     assert np.nanmedian(errors) < 0.5 and np.nanpercentile(errors, 95) < 2.0, errors
+
+
+def test_the_live_stream_follows_the_simulators_ground_truth(stack, learned):
+    """The api follows the live simulator's frame sets with the learned model: one JointState per frame set on
+    obik/joints (stamp, seq), scored against the truth riding beside the frames."""
+    sim = Simulation.prepare(SimConfig(trajectory=TRAJECTORY, frames=2))  # the built-in arm, its home pose first
+    doc = ground_truth_doc(sim.scene, sim.qpos, 30.0)
+    ((i, truth),) = ev.match_by_geometry(
+        learned["joints"], [t for t in ev.truth_from_ground_truth(doc) if t.name == "shoulder_lift"]
+    ).items()
+    sign = 1.0 if np.dot(learned["joints"][i]["axis"], truth.axis) >= 0 else -1.0
+    j = [x["name"] for x in doc["joints"]].index("shoulder_lift")
+    home = doc["qpos"][0][j]  # the learning run's reference configuration
+    states: list[JointState] = []
+    true: dict[int, float] = {}
+
+    def on_frames(sample) -> None:
+        frames = codec.decode(sample.payload.to_bytes(), FrameSet)
+        true[frames.seq] = float(frames.truth.values[j])
+
+    with open_session(stack.bus()) as session:
+        subs = [
+            session.declare_subscriber(
+                topics.JOINTS, lambda s: states.append(codec.decode(s.payload.to_bytes(), JointState))
+            ),
+            session.declare_subscriber(topics.SIM_LIVE, on_frames),
+        ]
+        assert wait_for(lambda: sum(s.seq in true for s in list(states)) >= 20, 120, interval_s=1.0), len(states)
+        for sub in subs:
+            sub.undeclare()
+    scored = [(s.position[i], true[s.seq] - home) for s in list(states) if s.seq in true]
+    errors = np.degrees([np.inf if e is None else abs(sign * e - t) for e, t in scored])
+    assert np.median(errors) < 0.5, errors
+    assert np.ptp([t for _, t in scored]) > np.radians(2), "the live arm moved while scored"
 
 
 def test_the_bus_refuses_whom_it_does_not_know_and_what_a_user_does_not_own(stack, learned):
