@@ -207,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--max-speed", type=float, default=0.4, help="rad/s (or m/s)")
     srv.add_argument("--tolerance-deg", type=float, default=0.2, help="converged within this, 3 estimates in a row")
     srv.add_argument("--timeout", type=float, default=60.0, help="seconds")
+    srv.add_argument("--stale", type=float, default=1.0, help="seconds: an older estimate is never acted on")
     srv.add_argument("--plot", type=Path, help="write a plot of estimate, truth and target against time")
     srv.set_defaults(func=_later("services.control.cli", "run_servo"))
 
@@ -215,6 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", type=Path, help="working directory (recreated; default .obik/demo or .obik/demo-servo)")
     demo.add_argument("--frames", type=_positive_int, default=150)
     demo.add_argument("--mjcf", type=Path, help="a user MJCF to run the demo on (default: the built-in UR5-class arm)")
+    demo.add_argument("--model", type=Path, help="servo: a planar 2R model learned before (skips learning)")
     demo.set_defaults(func=_later("services.demo", "run_demo"))
     return parser
 

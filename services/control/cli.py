@@ -86,6 +86,7 @@ def run_servo(args: argparse.Namespace) -> int:
         max_speed=args.max_speed,
         tolerance_rad=np.radians(args.tolerance_deg),
         timeout_s=args.timeout,
+        stale_s=args.stale,
     )
     try:
         with open_session(BusSettings(connect_timeout_ms=5000)) as session:

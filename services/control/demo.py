@@ -21,6 +21,7 @@ from services.control.cli import plot
 from services.control.servo import ServoConfig, ServoError, servo
 from services.demo import STATIC_FRAMES, follow_run
 from services.errors import CliError
+from services.structure.store import ModelStore
 from shared.bus import BusSettings, open_session
 from shared.messages import LearnRequest
 from shared.net import free_local_port
@@ -29,6 +30,7 @@ START = (np.pi / 4, np.pi / 4)
 GOAL = (-np.pi / 4, -np.pi / 4)
 KP, KD = 1.0, [1.0, 0.5]
 LIVE_FPS = 10
+STALE_S = 3.0  # 3 cameras at 640x480 on 2 busy cores: estimates come a second or more after their frame set
 
 
 def _stack(out: Path, env: dict[str, str]) -> stack.StackConfig:
@@ -44,6 +46,8 @@ def run_servo_demo(args: argparse.Namespace) -> int:
     from services.sim.scene import build_scene, zoo_mjcf
 
     out = Path(args.out or ".obik/demo-servo")
+    if getattr(args, "model", None) is not None and Path(args.model).resolve().is_relative_to(out.resolve()):
+        raise CliError(f"--model {args.model} lies in the working directory {out}, which the demo recreates")
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     mjcf = zoo_mjcf("planar2r")
@@ -54,26 +58,30 @@ def run_servo_demo(args: argparse.Namespace) -> int:
         "API_MODEL_DIR": str((out / "api-model").resolve()),
         "API_PORT": str(free_local_port()),
     }
-    print(f"learning the planar 2R arm over the local stack (logs in {out / 'stack'}) ...", file=sys.stderr)
-    cfg = _stack(out, env)
-    try:
-        run_id = uuid.uuid4().hex[:8]
-        request = LearnRequest(run_id=run_id, frames=args.frames, static_frames=STATIC_FRAMES, seed=1)
-        with open_session(BusSettings(connect=[cfg.endpoint], connect_timeout_ms=5000)) as session:
-            follow_run(session, run_id, request)
-    finally:
-        stack.down(cfg)
+    if getattr(args, "model", None) is not None:  # a model learned before (by this demo) is served as it is
+        ModelStore(out / "api-model").save(ModelStore(args.model).load())
+    else:
+        print(f"learning the planar 2R arm over the local stack (logs in {out / 'stack'}) ...", file=sys.stderr)
+        cfg = _stack(out, env)
+        try:
+            run_id = uuid.uuid4().hex[:8]
+            request = LearnRequest(run_id=run_id, frames=args.frames, static_frames=STATIC_FRAMES, seed=1)
+            with open_session(BusSettings(connect=[cfg.endpoint], connect_timeout_ms=5000)) as session:
+                follow_run(session, run_id, request)
+        finally:
+            stack.down(cfg)
     print(f"the stack again, the simulator live at {LIVE_FPS} frame sets/s ...", file=sys.stderr)
     cfg = _stack(out, {**env, "SIM_LIVE": "true", "SIM_FPS": str(LIVE_FPS)})
     try:
         with open_session(BusSettings(connect=[cfg.endpoint], connect_timeout_ms=5000)) as session:
             names = ("joint_1", "joint_2")
             print("probing the joints, then to the start (pi/4, pi/4) ...", file=sys.stderr)
-            first = servo(session, ServoConfig(dict(zip(names, START, strict=True)), kp=2.0, kd=0.0, timeout_s=60))
+            to_start = ServoConfig(dict(zip(names, START, strict=True)), kp=2.0, kd=0.0, timeout_s=60, stale_s=STALE_S)
+            first = servo(session, to_start)
             if first.verdict != "converged":
                 raise CliError(f"the arm did not reach the start: {first.verdict}")
             print("servo to (-pi/4, -pi/4), Kp = 1, Kd = (1, 0.5) ...", file=sys.stderr)
-            config = ServoConfig(dict(zip(names, GOAL, strict=True)), kp=KP, kd=KD, timeout_s=60)
+            config = ServoConfig(dict(zip(names, GOAL, strict=True)), kp=KP, kd=KD, timeout_s=90, stale_s=STALE_S)
             record = servo(session, config, first.joint_map)
     except ServoError as exc:
         raise CliError(str(exc)) from exc

@@ -3,7 +3,8 @@ to stop. No bus, no clock: every time is given.
 
 The mechanism takes position targets. Each estimate ``q`` (J,) at stamp ``t`` gives the error ``e = target - q``
 and its rate ``de/dt`` from the previous estimate, low-pass filtered (time constant ``rate_filter_s``); the
-commanded velocity is ``v = Kp e + Kd de/dt`` (clipped to ``max_speed``), integrated into the position target
+commanded velocity is ``v = Kp e + Kd de/dt`` (clipped to ``max_speed``, and its step per estimate to ``max_step``, so the estimates can follow the motion whatever their
+rate), integrated into the position target
 sent: ``c <- clip(c + v dt, lo, hi)``, ``dt`` the time between the two estimates. On a mechanism that follows
 its targets, ``dq/dt = v`` and the loop is about first order with time constant ``(1 + Kd) / Kp``: no
 overshoot, and the integration takes the error to zero. The filter keeps the derivative from feeding the
@@ -33,10 +34,18 @@ class Gains:
     kp: np.ndarray
     kd: np.ndarray
     max_speed: np.ndarray
+    max_step: np.ndarray | None = None  # (J,) the most the target moves per estimate: the estimates must follow
     rate_filter_s: float = 0.5
 
     @classmethod
-    def of(cls, joints: int, kp: float | list[float], kd: float | list[float], max_speed: float) -> Gains:
+    def of(
+        cls,
+        joints: int,
+        kp: float | list[float],
+        kd: float | list[float],
+        max_speed: float,
+        max_step: np.ndarray | None = None,
+    ) -> Gains:
         """Gains for ``joints`` joints: one value for all, or one per joint; raises ``ValueError``."""
         out = []
         for name, value in (("kp", kp), ("kd", kd)):
@@ -46,7 +55,9 @@ class Gains:
             out.append(a.astype(float))
         if not np.isfinite(max_speed) or max_speed <= 0:
             raise ValueError(f"max_speed must be a positive number, got {max_speed}")
-        return cls(out[0], out[1], np.full(joints, float(max_speed)))
+        if max_step is not None and (np.shape(max_step) != (joints,) or not (np.asarray(max_step) > 0).all()):
+            raise ValueError(f"max_step must be {joints} positive numbers, got {max_step}")
+        return cls(out[0], out[1], np.full(joints, float(max_speed)), max_step)
 
 
 @dataclass(frozen=True)
@@ -109,7 +120,10 @@ def step(
         gap = stamp - state.stamp
         dt = min(gap, MAX_STEP_S)
         rate = state.rate + dt / (gains.rate_filter_s + dt) * ((error - state.error) / gap - state.rate)
-    command = np.clip(state.command + pd_velocity(error, rate, gains) * dt, lo, hi)
+    move = pd_velocity(error, rate, gains) * dt
+    if gains.max_step is not None:
+        move = np.clip(move, -gains.max_step, gains.max_step)
+    command = np.clip(state.command + move, lo, hi)
     within = state.within + 1 if (np.abs(error) <= stopping.tolerance).all() else 0
     return replace(state, command=command, stamp=stamp, error=error, rate=rate, within=within, fresh=now)
 

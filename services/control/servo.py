@@ -47,6 +47,8 @@ class ServoConfig:
     hold: int = 3
     timeout_s: float = 60.0
     stale_s: float = 1.0
+    max_step_rad: float = np.radians(2.0)  # per estimate (prismatic: max_step_m)
+    max_step_m: float = 0.002
     probe_rad: float = np.radians(3.0)
     probe_m: float = 0.005
 
@@ -213,7 +215,8 @@ def servo(session: zenoh.Session, config: ServoConfig, jmap: JointMap | None = N
             state = link.wait_arrived()
         names, types = state.names, state.types
         target = target_vector(state, jmap, config.target)
-        gains = pd.Gains.of(len(names), config.kp, config.kd, config.max_speed)
+        steps = np.array([config.max_step_rad if t == "revolute" else config.max_step_m for t in types])
+        gains = pd.Gains.of(len(names), config.kp, config.kd, config.max_speed, steps)
         tolerance = np.array([config.tolerance_rad if t == "revolute" else config.tolerance_m for t in types])
         stopping = pd.Stopping(tolerance, config.hold, config.timeout_s, config.stale_s)
         lo, hi = np.array(state.ranges).T

@@ -53,6 +53,15 @@ def test_the_speed_limit_and_the_joint_range_bound_the_command():
     np.testing.assert_allclose(s.command, [2.0, -0.1])  # range-clipped, then 0.5 rad/s over 0.2 s
 
 
+def test_the_target_moves_at_most_max_step_per_estimate_however_slow_they_come():
+    gains = pd.Gains.of(2, 1.0, 0.0, max_speed=10.0, max_step=np.radians([2.0, 2.0]))
+    stopping = pd.Stopping(np.full(2, 1e-3))
+    s = pd.ServoState.start(np.zeros(2), 0.0)
+    s = pd.step(s, np.zeros(2), 0.0, 0.0, np.array([1.0, -1.0]), gains, LO, HI, stopping)
+    s = pd.step(s, np.zeros(2), 0.5, 0.5, np.array([1.0, -1.0]), gains, LO, HI, stopping)
+    np.testing.assert_allclose(s.command, np.radians([2.0, -2.0]))
+
+
 def test_stale_unseen_or_old_estimates_are_never_acted_on_and_a_lost_stream_stops_the_loop():
     stopping = pd.Stopping(np.full(2, 1e-3), stale_s=1.0, timeout_s=30.0)
     assert not pd.usable(np.array([0.1, np.nan]), 10.0, 10.0, stopping)
