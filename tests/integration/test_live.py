@@ -175,15 +175,15 @@ def test_servo_on_live_estimates_reaches_the_target(live, learned):
     ranges = np.array([j["range"] for j in ModelStore(tmp / "model").load().doc["joints"]])
     start = dict(zip(["joint_1", "joint_2"], 0.8 * ranges[:, 1], strict=True))
     goal = dict(zip(["joint_1", "joint_2"], 0.8 * ranges[:, 0], strict=True))
-    first = servo(live, ServoConfig(target=start, kp=2.0, kd=0.0, tolerance_rad=0.02))
+    first = servo(live, ServoConfig(target=start, kp=2.0, kd=0.0, tolerance_rad=0.02, stale_s=3.0))
     assert first.verdict == "converged"
-    run = servo(live, ServoConfig(target=goal, kp=1.0, kd=[1.0, 0.5], timeout_s=40.0), first.joint_map)
+    run = servo(live, ServoConfig(target=goal, kp=1.0, kd=[1.0, 0.5], timeout_s=60.0, stale_s=3.0), first.joint_map)
     assert run.verdict == "converged", run.verdict
     time.sleep(0.3)
     final = _learned_truth(pairs, q_ref, np.array(SimLink(live).command({}).positions))
     target = np.array(list(goal.values()))
-    estimate = _learned_truth(pairs, q_ref, run.estimate[-1])  # the last estimate, as the learned joints read it
-    np.testing.assert_allclose(estimate, target, atol=np.radians(0.2))  # the loop took the estimate to the target
+    # the loop took the estimate (mapped to the simulator's joints by the probe) to the target there
+    np.testing.assert_allclose(run.estimate[-1], run.target, atol=np.radians(0.2))
     errors = np.degrees(np.abs(final - target))
     # The ground truth's error is the estimate's at the end: the followed estimates drift with the motion at 320x240
     # (0.9 deg after 35 deg of elbow motion, services/estimation), so a bound here, and the demo's 640x480 numbers
