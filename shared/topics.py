@@ -2,7 +2,8 @@
 
 Public (see the contracts): ``obik/model``, ``obik/model/latest``, ``obik/joints``, ``obik/service/<name>``; the
 model registry: ``obik/model/versions``, ``obik/model/versions/<version>``, ``obik/model/current``.
-Internal (a learning run over the bus): frames, tracks, run control and run status.
+Internal (a learning run over the bus): frames, tracks, run control and run status; the live simulator's frames
+and joint commands.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ MODEL_CURRENT = "obik/model/current"  # queryable: make a kept version current (
 SIM_FRAMES = "obik/sim/frames"
 SIM_RIG = "obik/sim/rig"
 SIM_CONTROL = "obik/sim/control"
+SIM_LIVE = "obik/sim/live"  # live frame sets (not recorded by the tracker)
+SIM_COMMAND = "obik/sim/command"  # queryable: JointCommand in, SimState or a refusal out
 
 TRACKS = "obik/tracker/tracks"
 

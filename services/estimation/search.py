@@ -88,7 +88,10 @@ def child_views(model: Model, views: Sequence[View], j: int, q: np.ndarray) -> l
     Q = with_joint(q, j, np.nan_to_num(q[j]) + np.array([-LEVER_STEP, LEVER_STEP]))
     speed = [np.linalg.norm(np.subtract(*guess(model, v.camera, v.sel, Q)), axis=1) for v in mine]
     fastest = max((float(s.max()) for s in speed), default=0.0)
-    out = [v.subset(spread(np.flatnonzero(s >= LEVER_SHARE * fastest), SEARCH_KEYPOINTS)) for v, s in zip(mine, speed)]
+    out = [
+        v.subset(spread(np.flatnonzero(s >= LEVER_SHARE * fastest), SEARCH_KEYPOINTS))
+        for v, s in zip(mine, speed, strict=True)
+    ]
     return [v for v in out if len(v.sel)]
 
 
@@ -105,7 +108,7 @@ def unsupported(model: Model, views: Sequence[View], q: np.ndarray, patch: int) 
     do not bear out."""
     k = model.kinematics
     out = np.zeros(len(k.children), bool)
-    for j, child in enumerate(k.children):
+    for j in range(len(k.children)):
         if np.isfinite(q[j]):
             out[j] = (
                 matches(model, child_views(model, views, j, q), np.nan_to_num(q), patch, SUPPORT_PX) < SEARCH_MIN_FOUND

@@ -20,8 +20,8 @@ from services.structure.learn import learn
 from services.structure.model import build_model
 from services.structure.store import ModelStore
 from services.tracker.klt_config import SPARSE
-from services.tracker.relocate import for_matching
 from services.tracker.pipeline import TrackConfig, track_dataset
+from services.tracker.relocate import for_matching
 from shared.dataset import Dataset, depth_to_mm
 from tests.conftest import image_set_files
 
