@@ -21,6 +21,7 @@ from services.structure.model_codec import Model
 from services.tracker.relocate import Sighting
 from shared.messages import JointState
 
+LIVE_STREAM = "sim-live"  # the stream the live simulator's frame sets are followed on (not a client's)
 CAMERA_WORKERS = 4
 
 

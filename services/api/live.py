@@ -3,13 +3,14 @@ served, the way an uploaded image set is (:func:`~services.estimation.image_sets
 gateway's stream ``sim-live`` in its :class:`~services.api.gateway.ModelHolder`), and its ``JointState``
 published on ``obik/joints`` with the frame set's ``stamp`` and ``seq`` and the latency from that stamp.
 
-Only the newest frame set waits (a ring of one): those that arrive while one is estimated replace each other,
+Only the newest frame set waits (a slot of one): those that arrive while one is estimated replace each other,
 so a slow estimator drops frames and never queues them.
 """
 
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable
 
@@ -17,7 +18,7 @@ import msgspec
 import numpy as np
 import zenoh
 
-from services.api.gateway import ModelHolder
+from services.api.gateway import LIVE_STREAM, ModelHolder
 from services.estimation.image_sets import EstimationError, Last, Prepared, estimate_image_set
 from services.tracker.queries import gray
 from services.tracker.relocate import Sighting
@@ -28,8 +29,7 @@ from shared.service import Rejections, Stop, guarded, spawn
 
 log = logging.getLogger(__name__)
 
-LIVE_STREAM = "sim-live"
-POLL_S = 0.005
+WAKE_S = 0.5  # how often the worker looks at the stop flag while no frame set comes
 
 
 def estimate_frame_set(
@@ -76,16 +76,26 @@ class LiveFollower:
         self.holder = holder
         self._publish = publish
         self._stop = stop
-        self._frames = session.declare_subscriber(topics.SIM_LIVE, zenoh.handlers.RingChannel(1))
+        self._newest: zenoh.Sample | None = None  # a slot of one: a frame set arriving replaces the one waiting
+        self._lock = threading.Lock()
+        self._arrived = threading.Event()
+        self._frames = session.declare_subscriber(topics.SIM_LIVE, self._on_sample)
         self._take = guarded(self._estimate, rejections)
         self._worker = spawn("api-live", self._run, stop)
 
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            self._newest = sample
+        self._arrived.set()
+
     def _run(self) -> None:
         while not self._stop.is_set():
-            sample = self._frames.try_recv()
-            if sample is None:
-                self._stop.wait(POLL_S)
-            else:
+            if not self._arrived.wait(WAKE_S):
+                continue
+            with self._lock:
+                sample, self._newest = self._newest, None
+                self._arrived.clear()
+            if sample is not None:
                 self._take(sample)
 
     def _estimate(self, sample: zenoh.Sample) -> None:

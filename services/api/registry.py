@@ -50,7 +50,7 @@ class LocalRegistry:
         with self._lock:
             model = self.store.promote(version)
             self.holder.swap(model)
-        return describe(model.doc, current=True)
+        return describe(model.version, model.doc, current=True)
 
 
 class BusRegistry:

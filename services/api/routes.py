@@ -23,7 +23,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, G
 from starlette.concurrency import run_in_threadpool
 
 from services.api.errors import GatewayError, TooLarge, WrongType
-from services.api.gateway import KeypointObservation, ModelHolder, StreamsFull, estimate_images
+from services.api.gateway import LIVE_STREAM, KeypointObservation, ModelHolder, StreamsFull, estimate_images
 from services.api.schemas import EstimateResponse, KeypointsRequest, LearnBody
 from services.api.settings import ApiSettings
 from services.estimation.image_sets import estimate_keypoints
@@ -246,6 +246,8 @@ async def estimate_from_images(
         raise HTTPException(503, "no model yet: learn one first", headers={"Retry-After": "5"})
     try:
         stream = None if x_obik_stream is None else check_name("stream", x_obik_stream)
+        if stream == LIVE_STREAM:
+            raise InvalidName(f"stream {stream!r} is the live simulator's: name another")
         if stream is not None:
             holder.admit(stream)
     except InvalidName as exc:

@@ -88,10 +88,15 @@ def run_servo(args: argparse.Namespace) -> int:
         timeout_s=args.timeout,
         stale_s=args.stale,
     )
+    bus = BusSettings(connect_timeout_ms=5000)
     try:
-        with open_session(BusSettings(connect_timeout_ms=5000)) as session:
+        session = open_session(bus)
+    except Exception as exc:  # zenoh raises a bare ZError when no router answers
+        raise CliError(f"cannot reach the bus at {', '.join(bus.connect)}") from exc
+    try:
+        with session:
             record = servo(session, config)
-    except (ServoError, ValueError) as exc:
+    except (ServoError, ValueError) as exc:  # a MapError of the probe is a ValueError
         raise CliError(str(exc)) from exc
     print(summary(record))
     if args.plot is not None:

@@ -18,9 +18,11 @@ import numpy as np
 
 from services import stack
 from services.control.cli import plot
+from services.control.joint_map import MapError
 from services.control.servo import ServoConfig, ServoError, servo
 from services.demo import STATIC_FRAMES, follow_run
 from services.errors import CliError
+from services.structure.model_codec import ModelError
 from services.structure.store import ModelStore
 from shared.bus import BusSettings, open_session
 from shared.messages import LearnRequest
@@ -59,7 +61,10 @@ def run_servo_demo(args: argparse.Namespace) -> int:
         "API_PORT": str(free_local_port()),
     }
     if getattr(args, "model", None) is not None:  # a model learned before (by this demo) is served as it is
-        ModelStore(out / "api-model").save(ModelStore(args.model).load())
+        try:
+            ModelStore(out / "api-model").save(ModelStore(args.model).load())
+        except ModelError as exc:
+            raise CliError(f"--model {args.model}: {exc}") from exc
     else:
         print(f"learning the planar 2R arm over the local stack (logs in {out / 'stack'}) ...", file=sys.stderr)
         cfg = _stack(out, env)
@@ -83,10 +88,12 @@ def run_servo_demo(args: argparse.Namespace) -> int:
             print("servo to (-pi/4, -pi/4), Kp = 1, Kd = (1, 0.5) ...", file=sys.stderr)
             config = ServoConfig(dict(zip(names, GOAL, strict=True)), kp=KP, kd=KD, timeout_s=90, stale_s=STALE_S)
             record = servo(session, config, first.joint_map)
-    except ServoError as exc:
+    except (ServoError, MapError) as exc:
         raise CliError(str(exc)) from exc
     finally:
         stack.down(cfg)
+    if not len(record.t):
+        raise CliError(f"the servo acted on no estimate ({record.verdict})")
     home = build_scene(mjcf, None, texture=False, rng=np.random.default_rng(0)).home  # the reference configuration
     jmap = record.joint_map
     truth_target = np.array(home, float)

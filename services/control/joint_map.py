@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from shared.messages import JointState
+
 GAIN_RANGE = (0.75, 1.33)  # |estimated step / commanded step| of a joint and the one it stands for
 CROSSTALK = 0.25  # at most this share of a step shows in another learned joint
 
@@ -21,14 +23,20 @@ class MapError(ValueError):
 
 @dataclass(frozen=True)
 class JointMap:
-    """Learned joint ``i`` (of ``model_names``) stands for command joint ``joint[i]`` (of ``command_names``):
-    ``q_command = sign[i] * q_learned[i] + offset[i]``."""
+    """Learned joint ``i`` (of ``model_names``, those of model ``model_version``) stands for command joint
+    ``joint[i]`` (of ``command_names``): ``q_command = sign[i] * q_learned[i] + offset[i]``."""
 
     model_names: list[str]
     command_names: list[str]
     joint: np.ndarray  # (I,) int
     sign: np.ndarray  # (I,) +-1
     offset: np.ndarray  # (I,)
+    model_version: str
+
+    def fits(self, state: JointState) -> bool:
+        """Whether estimate ``state`` is of the model this map was probed with (a rollback or a newly learned
+        model can renumber, add or turn the learned joints)."""
+        return state.model_version == self.model_version and list(state.name) == self.model_names
 
     def to_command(self, q_learned: np.ndarray) -> np.ndarray:
         """The command joints' values (Jc,) from learned values (I,); NaN for those no learned joint stands for."""
@@ -45,6 +53,7 @@ class JointMap:
 
 
 def fit_map(
+    model_version: str,
     model_names: list[str],
     command_names: list[str],
     command0: np.ndarray,
@@ -52,7 +61,7 @@ def fit_map(
     steps: np.ndarray,
     learned: np.ndarray,
 ) -> JointMap:
-    """The map from a probe: at command values ``command0`` (Jc,) the estimate was ``learned0`` (I,); after
+    """The map from a probe of model ``model_version``: at command values ``command0`` (Jc,) the estimate was ``learned0`` (I,); after
     moving command joint ``m`` alone by ``steps[m]``, the estimate was ``learned[m]`` (Jc, I). Each learned joint
     is matched one to one to the command joint whose step it follows (by the largest responses); the match must
     follow the step within ``GAIN_RANGE`` and show under ``CROSSTALK`` of the other steps. Raises
@@ -77,4 +86,4 @@ def fit_map(
             raise MapError(f"learned joint {name} follows {cmd} but also moves with another joint ({others.max():.2f})")
     sign = np.sign(gain)
     offset = np.asarray(command0, float)[joint] - sign * np.asarray(learned0, float)
-    return JointMap(list(model_names), list(command_names), joint, sign, offset)
+    return JointMap(list(model_names), list(command_names), joint, sign, offset, model_version)

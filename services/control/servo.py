@@ -136,12 +136,14 @@ class EstimateFeed:
         self._sub.undeclare()
 
 
-def _estimate_after(feed: EstimateFeed, stamp: float, timeout_s: float) -> np.ndarray:
+def _estimate_after(feed: EstimateFeed, stamp: float, timeout_s: float, version: str) -> np.ndarray:
     state = feed.after(stamp, timeout_s)
     if state is None:
         raise ServoError(
             f"no live estimate on obik/joints within {timeout_s:.0f} s (is the api following obik/sim/live?)"
         )
+    if state.model_version != version:
+        raise ServoError(f"the model changed during the probe ({version} -> {state.model_version}): probe again")
     return np.array(state.position, float)
 
 
@@ -161,11 +163,11 @@ def probe(link: SimLink, feed: EstimateFeed, config: ServoConfig) -> tuple[Joint
         step = size if c0[m] + size <= hi or c0[m] - size < lo else -size
         link.command({name: c0[m] + step})
         moved = link.wait_arrived()
-        learned.append(_estimate_after(feed, moved.stamp, 3 * config.stale_s))
+        learned.append(_estimate_after(feed, moved.stamp, 3 * config.stale_s, estimate.model_version))
         steps.append(step)
         link.command({name: c0[m]})
     back = link.wait_arrived()
-    jmap = fit_map(estimate.name, state.names, c0, learned0, np.array(steps), np.array(learned))
+    jmap = fit_map(estimate.model_version, estimate.name, state.names, c0, learned0, np.array(steps), np.array(learned))
     log.info(
         "joint map: %s",
         ", ".join(f"{n}->{jmap.command_names[j]}" for n, j in zip(jmap.model_names, jmap.joint, strict=True)),
@@ -223,10 +225,17 @@ def servo(session: zenoh.Session, config: ServoConfig, jmap: JointMap | None = N
         loop = pd.ServoState.start(np.array(state.targets), time.time())
         rows: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, float]] = []
         verdict: pd.Verdict | None = None
+        seen = loop.started  # the newest estimate's stamp looked at, usable or not: each is looked at once
         while verdict is None:
-            estimate = feed.after(loop.stamp or loop.started, config.stale_s)
+            estimate = feed.after(seen, config.stale_s)
             now = time.time()
             if estimate is not None and estimate.stamp is not None:
+                seen = estimate.stamp
+                if not jmap.fits(estimate):
+                    raise ServoError(
+                        f"the model changed since the probe ({jmap.model_version} -> {estimate.model_version}): "
+                        "probe again"
+                    )
                 q = jmap.to_command(np.array(estimate.position, float))
                 q[~jmap.mapped] = target[~jmap.mapped]
                 if pd.usable(q, estimate.stamp, now, stopping):

@@ -73,7 +73,7 @@ class RegistryAnswers:
         except (ValueError, OSError) as exc:  # ModelError, UnknownVersion, CodecError, InvalidName; a disk fault
             _refuse(query, exc)
             return
-        query.reply(topics.MODEL_CURRENT, codec.encode(describe(model.doc, current=True)))
+        query.reply(topics.MODEL_CURRENT, codec.encode(describe(model.version, model.doc, current=True)))
         query.drop()  # answered and finalised before the report is drawn
         self._made_current(model)
 

@@ -56,10 +56,13 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def describe(doc: Mapping, current: bool) -> ModelVersion:
-    """The registry's entry of the version whose ``model.json`` is ``doc``."""
+def describe(version: str, doc: Mapping, current: bool) -> ModelVersion:
+    """The registry's entry of kept ``version``, whose ``model.json`` is ``doc``; raises ``ValueError`` where
+    ``doc`` names another version (a damaged or hand-copied file)."""
+    if doc.get("version") != version:
+        raise ValueError(f"model-{version}.json names version {doc.get('version')!r}")
     created = doc.get("created", "")
-    return ModelVersion(doc["version"], str(created), current, len(doc["bodies"]), len(doc["joints"]))
+    return ModelVersion(version, str(created), current, len(doc["bodies"]), len(doc["joints"]))
 
 
 class ModelStore:
@@ -222,7 +225,7 @@ class ModelStore:
         out = []
         for v in self.versions():
             try:
-                out.append(describe(self.doc(v), v == current))
+                out.append(describe(v, self.doc(v), v == current))
             except (ModelError, InvalidName, KeyError, TypeError, ValueError):
                 continue
         return out

@@ -115,6 +115,17 @@ def test_a_rollback_to_a_damaged_version_changes_nothing(tmp_path, two_joint_mod
     assert store.load().version == "v1"
 
 
+@pytest.mark.parametrize("named", [7, "bad name!", "v1"])
+def test_a_kept_file_that_names_another_version_is_left_out_of_the_listing(tmp_path, two_joint_model, named):
+    store = ModelStore(tmp_path)
+    for m in versions(two_joint_model[1], 3):
+        store.save(m)
+    path = tmp_path / "model-v0.json"
+    path.write_text(json.dumps({**json.loads(path.read_text()), "version": named}))
+    assert [e.version for e in store.catalogue()] == ["v2", "v1"]
+    assert [e.current for e in store.catalogue()] == [True, False]
+
+
 @pytest.mark.parametrize("crash_at", ["keypoints-v1.npz", "figures-v1.npz", "model-v1.json", "model.json"])
 def test_a_save_that_dies_between_writes_leaves_a_readable_current_model(
     tmp_path, two_joint_model, monkeypatch, crash_at

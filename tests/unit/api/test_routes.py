@@ -271,5 +271,7 @@ def test_an_image_set_without_a_stream_is_a_cold_start(mechanism, monkeypatch):
     assert c.post("/v1/estimate", files=files, headers={"X-Obik-Stream": "other"}).status_code == 429
     r = c.post("/v1/estimate", files=files, headers={"X-Obik-Stream": "s" * 65})
     assert r.status_code == 422 and "invalid stream" in r.json()["detail"]
+    r = c.post("/v1/estimate", files=files, headers={"X-Obik-Stream": "sim-live"})
+    assert r.status_code == 422 and "live simulator" in r.json()["detail"]  # the live follower's own stream
     header = c.get("/openapi.json").json()["paths"]["/v1/estimate"]["post"]["parameters"][0]
     assert header["name"] == "x-obik-stream" and "cold start" in header["description"]

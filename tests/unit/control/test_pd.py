@@ -5,6 +5,7 @@ import pytest
 
 from services.control import pd
 from services.control.joint_map import MapError, fit_map
+from shared.messages import JointState
 
 LO, HI = np.full(2, -2.0), np.full(2, 2.0)
 
@@ -104,12 +105,19 @@ def test_the_joint_map_matches_learned_joints_to_command_joints_with_sign_and_of
     learned = np.tile(learned0, (3, 1))
     for i, (m, sign) in truth.items():
         learned[m, i] += sign * step[m] * 1.02
-    jmap = fit_map(["joint_1", "joint_2"], ["a", "b", "c"], c0, learned0, step, learned)
+    jmap = fit_map("v1", ["joint_1", "joint_2"], ["a", "b", "c"], c0, learned0, step, learned)
     np.testing.assert_array_equal(jmap.joint, [1, 0])
     np.testing.assert_array_equal(jmap.sign, [-1, 1])
     np.testing.assert_allclose(jmap.to_command(learned0)[:2], c0[:2])
     assert jmap.to_command(learned0)[2] != jmap.to_command(learned0)[2]  # NaN: no learned joint stands for it
     np.testing.assert_array_equal(jmap.mapped, [True, True, False])
+
+    def estimate(version, names):
+        return JointState(version, names, [0.0] * len(names), ["revolute"] * len(names), 0.0, 0.0)
+
+    assert jmap.fits(estimate("v1", ["joint_1", "joint_2"]))
+    assert not jmap.fits(estimate("v2", ["joint_1", "joint_2"]))  # a rollback or a new model: probe again
+    assert not jmap.fits(estimate("v1", ["joint_1"]))
     still = np.tile(learned0, (3, 1))
     with pytest.raises(MapError, match="not one to one"):
-        fit_map(["joint_1", "joint_2"], ["a", "b", "c"], c0, learned0, step, still)
+        fit_map("v1", ["joint_1", "joint_2"], ["a", "b", "c"], c0, learned0, step, still)
