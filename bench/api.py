@@ -2,7 +2,9 @@
 posting a held-out sequence in order, and estimates per second with 4 concurrent clients (each on its own
 connection, together posting the sequence twice, in order), against
 ``obik serve`` (its own process, real uvicorn on 127.0.0.1; the clients do not share its interpreter). Also the
-joint error of those estimates against the simulator's ground truth.
+joint error of those estimates against the simulator's ground truth, and cold starts: the image sets of another
+run (``COLD_SETS`` configurations), each posted alone without a stream, with the share in which every body was
+found, their joint errors and latency.
 Run: ``python -m bench.api`` (records and learns a UR5 multisine model first)."""
 
 from __future__ import annotations
@@ -37,6 +39,9 @@ from tests.conftest import free_port, image_set_files, wait_for
 STREAM = {"X-Obik-Stream": "held-out"}  # the clients post one stream of image sets (without it: cold starts)
 
 
+COLD_SETS = 100  # image sets, each estimated alone
+
+
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
@@ -45,11 +50,13 @@ def main() -> None:
         reference = {c.id: (ds.rgb(c.id, 0), depth_to_mm(np.nan_to_num(ds.depth(c.id, 0)))) for c in ds.cameras}
         model = ModelStore(tmp / "model").save(build_model(learn(tracks), tracks, list(ds.cameras), reference))
         held = Dataset.open(record(Simulation.prepare(SimConfig(frames=40, seed=2)), tmp / "held"))
+        cold = Dataset.open(record(Simulation.prepare(SimConfig(frames=COLD_SETS, seed=3)), tmp / "cold"))
         port = free_port()
         serve = [sys.executable, "-m", "services.cli", "serve", "--model", str(tmp / "model"), "--port", str(port)]
         server = subprocess.Popen(serve)
         try:
             measured = _measure(f"http://127.0.0.1:{port}", model, held)
+            measured |= _cold_starts(f"http://127.0.0.1:{port}", model, cold)
         finally:
             server.terminate()
             server.wait(timeout=10)
@@ -102,6 +109,25 @@ def _measure(api: str, model, held: Dataset) -> dict:
         "held_out_joint_error_deg_median": float(np.nanmedian(errors)),
         "held_out_joint_error_deg_p95": float(np.nanpercentile(errors, 95)),
         "held_out_not_estimated_share": float(np.isnan(errors).mean()),
+    }
+
+
+def _cold_starts(api: str, model, cold: Dataset) -> dict:
+    """Each image set of ``cold`` (a multisine run of another seed) posted alone, without a stream: estimated
+    from itself, nothing followed. Errors over the matched joints; a null value counts as not estimated."""
+    with httpx.Client(timeout=60) as client:
+        answers = [client.post(api + "/v1/estimate", files=image_set_files(cold, k)).json() for k in range(cold.frames)]
+    truths = ev.truth_from_ground_truth(json.loads((cold.root / "ground_truth.json").read_text()))
+    matched = ev.match_by_geometry(model.doc["joints"], truths)
+    est = np.array([[np.nan if v is None else v for v in a["position"]] for a in answers])
+    errors = np.stack([np.degrees(ev.value_error(t.values, est[:, i])) for i, t in matched.items()], axis=1)
+    return {
+        "cold_start_image_sets": cold.frames,
+        "cold_start_all_bodies_found_share": float(np.mean([not a["bodies_missing"] for a in answers])),
+        "cold_start_not_estimated_share": float(np.isnan(errors).mean()),
+        "cold_start_joint_error_deg_median": float(np.nanmedian(errors)),
+        "cold_start_joint_error_deg_p95": float(np.percentile(np.nan_to_num(errors, nan=np.inf), 95)),
+        "cold_start_latency_ms_p50": statistics.median(a["latency_ms"] for a in answers),
     }
 
 

@@ -103,6 +103,25 @@ ROWS: tuple[Row, ...] = (
     ),
     ("gateway latency p95", lambda r: _get(r, "api", "latency_ms_p95"), lambda r: None, "ms"),
     ("gateway estimates/s, 4 clients", lambda r: _get(r, "api", "estimates_per_s_4_clients"), lambda r: None, "/s"),
+    (
+        "UR5 cold starts: every body found",
+        lambda r: _get(r, "api", "cold_start_all_bodies_found_share"),
+        lambda r: None,
+        "",
+    ),
+    (
+        "UR5 cold starts: joint error median",
+        lambda r: _get(r, "api", "cold_start_joint_error_deg_median"),
+        lambda r: None,
+        "deg",
+    ),
+    (
+        "UR5 cold starts: joint error p95",
+        lambda r: _get(r, "api", "cold_start_joint_error_deg_p95"),
+        lambda r: None,
+        "deg",
+    ),
+    ("UR5 cold starts: latency p50", lambda r: _get(r, "api", "cold_start_latency_ms_p50"), lambda r: None, "ms"),
     ("tracker TAP-Vid AJ (UR5)", lambda r: _get(r, "tracker", "AJ"), lambda r: None, ""),
     ("tracker 3D error median (UR5)", lambda r: _get(r, "tracker", "median_mm"), lambda r: None, "mm"),
     (

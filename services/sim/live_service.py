@@ -5,6 +5,11 @@ simulator's joints riding beside (``FrameSet.truth``); a queryable on ``obik/sim
 
 Frames go out with drop-on-congestion and are never queued here: a frame set that cannot be rendered by its
 time is skipped, not caught up on (the mechanism moves in wall-clock time either way).
+
+While a learning run is under way in the stack (from its first status on ``obik/run/status/**`` until it is
+finished, or ``LEARNING_QUIET_S`` without news of it), live rendering pauses: on a machine of a few cores the
+live frames would take the CPU the run's recording, tracking and learning need (a compose stack's learning run
+did not finish in 400 s beside a live simulator at 2 frame sets/s). Commands are still taken meanwhile.
 """
 
 from __future__ import annotations
@@ -20,13 +25,36 @@ from services.sim.live import CommandRefused, Mechanism, Speeds, check_command
 from services.sim.settings import SimSettings
 from services.sim.simulator import SimConfig, Simulation
 from shared import codec, topics
-from shared.messages import FrameSet, JointCommand, SimJoints, SimState
+from shared.messages import FrameSet, JointCommand, RunStatus, SimJoints, SimState
+from shared.runs import run_finished
 from shared.service import Stop, guarded, spawn
 
 log = logging.getLogger(__name__)
 
 LIVE_RUN = "live"
 RATE_LOG_S = 30.0  # how often the reached rate is logged
+LEARNING_QUIET_S = 120.0  # a learning run not heard of for this long is taken as over (its services died)
+
+
+class LearningRuns:
+    """The learning runs under way in the stack, from their statuses (thread-safe)."""
+
+    def __init__(self, quiet_s: float = LEARNING_QUIET_S) -> None:
+        self._heard: dict[str, float] = {}  # run id -> when last heard of (monotonic seconds)
+        self._quiet_s = quiet_s
+        self._lock = threading.Lock()
+
+    def take(self, status: RunStatus, now: float) -> None:
+        with self._lock:
+            if run_finished(status):
+                self._heard.pop(status.run_id, None)
+            else:
+                self._heard[status.run_id] = now
+
+    def active(self, now: float) -> bool:
+        with self._lock:
+            self._heard = {r: t for r, t in self._heard.items() if now - t < self._quiet_s}
+            return bool(self._heard)
 
 
 class LiveSim:
@@ -37,7 +65,12 @@ class LiveSim:
         self._lock = threading.Lock()
         self._mechanism: Mechanism | None = None  # set once the worker has prepared the scene
         self._commands = session.declare_queryable(topics.SIM_COMMAND, guarded(self._on_command))
+        self.learning = LearningRuns()
+        self._statuses = session.declare_subscriber(topics.RUN_STATUS_ALL, guarded(self._on_status))
         self._worker = spawn("sim-live", self._run, stop)
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        self.learning.take(codec.decode(sample.payload.to_bytes(), RunStatus), time.monotonic())
 
     def config(self) -> SimConfig:
         s = self.settings
@@ -87,9 +120,16 @@ class LiveSim:
         try:
             seq, counted, since = 0, 0, time.monotonic()
             last = due = time.monotonic()
+            paused = False
             while not self._stop.is_set():
                 if (wait := due - time.monotonic()) > 0:
                     self._stop.wait(wait)
+                    continue
+                if self.learning.active(time.monotonic()) != paused:
+                    paused = not paused
+                    log.info("live: %s", "paused while a learning run is under way" if paused else "resumed")
+                if paused:
+                    due = time.monotonic() + period
                     continue
                 now, stamp = time.monotonic(), time.time()
                 with self._lock:
@@ -122,6 +162,7 @@ class LiveSim:
         self._stop.set()
         self._worker.join(timeout=10)
         self._commands.undeclare()
+        self._statuses.undeclare()
         self._frames.undeclare()
 
 

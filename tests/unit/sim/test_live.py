@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from services.sim.live import CommandRefused, Mechanism, Speeds, check_command
+from services.sim.live_service import LearningRuns
 from services.sim.scene import build_scene, zoo_mjcf
+from shared.messages import RunStatus
 
 ACTUATED = """
 <mujoco>
@@ -97,3 +99,18 @@ def test_position_actuators_drive_their_joints_and_the_rest_stays_kinematic(tmp_
     assert q[-1][0] == pytest.approx(0.5, abs=0.02)  # ... and arrives, held against gravity by its gain
     assert q[-1][1] == pytest.approx(0.05, abs=1e-12)
     assert all(-1 <= x[0] <= 1 and 0 <= x[1] <= 0.1 for x in q)
+
+
+def test_live_rendering_pauses_while_a_learning_run_is_under_way():
+    runs = LearningRuns(quiet_s=60.0)
+    assert not runs.active(0.0)
+    runs.take(RunStatus("r1", "sim", "running", "sim", "recording"), 1.0)
+    runs.take(RunStatus("r1", "sim", "done", "sim"), 2.0)
+    assert runs.active(3.0)  # the tracker and the structure service still work on it
+    runs.take(RunStatus("r1", "structure", "done", "structure"), 4.0)
+    assert not runs.active(5.0)
+    runs.take(RunStatus("r2", "tracker", "running", "tracker"), 10.0)
+    runs.take(RunStatus("r3", "api", "running", "requested"), 10.0)
+    runs.take(RunStatus("r2", "tracker", "failed", "tracker", "lost frames"), 11.0)
+    assert runs.active(12.0)  # r3
+    assert not runs.active(71.0)  # r3 not heard of for a minute: its services are gone
