@@ -186,7 +186,13 @@ def test_learned_model_estimates_held_out_frames(stack, learned, held_out):
     ((i, truth),) = ev.match_by_geometry(learned["joints"], truths).items()
     got: queue.Queue = queue.Queue()
     with open_session(stack.bus()) as session:
-        sub = session.declare_subscriber(topics.JOINTS, lambda s: got.put(json.loads(s.payload.to_bytes())))
+
+        def on_joints(sample) -> None:
+            state = json.loads(sample.payload.to_bytes())
+            if state.get("stamp") is None:  # an image set's, not the live follower's (those carry their frame's stamp)
+                got.put(state)
+
+        sub = session.declare_subscriber(topics.JOINTS, on_joints)
         answers = []
         with httpx.Client(timeout=30) as client:
             for k in range(held_out.frames):
