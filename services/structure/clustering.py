@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.cluster import hierarchy
-from scipy.spatial.distance import squareform
 
 
 @dataclass(frozen=True)
@@ -56,8 +55,20 @@ def _renumber(labels: np.ndarray, min_size: int) -> np.ndarray:
     return out
 
 
+def condensed(q: np.ndarray) -> np.ndarray:
+    """The upper triangle of ``q`` (N, N), row by row, as float64: scipy's condensed form (what
+    ``squareform(q.astype(np.float64))`` gives, without a float64 copy of the whole matrix)."""
+    N = len(q)
+    out = np.empty(N * (N - 1) // 2)
+    start = 0
+    for i in range(N - 1):
+        out[start : start + N - 1 - i] = q[i, i + 1 :]
+        start += N - 1 - i
+    return out
+
+
 def complete_linkage(q: np.ndarray, threshold: float, min_size: int = 3) -> Clustering:
-    Z = hierarchy.linkage(squareform(q.astype(np.float64), checks=False), method="complete")
+    Z = hierarchy.linkage(condensed(q), method="complete")
     labels = hierarchy.fcluster(Z, t=threshold, criterion="distance") - 1
     return Clustering(_renumber(labels, min_size), "complete", None, threshold, Z)
 

@@ -113,7 +113,7 @@ def _fit_revolute(
     R: np.ndarray, t: np.ndarray, rotvec: np.ndarray, X: np.ndarray, use: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Axis (3,), point (3,), angles (K,) and per-frame residuals (K,) of a revolute model fitted on frames ``use``."""
-    a = _orient(np.linalg.svd(rotvec[use])[2][0])
+    a = _orient(np.linalg.svd(rotvec[use], full_matrices=False)[2][0])
     theta = rotvec @ a
     A = (R[use] - np.eye(3)).reshape(-1, 3)
     c = np.linalg.lstsq(A, -t[use].reshape(-1), rcond=None)[0]
@@ -132,7 +132,7 @@ def _fit_prismatic(
     times the child's distance from the origin)."""
     c = X.mean(0)
     moved = R @ c + t - c
-    a = _orient(np.linalg.svd(moved[use])[2][0])
+    a = _orient(np.linalg.svd(moved[use], full_matrices=False)[2][0])
     d = moved @ a
     observed = X @ np.swapaxes(R, 1, 2) + t[:, None]
     return a, d, _frame_rms(observed, X[None] + d[:, None, None] * a)

@@ -25,7 +25,7 @@ from services.structure.noise import NoiseModel, from_jitter, from_static, from_
 from services.structure.refine import refine
 from services.structure.rigid import BodyPoses
 from services.structure.segment import pose_body, split
-from services.structure.statistics import dissimilarity, pairwise_deviation
+from services.structure.statistics import rigidity
 from shared.rig import Camera
 from shared.tracks import Tracks3D
 
@@ -136,14 +136,22 @@ def learn(
         noise = from_jitter(tracks)
     _check(tracks, config)
     ref = config.reference_frame
-    s, n = pairwise_deviation(tracks.points, tracks.visible, noise.sigma_max, config.min_pair_frames)
     reference = tracks.points[ref]
-    q = dissimilarity(s, n, lambda i, j: noise.pair_sigma(reference, i, j), noise.dof, noise.sigma_max)
+    pairs = rigidity(
+        tracks.points,
+        tracks.visible,
+        lambda i, j: noise.pair_sigma(reference, i, j),
+        noise.dof,
+        noise.sigma_max,
+        config.min_pair_frames,
+    )
+    q = pairs.q
     if config.clustering == "complete":
         clusters = cl.complete_linkage(q, config.threshold, config.min_body)
     elif config.clustering == "quasi-clique":
-        measured = n >= config.min_pair_frames
-        clusters = cl.quasi_cliques(q, config.threshold, config.gamma, config.min_body, config.max_missing, measured)
+        clusters = cl.quasi_cliques(
+            q, config.threshold, config.gamma, config.min_body, config.max_missing, pairs.measured
+        )
     else:
         raise LearnError(f"unknown clustering {config.clustering!r}: use quasi-clique or complete")
     log.info("clustering %s: %d bodies, %d tracks unassigned", clusters.method, clusters.clusters, clusters.unassigned)

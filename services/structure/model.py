@@ -9,14 +9,15 @@ from datetime import UTC, datetime
 
 import numpy as np
 from scipy.cluster import hierarchy
-from scipy.spatial.distance import squareform
 
-from services.structure.clustering import sorted_order
+from services.structure.clustering import condensed, sorted_order
 from services.structure.kinematics import KinematicModel
 from services.structure.learn import Learned
 from services.structure.model_codec import FORMAT, Model, reference_pngs
 from shared.rig import Camera, camera_dicts
 from shared.tracks import Tracks3D
+
+SORT_ROWS = 512  # rows of q sorted by cluster at a time
 
 
 def new_version() -> str:
@@ -111,11 +112,15 @@ def figures_arrays(learned: Learned) -> dict[str, np.ndarray]:
     the learned joint values over the learning frames (T, J)."""
     Z = learned.clustering.linkage
     if Z is None:
-        Z = hierarchy.linkage(squareform(learned.q.astype(np.float64), checks=False), method="complete")
+        Z = hierarchy.linkage(condensed(learned.q), method="complete")
     order = sorted_order(learned.clustering.labels)
+    q_sorted = np.empty(learned.q.shape, np.float16)
+    for start in range(0, len(order), SORT_ROWS):  # by blocks of rows: no float32 copy of the whole matrix
+        rows = order[start : start + SORT_ROWS]
+        q_sorted[start : start + len(rows)] = learned.q[rows][:, order]
     return {
         "linkage": Z,
-        "q_sorted": learned.q[np.ix_(order, order)].astype(np.float16),
+        "q_sorted": q_sorted,
         "q_order": order,
         "labels": learned.clustering.labels,
         "rotation_singular_values": np.array([j.rot_singular for j in learned.chain.joints]).reshape(-1, 3),

@@ -74,7 +74,7 @@ def dissimilarity_image(q_sorted: np.ndarray, labels_sorted: np.ndarray) -> np.n
     n = len(q_sorted)
     side = min(n, MATRIX_MAX)
     idx = (np.arange(side) * n) // side
-    q = np.nan_to_num(np.asarray(q_sorted, np.float32)[np.ix_(idx, idx)], nan=1.0)
+    q = np.nan_to_num(np.asarray(q_sorted)[np.ix_(idx, idx)].astype(np.float32), nan=1.0)
     img = cv2.applyColorMap(np.clip(q * 255, 0, 255).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
     img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     lab = np.asarray(labels_sorted)[idx]

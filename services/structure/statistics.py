@@ -6,10 +6,12 @@ expected for a rigid pair, ``F_ij = s_ij^2 / s0_ij^2`` and ``q_ij = CDF_F(F_ij; 
 probability that the pair's distance varies by more than noise: spread over [0, 1] for rigid pairs, near 1 for
 pairs on different bodies.
 
-The statistics stream over blocks of rows (never the (N, N, T) tensor; memory O(N^2 + block * N * T)), with
-distances by a numba kernel, the median from row sorts (numpy's SIMD sort beats selection here) and the MAD read
-off the sorted row by bisection (no second sort), blocks in
-two threads (the kernel and the sorts release the GIL; the kernel is serial, so no threading layer is involved).
+The statistics stream over tiles of pairs (contiguous runs of the upper triangle, ``TILE_VALUES`` distances
+each: cache-sized, so distances, sort and MAD stay in cache), each tile going from positions to q at once: the
+only (N, N) arrays are q and which pairs were measured; nothing else grows with N^2 or N^2 T. Distances by a
+numba kernel, the median from row sorts (numpy's SIMD sort beats selection here) and the MAD read off the sorted
+row by bisection (no second sort), tiles in two threads (the kernels and the sorts release the GIL; the kernels
+are serial, so no threading layer is involved).
 Screening: with per-track noise given (each track's largest deviation in any direction, so that a pair's noise
 deviation is at most ``sqrt(sigma_i^2 + sigma_j^2)``), each pair's deviation is first computed on every
 ``stride``-th frame; a pair whose screened deviation exceeds ``screen`` times that bound is certainly not rigid
@@ -19,8 +21,10 @@ statistics.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -28,7 +32,7 @@ from scipy import special
 
 from shared.masked import MAD_TO_SIGMA
 
-BLOCK_PAIRS = 100_000  # pairs per block: at 200 frames their distances take 80 MB
+TILE_VALUES = 1 << 20  # distances per tile of pairs (4 MB; 5242 pairs at 200 frames)
 SCREEN = 3.0  # a screened deviation this many times the noise bound clears a pair
 SCREEN_MIN_FRAMES = 8  # a screened deviation needs this many shared frames
 Q_SATURATED = 1 - 1e-6  # q beyond it is set to 1 (F is then past the F quantile of this order)
@@ -100,124 +104,152 @@ def _pair_distances(xyz: np.ndarray, ii: np.ndarray, jj: np.ndarray) -> tuple[np
     return d, n
 
 
-def _block(
+@numba.njit(cache=True, nogil=True)
+def _pair_counts(seen: np.ndarray, ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
+    """Frames (K,) int32 in which both tracks of pairs (ii[k], jj[k]) are seen, from ``seen`` (N, T) bool."""
+    n = np.zeros(len(ii), np.int32)
+    for k in range(len(ii)):
+        a, b = seen[ii[k]], seen[jj[k]]
+        c = 0
+        for t in range(len(a)):
+            c += a[t] & b[t]
+        n[k] = c
+    return n
+
+
+def _deviations(
     xyz: np.ndarray,
+    seen: np.ndarray,
     screened: np.ndarray | None,
     sigma: np.ndarray | None,
-    rows: range,
+    ii: np.ndarray,
+    jj: np.ndarray,
     min_frames: int,
     screen: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pairs (i, j > i) of rows ``rows``: their indices and deviations."""
-    N = xyz.shape[1]
-    ii = np.concatenate([np.full(N - i - 1, i, np.int64) for i in rows])
-    jj = np.concatenate([np.arange(i + 1, N, dtype=np.int64) for i in rows])
+) -> tuple[np.ndarray, np.ndarray]:
+    """Deviations (K,) float32 (NaN where a pair shares fewer than ``min_frames`` frames) and shared frame
+    counts (K,) int32 of pairs (ii[k], jj[k]); pairs cleared by screening keep their screened deviation."""
     dev = np.full(len(ii), np.nan, np.float32)
+    n = np.empty(len(ii), np.int32)
     exact = np.ones(len(ii), bool)
     if screened is not None and sigma is not None:
         d, ns = _pair_distances(screened, ii, jj)
         quick = _robust_rows(d, ns)
         far = (ns >= min(min_frames, SCREEN_MIN_FRAMES)) & (quick > screen * np.sqrt(sigma[ii] ** 2 + sigma[jj] ** 2))
         dev[far] = quick[far]
+        n[far] = _pair_counts(seen, ii[far], jj[far])
         exact[far] = False
     sel = np.flatnonzero(exact)
-    d, n = _pair_distances(xyz, ii[sel], jj[sel])
-    dev[sel] = np.where(n >= min_frames, _robust_rows(d, n), np.nan)
-    return ii, jj, dev
+    d, ne = _pair_distances(xyz, ii[sel], jj[sel])
+    dev[sel] = np.where(ne >= min_frames, _robust_rows(d, ne), np.nan)
+    n[sel] = ne
+    return dev, n
 
 
-def pairwise_deviation(
+def _tile_pairs(N: int, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (i, j > i) number ``start`` to ``stop`` of the upper triangle of (N, N), row by row."""
+    k = np.arange(start, stop, dtype=np.int64)
+    rows = np.arange(N, dtype=np.int64)
+    first = rows * (2 * N - rows - 1) // 2  # the number of the first pair (i, i + 1) of each row
+    ii = np.searchsorted(first, k, side="right") - 1
+    return ii, k - first[ii] + ii + 1
+
+
+@dataclass(frozen=True)
+class Rigidity:
+    q: np.ndarray  # (N, N) float32 dissimilarity in [0, 1]: 1 where a pair is unmeasured, 0 on the diagonal
+    measured: np.ndarray  # (N, N) bool: pairs seen together in at least min_frames frames (False on the diagonal)
+
+
+def rigidity(
     points: np.ndarray,
     visible: np.ndarray,
+    s0: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    n_noise: int,
     sigma: np.ndarray | None = None,
     min_frames: int = 10,
     screen: float = SCREEN,
     stride: int = 8,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Robust deviations ``s`` (N, N) float32 metres (NaN where a pair shares fewer than ``min_frames``
-    frames, and on the diagonal) and shared frame counts ``n`` (N, N) int32 of tracks ``points`` (T, N, 3)
-    with ``visible`` (T, N). With per-track noise ``sigma`` (N,) metres (the largest in any direction), clearly
-    non-rigid pairs are screened (see the module docstring); without it every pair is exact."""
-    N = visible.shape[1]
+) -> Rigidity:
+    """The dissimilarity of every pair of tracks ``points`` (T, N, 3) with ``visible`` (T, N), from its robust
+    deviation and shared frames (:func:`dissimilarity`); ``s0`` gives the rigid pairs' expected deviation (K,)
+    of pairs (i, j). With per-track noise ``sigma`` (N,) metres (the largest in any direction), clearly
+    non-rigid pairs are screened (see the module docstring) and pairs saturated at the largest possible s0 get
+    q = 1 without it; without ``sigma`` every pair is exact. Tiles of ``TILE_VALUES // T`` pairs, in two threads:
+    beyond q and ``measured``, memory does not grow with N^2 T."""
+    T, N = visible.shape
     pts = np.asarray(points, np.float32)
     seen = np.asarray(visible, bool) & np.isfinite(pts).all(-1)
     xyz = np.ascontiguousarray(np.where(seen[..., None], pts, np.nan).transpose(2, 1, 0))  # (3, N, T)
+    seen_nt = np.ascontiguousarray(seen.T)
     screened = np.ascontiguousarray(xyz[:, :, ::stride]) if sigma is not None and stride > 1 else None
     sig = None if sigma is None else np.asarray(sigma, np.float32)
-    frames = seen.astype(np.float32)
-    cnt = np.rint(frames.T @ frames).astype(np.int32)  # exact: counts stay far below 2^24
-    np.fill_diagonal(cnt, 0)
-    s = np.full((N, N), np.nan, np.float32)
-    blocks, start = [], 0
-    while start < N:
-        b = max(1, BLOCK_PAIRS // max(1, N - start))
-        blocks.append(range(start, min(N, start + b)))
-        start += b
+    q = np.ones((N, N), np.float32)
+    measured = np.zeros((N, N), bool)
+    pairs, step = N * (N - 1) // 2, max(1, TILE_VALUES // max(T, 1))
 
-    def run(rows: range) -> None:
-        ii, jj, dev = _block(xyz, screened, sig, rows, max(min_frames, 2), screen)
-        s[ii, jj] = s[jj, ii] = dev
+    def run(start: int) -> None:
+        ii, jj = _tile_pairs(N, start, min(pairs, start + step))
+        dev, n = _deviations(xyz, seen_nt, screened, sig, ii, jj, max(min_frames, 2), screen)
+        qk = dissimilarity(dev, n, ii, jj, s0, n_noise, sigma, T).astype(np.float32)
+        q[ii, jj] = q[jj, ii] = qk
+        measured[ii, jj] = measured[jj, ii] = n >= min_frames
 
     with ThreadPoolExecutor(max_workers=2) as pool:
-        list(pool.map(run, blocks))
-    return s, cnt
-
-
-def _f_cdf(x: np.ndarray, dfn: np.ndarray, dfd: int, parts: int = 2) -> np.ndarray:
-    """The F distribution's CDF at ``x`` with ``(dfn, dfd)`` degrees of freedom, in ``parts`` threads (the ufunc
-    releases the GIL)."""
-    out = np.empty(len(x))
-    cuts = np.linspace(0, len(x), parts + 1).astype(int)
-
-    def run(k: int) -> None:
-        a, b = cuts[k], cuts[k + 1]
-        special.fdtr(dfn[a:b], dfd, x[a:b], out=out[a:b])
-
-    with ThreadPoolExecutor(max_workers=parts) as pool:
-        list(pool.map(run, range(parts)))
-    return out
+        list(pool.map(run, range(0, pairs, step)))
+    np.fill_diagonal(q, 0.0)
+    return Rigidity(q, measured)
 
 
 @numba.njit(cache=True, nogil=True)
 def _unsaturated(s: np.ndarray, n: np.ndarray, bound: np.ndarray, saturation: np.ndarray) -> np.ndarray:
-    """Pairs (K, 2) i < j with a finite ``s`` whose F may stay below ``saturation[n - 1]`` (indexed by the
-    numerator's degrees of freedom) with any noise deviation up to ``sqrt(bound_i + bound_j)``."""
-    N = len(s)
-    out = np.empty((N * (N - 1) // 2, 2), np.int64)
-    k = 0
-    for i in range(N):
-        for j in range(i + 1, N):
-            v = s[i, j]
-            if v == v and v * v < saturation[n[i, j] - 1] * (bound[i] + bound[j]):
-                out[k, 0], out[k, 1] = i, j
-                k += 1
-    return out[:k].copy()
+    """Which pairs (K,) of finite ``s`` may have an F below ``saturation[n - 1]`` (indexed by the numerator's
+    degrees of freedom) with any noise deviation up to ``sqrt(bound)``."""
+    out = np.zeros(len(s), np.bool_)
+    for k in range(len(s)):
+        v = s[k]
+        out[k] = v == v and v * v < saturation[n[k] - 1] * bound[k]
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _saturation(frames: int, dfd: int) -> np.ndarray:
+    """The F value (frames,) beyond which q exceeds ``Q_SATURATED``, by the numerator's degrees of freedom."""
+    with np.errstate(invalid="ignore"):
+        table = np.nan_to_num(special.fdtri(np.arange(max(frames, 1)), dfd, Q_SATURATED), nan=np.inf)
+    table.flags.writeable = False
+    return table
 
 
 def dissimilarity(
     s: np.ndarray,
     n: np.ndarray,
-    s0: np.ndarray | Callable[[np.ndarray, np.ndarray], np.ndarray],
+    ii: np.ndarray,
+    jj: np.ndarray,
+    s0: Callable[[np.ndarray, np.ndarray], np.ndarray],
     n_noise: int,
     sigma_max: np.ndarray | None = None,
+    frames: int | None = None,
 ) -> np.ndarray:
-    """q (N, N) float32 in [0, 1]: ``CDF_F(s^2 / s0^2; n - 1, n_noise - 1)``, 1 where a pair is unmeasured or q
-    exceeds ``Q_SATURATED``, 0 on the diagonal. ``s0`` is the rigid pairs' expected deviation: an (N, N) array,
-    or a function of the pairs' indices (i, j) -> (K,) evaluated only where needed: with ``sigma_max`` (N,), the
-    largest per-track deviation, pairs saturated even at the largest possible s0 get q = 1 without it."""
+    """q (K,) float64 in [0, 1] of pairs (ii[k], jj[k]) with deviations ``s`` (K,) float32 (NaN: unmeasured)
+    and shared frame counts ``n`` (K,) (at most ``frames``): ``CDF_F(s^2 / s0^2; n - 1, n_noise - 1)``, 1 where
+    a pair is unmeasured or q exceeds ``Q_SATURATED``. ``s0`` is the rigid pairs' expected deviation, a function
+    of the pairs' indices (i, j) -> (K,) evaluated only where needed: with ``sigma_max`` (N,), the largest
+    per-track deviation, pairs saturated even at the largest possible s0 get q = 1 without it."""
     dfd = max(n_noise - 1, 1)
-    with np.errstate(invalid="ignore"):
-        saturation = np.nan_to_num(special.fdtri(np.arange(max(int(n.max()), 1)), dfd, Q_SATURATED), nan=np.inf)
-    bound = np.full(len(s), np.inf) if sigma_max is None else np.square(np.asarray(sigma_max, np.float64))
-    pairs = _unsaturated(s, n, bound, saturation)
-    ii, jj = pairs[:, 0], pairs[:, 1]
-    s0k = s0(ii, jj) if callable(s0) else s0[ii, jj]
-    F = np.square(s[ii, jj].astype(np.float64)) / np.maximum(np.square(s0k), 1e-18)
-    dfn = n[ii, jj] - 1
+    saturation = _saturation(int(n.max(initial=0)) if frames is None else frames, dfd)
+    if sigma_max is None:
+        bound = np.full(len(s), np.inf)
+    else:
+        var = np.square(np.asarray(sigma_max, np.float64))
+        bound = var[ii] + var[jj]
+    s = np.asarray(s, np.float32)
+    k = np.flatnonzero(_unsaturated(s, n, bound, saturation))
+    F = np.square(s[k].astype(np.float64)) / np.maximum(np.square(s0(ii[k], jj[k])), 1e-18)
+    dfn = n[k] - 1
     qk = np.ones(len(F))
     below = np.flatnonzero(saturation[dfn] > F)
-    qk[below] = _f_cdf(F[below], dfn[below], dfd)
-    q = np.ones(s.shape, np.float32)
-    q[ii, jj] = q[jj, ii] = qk
-    np.fill_diagonal(q, 0.0)
+    qk[below] = special.fdtr(dfn[below], dfd, F[below])
+    q = np.ones(len(s))
+    q[k] = qk
     return q
