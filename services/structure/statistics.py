@@ -7,11 +7,11 @@ probability that the pair's distance varies by more than noise: spread over [0, 
 pairs on different bodies.
 
 The statistics stream over tiles of pairs (contiguous runs of the upper triangle, ``TILE_VALUES`` distances
-each: cache-sized, so distances, sort and MAD stay in cache), each tile going from positions to q at once: the
-only (N, N) arrays are q and which pairs were measured; nothing else grows with N^2 or N^2 T. Distances by a
-numba kernel, the median from row sorts (numpy's SIMD sort beats selection here) and the MAD read off the sorted
-row by bisection (no second sort), tiles in two threads (the kernels and the sorts release the GIL; the kernels
-are serial, so no threading layer is involved).
+each, about a last-level cache: a tile's distances, sort and MAD mostly stay in it), each tile going from
+positions to q at once: the only (N, N) arrays are q and which pairs were measured; nothing else grows with
+N^2 or N^2 T. Distances by a numba kernel, the median from row sorts (numpy's SIMD sort beats selection here)
+and the MAD read off the sorted row by bisection (no second sort), tiles in two threads (the kernels and the
+sorts release the GIL; the kernels are serial, so no threading layer is involved).
 Screening: with per-track noise given (each track's largest deviation in any direction, so that a pair's noise
 deviation is at most ``sqrt(sigma_i^2 + sigma_j^2)``), each pair's deviation is first computed on every
 ``stride``-th frame; a pair whose screened deviation exceeds ``screen`` times that bound is certainly not rigid
@@ -32,7 +32,7 @@ from scipy import special
 
 from shared.masked import MAD_TO_SIGMA
 
-TILE_VALUES = 1 << 20  # distances per tile of pairs (4 MB; 5242 pairs at 200 frames)
+TILE_VALUES = 1 << 22  # distances per tile of pairs (16 MB: 20971 pairs at 200 frames)
 SCREEN = 3.0  # a screened deviation this many times the noise bound clears a pair
 SCREEN_MIN_FRAMES = 8  # a screened deviation needs this many shared frames
 Q_SATURATED = 1 - 1e-6  # q beyond it is set to 1 (F is then past the F quantile of this order)
