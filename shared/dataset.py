@@ -41,12 +41,19 @@ def depth_from_mm(depth_mm: np.ndarray) -> np.ndarray:
     return d
 
 
+def _png(compression: int) -> list[int]:
+    """PNG writing parameters: zlib level ``compression`` and one row filter (Sub) instead of libpng's adaptive
+    choice among all five, which costs about twice the time for files of about the same size."""
+    return [cv2.IMWRITE_PNG_COMPRESSION, compression, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+
+
 def write_rgb(path: Path, rgb: np.ndarray, compression: int = 1) -> None:
-    cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, compression])
+    cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), _png(compression))
 
 
 def write_depth(path: Path, depth_mm: np.ndarray, compression: int = 1) -> None:
-    cv2.imwrite(str(path), depth_mm, [cv2.IMWRITE_PNG_COMPRESSION, compression])
+    """A 16-bit PNG of millimetres."""
+    cv2.imwrite(str(path), depth_mm, _png(compression))
 
 
 def read_rgb(path: Path) -> np.ndarray:

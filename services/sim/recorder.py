@@ -1,17 +1,24 @@
-"""``obik sim record``: write a simulation as the dataset layout of the contracts, PNG encoding overlapped with
-rendering in a small thread pool (OpenCV releases the GIL)."""
+"""``obik sim record``: write a simulation as the dataset layout of the contracts, in three overlapped stages:
+rendering in the calling thread (its GL context is the thread's), the sensor noise of each frame in one worker
+thread (in frame order, from the run's one generator, so the noise is what :meth:`Simulation.frames` gives),
+and PNG encoding and writing in a pool of two threads (OpenCV releases the GIL). A bounded number of frames is in
+flight between the stages."""
 
 from __future__ import annotations
 
 import json
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from services.sim.ground_truth import ground_truth_doc
+from services.sim.render import RigRenderer, Views
 from services.sim.simulator import FPS, Simulation
 from shared.dataset import frame_name, write_depth, write_rgb
 from shared.rig import save_rig
+
+IN_FLIGHT = 2  # frames rendered and waiting for their noise, and frames noised and waiting to be written
 
 
 class RecordError(ValueError):
@@ -30,18 +37,37 @@ def record(sim: Simulation, out: Path, progress: Callable[[int, int], None] | No
     for cam in sim.cameras:
         (out / cam.id / "rgb").mkdir(parents=True)
         (out / cam.id / "depth").mkdir(parents=True)
-    total = len(sim.qpos)
-    pending: list[Future[None]] = []
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        for frame in sim.frames():
-            name = frame_name(frame.index)
-            for c, cam in enumerate(sim.cameras):
-                pending.append(pool.submit(write_rgb, out / cam.id / "rgb" / name, frame.rgb[c]))
-                pending.append(pool.submit(write_depth, out / cam.id / "depth" / name, frame.depth_mm[c]))
-            if progress:
-                progress(frame.index + 1, total)
-            while len(pending) > 8 * len(sim.cameras):
-                pending.pop(0).result()
-        for f in pending:
-            f.result()
+    total, rng = len(sim.qpos), sim.noise_rng()
+    sensing: deque[Future[list[Future[None]]]] = deque()
+    writing: deque[list[Future[None]]] = deque()
+
+    def sense(k: int, views: Views) -> list[Future[None]]:
+        frame = sim.sensed(k, views, rng)
+        name = frame_name(k)
+        jobs = []
+        for c, cam in enumerate(sim.cameras):
+            jobs.append(writer.submit(write_rgb, out / cam.id / "rgb" / name, frame.rgb[c]))
+            jobs.append(writer.submit(write_depth, out / cam.id / "depth" / name, frame.depth_mm[c]))
+        return jobs
+
+    def settle(limit: int) -> None:
+        """Wait until at most ``limit`` frames are in each stage (raising what a stage raised)."""
+        while len(sensing) > limit or (sensing and sensing[0].done()):
+            writing.append(sensing.popleft().result())
+        while len(writing) > limit:
+            for job in writing.popleft():
+                job.result()
+
+    renderer = RigRenderer(sim.scene, sim.cameras, shadows=sim.config.shadows)
+    try:
+        with ThreadPoolExecutor(max_workers=2) as writer, ThreadPoolExecutor(max_workers=1) as sensor:
+            for k, q in enumerate(sim.qpos):
+                sim.scene.set_qpos(q)
+                sensing.append(sensor.submit(sense, k, renderer.render()))
+                settle(IN_FLIGHT)
+                if progress:
+                    progress(k + 1, total)
+            settle(0)
+    finally:
+        renderer.close()
     return out

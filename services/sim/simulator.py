@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from services.sim import excitation, noise, rigs, trajectories
-from services.sim.render import RigRenderer
+from services.sim.render import RigRenderer, Views
 from services.sim.scene import Scene, SceneError, build_scene, mjcf_cameras
 from shared.dataset import depth_to_mm
 from shared.rig import Camera, load_rig
@@ -135,17 +135,25 @@ class Simulation:
         """Render the frames of ``qpos`` (default: the trajectory) with the configured sensor noise. Runs in the
         calling thread (the renderer's GL context belongs to it)."""
         qpos = self.qpos if qpos is None else qpos
-        rng = np.random.default_rng([self.config.seed, 1 + seed_offset])
+        rng = self.noise_rng(seed_offset)
         renderer = RigRenderer(self.scene, self.cameras, shadows=self.config.shadows)
         try:
             for k, q in enumerate(qpos):
                 self.scene.set_qpos(q)
-                views = renderer.render()
-                rgb = np.stack([noise.noisy_rgb(im, self.config.rgb_noise, rng) for im in views.rgb])
-                if self.config.depth_noise == "default":
-                    depth = [noise.noisy_depth(d, c.K, rng) for d, c in zip(views.depth, self.cameras, strict=True)]
-                else:
-                    depth = list(views.depth)
-                yield Frame(k, rgb, np.stack([depth_to_mm(d) for d in depth]))
+                yield self.sensed(k, renderer.render(), rng)
         finally:
             renderer.close()
+
+    def noise_rng(self, seed_offset: int = 0) -> np.random.Generator:
+        """The generator of the sensor noise of a run of frames (:meth:`sensed` draws from it in frame order)."""
+        return np.random.default_rng([self.config.seed, 1 + seed_offset])
+
+    def sensed(self, k: int, views: Views, rng: np.random.Generator) -> Frame:
+        """Frame ``k`` as the sensors give it: rendered ``views`` with the configured noise from ``rng`` (the
+        frames of a run in order, so that a run's noise is the same however it is rendered)."""
+        rgb = np.stack([noise.noisy_rgb(im, self.config.rgb_noise, rng) for im in views.rgb])
+        if self.config.depth_noise == "default":
+            depth = [noise.noisy_depth(d, c.K, rng) for d, c in zip(views.depth, self.cameras, strict=True)]
+        else:
+            depth = list(views.depth)
+        return Frame(k, rgb, np.stack([depth_to_mm(d) for d in depth]))

@@ -11,7 +11,7 @@ from services.sim.recorder import record
 from services.sim.render import RigRenderer
 from services.sim.scene import FLIP_YZ
 from services.sim.simulator import SimConfig, Simulation
-from shared.dataset import Dataset
+from shared.dataset import Dataset, frame_name, read_depth_mm
 from shared.geometry import depth_to_world, make_transform, world_to_pixel
 
 pytestmark = pytest.mark.slow
@@ -88,6 +88,22 @@ def test_same_seed_same_dataset_and_ground_truth(tmp_path):
         assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
     c = record(Simulation.prepare(SimConfig(frames=4, width=96, height=72, seed=6)), tmp_path / "c")
     assert (a / "cam0/depth/000003.png").read_bytes() != (c / "cam0/depth/000003.png").read_bytes()
+
+
+def test_recorded_frames_are_the_simulations_frames(tmp_path):
+    """Rendering, noise and writing overlap in the recorder; the files still hold, frame for frame, what
+    Simulation.frames gives (the same noise, drawn in frame order), as the dataset loader reads them."""
+    sim = Simulation.prepare(SimConfig(frames=6, width=96, height=72, seed=3, rgb_noise=2.0))
+    ds = Dataset.open(record(sim, tmp_path / "ds"))
+    frames = list(sim.frames())
+    assert ds.frames == len(frames) == 6
+    for frame in frames:
+        for c, cam in enumerate(ds.cameras):
+            assert np.array_equal(ds.rgb(cam.id, frame.index), frame.rgb[c])
+            assert np.array_equal(
+                read_depth_mm(ds.root / cam.id / "depth" / frame_name(frame.index)), frame.depth_mm[c]
+            )
+    assert (frames[1].depth_mm > 0).any() and not np.array_equal(frames[1].rgb, frames[2].rgb)
 
 
 def test_gantry_records_and_plays_back(tmp_path):
