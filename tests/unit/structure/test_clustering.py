@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from services.structure.clustering import complete_linkage, quasi_cliques
+from services.structure.clustering import complete_linkage, condensed, quasi_cliques
 
 
 def noisy_blocks(rng, sizes, p_missing=0.1, p_spurious=0.01):
@@ -79,3 +79,13 @@ def test_outliers_stay_unassigned(rng):
 def test_gamma_out_of_range_is_refused():
     with pytest.raises(ValueError, match="gamma"):
         quasi_cliques(np.zeros((4, 4)), 0.99, 0.0)
+
+
+def test_condensed_is_scipys_condensed_form(rng):
+    from scipy.spatial.distance import squareform
+
+    q = rng.random((37, 37)).astype(np.float32)
+    q = (q + q.T) / 2
+    np.fill_diagonal(q, 0.0)
+    c = condensed(q)
+    assert c.dtype == np.float64 and np.array_equal(c, squareform(q.astype(np.float64), checks=False))
