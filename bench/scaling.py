@@ -60,7 +60,7 @@ def _cli(tracks: Path, out: Path) -> tuple[float, float]:
 
 def _child_main(args: list[str]) -> None:
     """``--child make N T PATH`` | ``--child learn PATH`` | ``--child floor PATH``: one JSON line on stdout."""
-    from bench.structure import median_mad_floor, synthetic_tracks
+    from bench.synthetic import median_mad_floor, synthetic_tracks
     from shared.tracks import load_tracks, save_tracks
 
     what, rest = args[0], args[1:]
