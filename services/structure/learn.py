@@ -9,6 +9,7 @@ without them reaches fewer bodies) -> joint values per frame from all keypoints.
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field
 
@@ -136,22 +137,13 @@ def learn(
         noise = from_jitter(tracks)
     _check(tracks, config)
     ref = config.reference_frame
-    reference = tracks.points[ref]
-    pairs = rigidity(
-        tracks.points,
-        tracks.visible,
-        lambda i, j: noise.pair_sigma(reference, i, j),
-        noise.dof,
-        noise.sigma_max,
-        config.min_pair_frames,
-    )
-    q = pairs.q
+    sigma0 = functools.partial(noise.pair_sigma, tracks.points[ref])  # a rigid pair's (i, j) expected deviation
+    pairs = rigidity(tracks.points, tracks.visible, sigma0, noise.dof, noise.sigma_max, config.min_pair_frames)
+    q, measured = pairs.q, pairs.measured
     if config.clustering == "complete":
         clusters = cl.complete_linkage(q, config.threshold, config.min_body)
     elif config.clustering == "quasi-clique":
-        clusters = cl.quasi_cliques(
-            q, config.threshold, config.gamma, config.min_body, config.max_missing, pairs.measured
-        )
+        clusters = cl.quasi_cliques(q, config.threshold, config.gamma, config.min_body, config.max_missing, measured)
     else:
         raise LearnError(f"unknown clustering {config.clustering!r}: use quasi-clique or complete")
     log.info("clustering %s: %d bodies, %d tracks unassigned", clusters.method, clusters.clusters, clusters.unassigned)
