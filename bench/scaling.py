@@ -32,7 +32,7 @@ QUICK_N, QUICK_T = (500, 1000, 3000), (100, 200)
 MEASURES = ("cli_s", "learn_s", "floor_s", "cli_peak_rss_mb", "learn_peak_rss_mb")
 
 
-def _child(*args: str) -> dict[str, Any]:
+def child(*args: str) -> dict[str, Any]:
     """The JSON line a ``python -m bench.scaling --child ...`` process prints."""
     done = subprocess.run([sys.executable, "-m", "bench.scaling", "--child", *args], capture_output=True, text=True)
     if done.returncode != 0:
@@ -99,15 +99,15 @@ def fit_exponents(rows: list[dict[str, Any]], key: str) -> dict[str, float] | No
 def measure(ns: tuple[int, ...], ts: tuple[int, ...], tmp: Path) -> list[dict[str, Any]]:
     rows = []
     warm = tmp / "warm.npz"
-    _child("make", "300", "60", str(warm))
+    child("make", "300", "60", str(warm))
     _cli(warm, tmp / "warm_model")  # numba's cache filled before anything is timed
     for n in ns:
         for frames in ts:
             path = tmp / f"tracks_{n}_{frames}.npz"
-            _child("make", str(n), str(frames), str(path))
+            child("make", str(n), str(frames), str(path))
             cli_s, cli_rss = _cli(path, tmp / f"model_{n}_{frames}")
-            inner = _child("learn", str(path))
-            floor = _child("floor", str(path))["seconds"]
+            inner = child("learn", str(path))
+            floor = child("floor", str(path))["seconds"]
             row = {
                 "n": n,
                 "t": frames,

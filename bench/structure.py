@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import sys
 import tempfile
 import time
@@ -24,7 +23,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 
 from bench.report import emit
-from bench.synthetic import median_mad_floor, synthetic_tracks
+from bench.scaling import child
 from services.estimation.sequence import estimate_sequence, observe_dataset
 from services.sim.ground_truth import GroundTruth
 from services.sim.recorder import record
@@ -134,26 +133,22 @@ def section_prismatic(tmp: Path) -> dict[str, Any]:
     return result
 
 
-def section_speed(_tmp: Path) -> dict[str, Any]:
-    tracks = synthetic_tracks(3000, 200, 7, np.random.default_rng(0))
-    learn(synthetic_tracks(200, 50, 3, np.random.default_rng(1)))  # warm the numba cache
-    times = []
-    for _ in range(3):
-        t = time.perf_counter()
-        result = learn(tracks)
-        times.append(time.perf_counter() - t)
-    peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # learning's, before the floor's
-    t = time.perf_counter()
-    median_mad_floor(tracks)
-    floor = time.perf_counter() - t
+def section_speed(tmp: Path) -> dict[str, Any]:
+    """Learning N = 3000 tracks of T = 200 frames (bench.synthetic) three times, each in its own process that
+    imports learning only (bench.scaling's), so that its peak RSS is learning's; the floor in another."""
+    path = tmp / "speed.npz"
+    child("make", "3000", "200", str(path))
+    runs = [child("learn", str(path)) for _ in range(3)]
+    floor = child("floor", str(path))["seconds"]
+    learn_s = float(np.median([r["seconds"] for r in runs]))
     return {
         "tracks": 3000,
         "frames": 200,
-        "learn_s_median": float(np.median(times)),
+        "learn_s_median": learn_s,
         "floor_s": floor,
-        "learn_over_floor": float(np.median(times)) / floor,
-        "bodies": len(result.bodies),
-        "peak_rss_mb": peak_rss_mb,
+        "learn_over_floor": learn_s / floor,
+        "bodies": runs[0]["bodies"],
+        "peak_rss_mb": max(r["peak_rss_mb"] for r in runs),
     }
 
 
