@@ -73,15 +73,8 @@ class LiveSim:
         self.learning.take(codec.decode(sample.payload.to_bytes(), RunStatus), time.monotonic())
 
     def config(self) -> SimConfig:
-        s = self.settings
-        return SimConfig(
-            mjcf=s.mjcf,
-            rig=s.rig,
-            trajectory=s.live_trajectory or "multisine",
-            frames=max(s.live_frames, 2),
-            width=s.width,
-            height=s.height,
-            depth_noise=s.depth_noise,
+        return self.settings.sim_config(
+            trajectory=self.settings.live_trajectory or "multisine", frames=self.settings.live_frames
         )
 
     def _on_command(self, query: zenoh.Query) -> None:

@@ -44,17 +44,7 @@ class SimService:
         ]
 
     def config(self, request: LearnRequest) -> SimConfig:
-        s = self.settings
-        return SimConfig(
-            mjcf=s.mjcf,
-            rig=s.rig,
-            trajectory=request.trajectory,
-            frames=request.frames,
-            seed=request.seed,
-            width=s.width,
-            height=s.height,
-            depth_noise=s.depth_noise,
-        )
+        return self.settings.sim_config(trajectory=request.trajectory, frames=request.frames, seed=request.seed)
 
     def _on_control(self, query: zenoh.Query) -> None:
         try:

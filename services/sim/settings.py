@@ -1,6 +1,10 @@
 from pathlib import Path
+from typing import Any
 
+from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from services.sim.simulator import SimConfig
 
 
 class SimSettings(BaseSettings):
@@ -11,13 +15,23 @@ class SimSettings(BaseSettings):
     log_level: str = "INFO"
     mjcf: Path | None = None  # default: the built-in UR5-class arm
     rig: Path | None = None
-    width: int = 640
-    height: int = 480
+    width: int = Field(default=640, gt=0)
+    height: int = Field(default=480, gt=0)
     depth_noise: str = "default"
     dataset_root: Path = Path(".obik/datasets")  # LearnRequest.dataset is read from under here, nowhere else
-    fps: float = 30.0  # learning runs: stamps of published frames (rendering runs as fast as it can); live: the rate
+    # learning runs: the stamps of published frames (rendering runs as fast as it can); live: the rate
+    fps: float = Field(default=30.0, gt=0)
     live: bool = False  # render the mechanism continuously on obik/sim/live, moved by obik/sim/command
     live_trajectory: str = ""  # what moves it until the first command ("": it stands at home), e.g. "multisine"
-    live_frames: int = 300  # the trajectory's length (frames at SIM_FPS), played back and forth
-    live_speed_rad_s: float = 1.0  # kinematic joints move toward their targets at up to these speeds
-    live_speed_m_s: float = 0.25
+    live_frames: int = Field(default=300, ge=2)  # the trajectory's length (frames at SIM_FPS), played back and forth
+    live_speed_rad_s: float = Field(
+        default=1.0, gt=0
+    )  # kinematic joints move toward their targets at up to these speeds
+    live_speed_m_s: float = Field(default=0.25, gt=0)
+
+    def sim_config(self, **run: Any) -> SimConfig:
+        """The simulation of these settings' scene, rig, image size and depth noise, with ``run``'s fields
+        (trajectory, frames, seed)."""
+        return SimConfig(
+            mjcf=self.mjcf, rig=self.rig, width=self.width, height=self.height, depth_noise=self.depth_noise, **run
+        )
