@@ -114,7 +114,7 @@ def _measure(api: str, model, held: Dataset) -> dict:
 
 def _cold_starts(api: str, model, cold: Dataset) -> dict:
     """Each image set of ``cold`` (a multisine run of another seed) posted alone, without a stream: estimated
-    from itself, nothing followed. Errors over the matched joints; a null value counts as not estimated."""
+    from itself, nothing followed. Errors over the matched joints' values given; the share of null values beside."""
     with httpx.Client(timeout=60) as client:
         answers = [client.post(api + "/v1/estimate", files=image_set_files(cold, k)).json() for k in range(cold.frames)]
     truths = ev.truth_from_ground_truth(json.loads((cold.root / "ground_truth.json").read_text()))
@@ -126,7 +126,7 @@ def _cold_starts(api: str, model, cold: Dataset) -> dict:
         "cold_start_all_bodies_found_share": float(np.mean([not a["bodies_missing"] for a in answers])),
         "cold_start_not_estimated_share": float(np.isnan(errors).mean()),
         "cold_start_joint_error_deg_median": float(np.nanmedian(errors)),
-        "cold_start_joint_error_deg_p95": float(np.percentile(np.nan_to_num(errors, nan=np.inf), 95)),
+        "cold_start_joint_error_deg_p95": float(np.nanpercentile(errors, 95)),  # of the values given
         "cold_start_latency_ms_p50": statistics.median(a["latency_ms"] for a in answers),
     }
 
