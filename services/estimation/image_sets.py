@@ -209,13 +209,14 @@ def estimate_image_set(
     est = estimate_looks(model, looks, None if last is None else last.positions)
     q = est.positions
     refs = prepared.references
-    views = [
-        View(x.camera, x.sel, refs[x.camera.id].smooth, refs[x.camera.id].queries, for_matching(x.seen.gray))
-        for x in looks
-    ]
     patch = prepared.tracker.tracker.config.search_patch
     cold = last is None  # nothing was followed: what the first look found from the reference pixels is checked
     lost = np.ones(len(q), bool) if last is None else jumped(model, looks, last)
+    views = [  # smoothed for the search and the checks below, which a followed set without a jump does not need
+        View(x.camera, x.sel, refs[x.camera.id].smooth, refs[x.camera.id].queries, for_matching(x.seen.gray))
+        for x in looks
+        if cold or lost.any()
+    ]
     if cold:
         q = np.where(unsupported(model, views, q, patch), np.nan, q)
     if lost.any() and not np.isfinite(q).all():
