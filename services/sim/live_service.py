@@ -121,13 +121,13 @@ class LiveSim:
                 if self.learning.active(time.monotonic()) != paused:
                     paused = not paused
                     log.info("live: %s", "paused while a learning run is under way" if paused else "resumed")
-                if paused:
-                    due = time.monotonic() + period
-                    continue
                 now, stamp = time.monotonic(), time.time()
-                with self._lock:
+                with self._lock:  # paused too: the mechanism goes on in wall-clock time, only unrendered
                     q = mechanism.advance(now - last)
                 last = now
+                if paused:
+                    due = now + period
+                    continue
                 axes, anchors = sim.scene.joint_axes_world()
                 frame = sim.render(renderer, seq, rng)
                 msg = FrameSet(
