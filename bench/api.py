@@ -78,10 +78,7 @@ def _measure(api: str, model, held: Dataset) -> dict:
     with httpx.Client(timeout=30) as client:
         answers = [client.post(url, files=f, headers=STREAM).json() for f in files]
     latency = [a["latency_ms"] for a in answers]
-    truths = ev.truth_from_ground_truth(json.loads((held.root / "ground_truth.json").read_text()))
-    matched = ev.match_by_geometry(model.doc["joints"], truths)
-    est = np.array([[np.nan if v is None else v for v in a["position"]] for a in answers])
-    errors = np.concatenate([np.degrees(ev.value_error(t.values, est[:, i])) for i, t in matched.items()] or [[np.nan]])
+    matched, errors = _joint_errors_deg(model, held, answers)
 
     def client(i: int, clients: int = 4, rounds: int = 2) -> None:
         """One of the clients, each on its own connection (as a controller keeps one), posting every
@@ -105,11 +102,21 @@ def _measure(api: str, model, held: Dataset) -> dict:
         "decode_ms_median": statistics.median(decode),  # the floor: decoding an image set's PNGs, nothing else
         "latency_ms_p95": float(np.percentile(latency, 95)),
         "estimates_per_s_4_clients": rate,
-        "joints_matched": len(matched),
+        "joints_matched": matched,
         "held_out_joint_error_deg_median": float(np.nanmedian(errors)),
         "held_out_joint_error_deg_p95": float(np.nanpercentile(errors, 95)),
         "held_out_not_estimated_share": float(np.isnan(errors).mean()),
     }
+
+
+def _joint_errors_deg(model, ds: Dataset, answers: list[dict]) -> tuple[int, np.ndarray]:
+    """How many of the model's joints stand for true ones of ``ds``, and the errors (T, M) in degrees (NaN where
+    null) of ``answers`` to ``ds``'s image sets over those M joints (one column of NaN where none does)."""
+    truths = ev.truth_from_ground_truth(json.loads((ds.root / "ground_truth.json").read_text()))
+    matched = ev.match_by_geometry(model.doc["joints"], truths)
+    est = np.array([[np.nan if v is None else v for v in a["position"]] for a in answers])
+    columns = [np.degrees(ev.value_error(t.values, est[:, i])) for i, t in matched.items()]
+    return len(matched), np.stack(columns, axis=1) if columns else np.full((len(answers), 1), np.nan)
 
 
 def _cold_starts(api: str, model, cold: Dataset) -> dict:
@@ -117,10 +124,7 @@ def _cold_starts(api: str, model, cold: Dataset) -> dict:
     from itself, nothing followed. Errors over the matched joints' values given; the share of null values beside."""
     with httpx.Client(timeout=60) as client:
         answers = [client.post(api + "/v1/estimate", files=image_set_files(cold, k)).json() for k in range(cold.frames)]
-    truths = ev.truth_from_ground_truth(json.loads((cold.root / "ground_truth.json").read_text()))
-    matched = ev.match_by_geometry(model.doc["joints"], truths)
-    est = np.array([[np.nan if v is None else v for v in a["position"]] for a in answers])
-    errors = np.stack([np.degrees(ev.value_error(t.values, est[:, i])) for i, t in matched.items()], axis=1)
+    _, errors = _joint_errors_deg(model, cold, answers)
     return {
         "cold_start_image_sets": cold.frames,
         "cold_start_all_bodies_found_share": float(np.mean([not a["bodies_missing"] for a in answers])),
