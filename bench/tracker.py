@@ -29,7 +29,7 @@ from services.tracker import metrics
 from services.tracker.complete import complete
 from services.tracker.interface import Tracker, TrackerError, Tracks2D
 from services.tracker.klt import KltTracker
-from services.tracker.lift import LiftConfig, lift_camera, query_mask
+from services.tracker.lift import LiftConfig, lift_camera, moving_query_mask, query_mask
 from services.tracker.queries import select_queries
 from shared.dataset import Dataset
 
@@ -53,7 +53,9 @@ def main() -> None:
         links, reachable = {n: 0 for n in gt.link_names}, {n: 0 for n in gt.link_names}
         for cam in ds.cameras:
             rgb, depth = ds.load_camera(cam.id, range(ds.frames))
-            queries, _ = select_queries(rgb, args.points, mask=query_mask(depth[0], LiftConfig()), depth=depth)
+            lift = LiftConfig()
+            masks = {"mask": query_mask(depth[0], lift), "moving_mask": moving_query_mask(depth[0], lift)}
+            queries, _ = select_queries(rgb, args.points, depth=depth, **masks)
             # warm: the first call loads the compiled kernels (about 0.25 s)
             complete(backend().track(rgb[:2], queries), rgb[:2], depth[:2], cam.K)
             t = time.perf_counter()

@@ -21,7 +21,7 @@ from services.estimation.search import SEARCH_MIN_FOUND, View, place_unseen, uns
 from services.structure.estimator import Estimate, estimate, spread
 from services.structure.model_codec import Model
 from services.tracker.klt import SPARSE, KltTracker
-from services.tracker.lift import LiftConfig, sample_depth
+from services.tracker.lift import LiftConfig, query_mask, sample_depth
 from services.tracker.relocate import Reference, Relocator, Sighting, for_matching
 from shared.dataset import depth_from_mm
 from shared.geometry import pixel_to_world
@@ -57,13 +57,15 @@ class Prepared:
         """Each camera's keypoints are found in image sets from the model's reference frame. Image estimates use up to
         ``BODY_KEYPOINTS`` of each camera's keypoints on each body the joints move (more add little to a body's
         pose and cost search time), and up to ``BASE_KEYPOINTS`` on the base (its pose is fixed; they tell that
-        it is seen) but none on bodies no joint reaches: they cannot inform a joint value."""
+        it is seen) but none on bodies no joint reaches: they cannot inform a joint value. A body's keypoints whose
+        reference patch lies on one surface come first (:func:`_on_one_surface`)."""
         k = model.kinematics
         tracker = Relocator(KltTracker(SPARSE))
         keypoints, refs = {}, {}
         for i, cid in enumerate(model.camera_ids):
             mine = model.camera == i
-            bodies = [spread(np.flatnonzero(mine & (k.body == b)), BODY_KEYPOINTS) for b in k.children]
+            first = mine & _on_one_surface(model, cid)
+            bodies = [_preferred(first & (k.body == b), mine & (k.body == b), BODY_KEYPOINTS) for b in k.children]
             base = spread(np.flatnonzero(mine & (k.body == k.base)), BASE_KEYPOINTS)
             keypoints[cid] = sel = np.sort(np.concatenate([*bodies, base]))
             image = model.reference_rgb(cid) if len(sel) else None
@@ -71,6 +73,26 @@ class Prepared:
                 refs[cid] = tracker.reference(image, model.uv[sel])
         cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])} if model.doc["cameras"] else {}
         return cls(model, cameras, keypoints, refs, tracker, pool)
+
+
+def _on_one_surface(model: Model, camera_id: str) -> np.ndarray:
+    """(N,) bool: the model's keypoints whose patch in the reference frame of ``camera_id`` lies on one surface
+    (:func:`~services.tracker.lift.query_mask`; all where the model has no reference depth). Learning takes a
+    moving link's keypoints nearer its silhouette too (small links get some); a jump's search warps reference
+    patches far, and one holding background then matches wrongly (18 deg off on the test scene's last sets)."""
+    depth = model.reference_depth_mm(camera_id)
+    if depth is None:
+        return np.ones(len(model.uv), bool)
+    mask = query_mask(depth_from_mm(depth), LiftConfig())
+    u = np.clip(np.rint(model.uv[:, 0]).astype(int), 0, mask.shape[1] - 1)
+    v = np.clip(np.rint(model.uv[:, 1]).astype(int), 0, mask.shape[0] - 1)
+    return mask[v, u]
+
+
+def _preferred(first: np.ndarray, allowed: np.ndarray, n: int) -> np.ndarray:
+    """Up to ``n`` indices of ``allowed`` (N,) bool, spread evenly: those of ``first`` before the others."""
+    best = spread(np.flatnonzero(first), n)
+    return np.concatenate([best, spread(np.flatnonzero(allowed & ~first), n - len(best))])
 
 
 @dataclass(frozen=True)

@@ -68,6 +68,15 @@ def query_mask(depth: np.ndarray, config: LiftConfig) -> np.ndarray:
     return wide | (thin & ((d < lo - step) | (d > hi + step)))
 
 
+def moving_query_mask(depth: np.ndarray, config: LiftConfig) -> np.ndarray:
+    """(H, W) bool: where a query on a moving link may be selected: the smooth depth mask shrunk by the
+    ``thin_margin`` alone. A link's own texture moves with it, so a patch reaching a little past its silhouette
+    is still led by the link; the wide margin left a small link (the zoo's SCARA tool, the gantry's hook, 581
+    pixels in one view) with 66 pixels to hold queries. On the zoo's gantry, SCARA and tree the moving links'
+    tracks are as accurate this way (per-link median error within 0.15 mm of the wide margin's) and 1.2-2x as many."""
+    return _erode(smooth_depth_mask(depth, config).astype(np.uint8), config.thin_margin).astype(bool)
+
+
 def _erode(mask: np.ndarray, size: int) -> np.ndarray:
     box = np.ones((size, size), np.uint8)
     return cv2.erode(mask, box, borderType=cv2.BORDER_CONSTANT, borderValue=0)

@@ -6,7 +6,11 @@ mechanism is) so that small moving links get tracks even when a textured floor f
   in which something nearer covers them (with depth): a floor the arm is about to sweep over is not moving.
 - Their corners are found on their own, under their own cap (a floor's tens of thousands of strong corners would
   otherwise leave a faintly textured or thin link none): ORB's and the tracker's own measure's (Shi-Tomasi), as
-  ORB's FAST test finds none on a link a few pixels across and its pyramid finds more on a link seen small.
+  ORB's FAST test finds none on a link a few pixels across and its pyramid finds more on a link seen small;
+  nearer a silhouette than the still scene's (the caller's ``moving_mask``: a link's texture leads its patch).
+- Corners nearer than ``MIN_DISTANCE`` to a stronger one are dropped before the budget is spent, and the still
+  scene's share that it has no corners for goes to the moving regions (else it was lost: the gantry's views
+  got 290-400 queries of 600).
 - The still scene's corners are ORB's strongest.
 - Corners on a texture of streaks or on one straight edge (a checker's border) are left out, moving or still
   (:func:`_two_dimensional`): such tracks slide along them unseen. On the zoo's SCARA and gantry, 70-100% of the
@@ -89,31 +93,34 @@ def select_queries(
     ref_frame: int = 0,
     mask: np.ndarray | None = None,
     depth: np.ndarray | None = None,
+    moving_mask: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Query pixels (M, 2) float32 (M <= n) and their ORB descriptors (M, 32) uint8 in ``frames[ref_frame]``.
-    ``mask`` (H, W) bool limits where queries may lie (valid depth, say); ``depth`` (T, H, W) metres, where
-    known, tells what moves from what is covered (:func:`motion_mask`)."""
+    ``mask`` (H, W) bool limits where queries may lie (valid depth, say), ``moving_mask`` where they may lie in
+    the moving regions (default ``mask``); ``depth`` (T, H, W) metres, where known, tells what moves from what is
+    covered (:func:`motion_mask`)."""
     ref = gray(frames[ref_frame])
     allowed = np.ones(ref.shape, bool) if mask is None else mask.astype(bool)
+    allowed_moving = allowed if moving_mask is None else moving_mask.astype(bool)
     moving_px = motion_mask(frames, ref_frame, depth=depth) if len(frames) > 1 else np.zeros(ref.shape, bool)
     # moving regions first, each searched on its own: the still scene's corners, often many more and stronger,
     # never crowd out a link's under the cap
-    found = [_moving_corners(ref, allowed & moving_px), _still_corners(ref, allowed & ~moving_px)]
+    found = [_moving_corners(ref, allowed_moving & moving_px), _still_corners(ref, allowed & ~moving_px)]
     if sum(len(p) for p, _ in found) < 3:
         raise TrackerError("featureless reference image: fewer than 3 keypoints found")
     pts = np.concatenate([p for p, _ in found]).astype(np.float32)
     resp = np.concatenate([r for _, r in found]).astype(np.float32)
     moving = np.arange(len(pts)) < len(found[0][0])
-    keep = _two_dimensional(ref, pts)
+    keep = _min_distance(pts, resp, np.flatnonzero(_two_dimensional(ref, pts)), MIN_DISTANCE)
     pts, resp, moving = pts[keep], resp[keep], moving[keep]
-    n_moving = min(round(MOTION_SHARE * n), int(moving.sum()))
+    # the moving regions get their share, and whatever of the still scene's share it has no corners for
+    n_still = min(int((~moving).sum()), n - min(round(MOTION_SHARE * n), int(moving.sum())))
     chosen = []
-    if n_moving:
-        idx = np.flatnonzero(moving)
-        chosen.append(idx[_grid_nms(pts[idx], resp[idx], n_moving, ref.shape)])
-    idx = np.flatnonzero(~moving)
-    chosen.append(idx[_grid_nms(pts[idx], resp[idx], n - sum(len(c) for c in chosen), ref.shape)])
-    keep = _min_distance(pts, resp, np.concatenate(chosen), MIN_DISTANCE)
+    for part, budget in ((moving, n - n_still), (~moving, n_still)):
+        idx = np.flatnonzero(part)
+        if budget and len(idx):
+            chosen.append(idx[_grid_nms(pts[idx], resp[idx], budget, ref.shape)])
+    keep = np.concatenate(chosen) if chosen else np.zeros(0, int)
     return pts[keep], describe(ref, pts[keep])
 
 

@@ -2,7 +2,14 @@ import numpy as np
 import pytest
 
 from services.tracker.interface import TrackerError
-from services.tracker.lift import LiftConfig, lift_camera, query_mask, sample_depth, smooth_depth_mask
+from services.tracker.lift import (
+    LiftConfig,
+    lift_camera,
+    moving_query_mask,
+    query_mask,
+    sample_depth,
+    smooth_depth_mask,
+)
 from services.tracker.pipeline import TrackConfig, track_camera
 from shared.geometry import intrinsics_from_fovy, look_at, pixel_to_world
 from shared.rig import Camera
@@ -142,3 +149,18 @@ def test_sampling_depth_where_nothing_is_sampled_gives_nothing():
     depth = _step_depth()
     assert sample_depth(depth, np.zeros((0, 2), np.float32), LiftConfig()).shape == (0,)
     assert np.isnan(sample_depth(depth, np.array([[np.nan, 3.0], [500.0, 3.0], [31.8, 20.0]]), LiftConfig())).all()
+
+
+def test_a_small_link_beside_its_parent_at_one_depth_gets_moving_query_pixels():
+    """A hook 12 px tall hanging from its hoist, both at one depth in front of the floor: the query window fits
+    on the hook only where it reaches into the hoist, and the thin exception does not apply (the hoist is at its
+    depth); a moving link's queries may lie there all the same, off the silhouettes."""
+    depth = np.full((64, 64), 2.0, np.float32)
+    depth[10:30, 10:54] = 1.0  # the hoist
+    depth[30:42, 24:40] = 1.0  # the hook below it
+    config = LiftConfig(query_margin=9, thin_margin=3)
+    hook = np.zeros(depth.shape, bool)
+    hook[30:42, 24:40] = True
+    moving = moving_query_mask(depth, config)
+    assert (moving & hook).sum() >= 3 * (query_mask(depth, config) & hook).sum() > 0  # 90 and 24 pixels
+    assert moving[36, 28:36].all() and not moving[36, 24:26].any() and not moving[40:42, 30].any()  # off its edges

@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 
 from services.tracker.lift import LiftConfig, query_mask
-from services.tracker.queries import MOTION_SHARE, motion_mask, select_queries
+from services.tracker.queries import MIN_DISTANCE, MOTION_SHARE, motion_mask, select_queries
 
 H, W = 480, 640
 LINK = (slice(200, 260), slice(300, 380))  # rows, columns of the link in the reference frame
@@ -90,3 +90,19 @@ def test_a_thin_moving_bar_gets_queries():
     on_bar = (q[:, 1] >= 240) & (q[:, 1] < 249) & (q[:, 0] >= 200) & (q[:, 0] < 400)
     assert on_bar.sum() >= 5  # measured 7 (none before the thin margin and the moving corners)
     assert len(desc) == len(q) and desc[on_bar].any(1).all()  # every one has an ORB descriptor
+
+
+def test_the_still_scenes_unused_share_goes_to_the_moving_regions():
+    """A textured link sliding over a blank wall: the still scene has no corners for its 40%, so the link's
+    corners get the whole budget, and no two queries lie nearer than the minimum distance."""
+    rng = np.random.default_rng(4)
+    link = rng.integers(0, 256, (120, 160)).astype(np.uint8)
+    frames = np.full((3, H, W, 3), 90, np.uint8)
+    for k, shift in enumerate((0, 4, 8)):
+        frames[k, 180:300, 240 + shift : 400 + shift] = link[..., None]
+    q, _ = select_queries(frames, 300)
+    assert len(q) == 300
+    near_link = (q[:, 1] >= 176) & (q[:, 1] < 304) & (q[:, 0] >= 236) & (q[:, 0] < 412)  # its corners, and its edge's
+    assert near_link.all()
+    d = np.linalg.norm(q[:, None] - q[None], axis=-1) + 1e9 * np.eye(len(q))
+    assert d.min() >= MIN_DISTANCE
