@@ -12,6 +12,7 @@ without a valid user and password, and refuses, from every user but the owners b
   current again): only the api and the operator may; query ``obik/sim/command`` (move the live mechanism): only
   the operator (the command line's servo) may.
 
+The same holds for every named mechanism's keys (``obik/<mechanism>/model``, ...: ``obik/*/...`` in the ACL).
 Everything else (subscribing, querying the model, liveliness queries) stays open to authenticated users.
 """
 
@@ -30,26 +31,37 @@ OPERATOR = "operator"
 USERS = (*SERVICES, OPERATOR)
 ROUTER_USER = "router"
 
-# key expressions -> the users that may put there, declare queryables there or hold liveliness tokens there
-OWNED: dict[str, tuple[str, ...]] = {
-    topics.MODEL: ("structure",),
-    f"{topics.MODEL}/**": ("structure",),
-    topics.SIM_FRAMES: ("sim",),
-    topics.SIM_CONTROL: ("sim",),
-    topics.SIM_RIG: ("sim",),
-    topics.SIM_LIVE: ("sim",),
-    topics.SIM_COMMAND: ("sim",),
-    topics.TRACKS: ("tracker",),
-    topics.JOINTS: ("api",),
-    **{topics.run_status(s): (s,) for s in SERVICES},
-    **{topics.service(s): (s,) for s in SERVICES},
-}
-# key expressions -> the users that may query them
-QUERIED: dict[str, tuple[str, ...]] = {
-    topics.SIM_CONTROL: ("api", OPERATOR),
-    topics.MODEL_CURRENT: ("api", OPERATOR),
-    topics.SIM_COMMAND: (OPERATOR,),
-}
+
+def _owned(keys: topics.Keys) -> dict[str, tuple[str, ...]]:
+    """Key expressions of ``keys``' mechanism -> the users that may put there, declare queryables there or hold
+    liveliness tokens there."""
+    return {
+        keys.model: ("structure",),
+        f"{keys.model}/**": ("structure",),
+        keys.sim_frames: ("sim",),
+        keys.sim_control: ("sim",),
+        keys.sim_rig: ("sim",),
+        keys.sim_live: ("sim",),
+        keys.sim_command: ("sim",),
+        keys.tracks: ("tracker",),
+        keys.joints: ("api",),
+        **{keys.run_status(s): (s,) for s in SERVICES},
+        **{keys.service(s): (s,) for s in SERVICES},
+    }
+
+
+def _queried(keys: topics.Keys) -> dict[str, tuple[str, ...]]:
+    """Key expressions of ``keys``' mechanism -> the users that may query them."""
+    return {
+        keys.sim_control: ("api", OPERATOR),
+        keys.model_current: ("api", OPERATOR),
+        keys.sim_command: (OPERATOR,),
+    }
+
+
+# the default mechanism's keys and every named mechanism's (obik/*/...)
+OWNED = {**_owned(topics.DEFAULT), **_owned(topics.ANY_MECHANISM)}
+QUERIED = {**_queried(topics.DEFAULT), **_queried(topics.ANY_MECHANISM)}
 
 OWNER_MESSAGES = ["put", "delete", "declare_queryable", "reply", "liveliness_token"]
 

@@ -62,9 +62,10 @@ def open_session(settings: BusSettings) -> zenoh.Session:
     return zenoh.open(zenoh_config(settings))
 
 
-def declare_presence(session: zenoh.Session, name: str) -> zenoh.LivelinessToken:
-    """Announce service ``name`` on ``obik/service/<name>`` until the token is undeclared or the process dies."""
-    return session.liveliness().declare_token(topics.service(name))
+def declare_presence(session: zenoh.Session, name: str, keys: topics.Keys = topics.DEFAULT) -> zenoh.LivelinessToken:
+    """Announce service ``name`` on ``obik/service/<name>`` (``keys``' mechanism's) until the token is undeclared or
+    the process dies."""
+    return session.liveliness().declare_token(keys.service(name))
 
 
 def alive_services(session: zenoh.Session, timeout_s: float = 2.0) -> list[str]:

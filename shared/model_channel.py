@@ -1,5 +1,6 @@
 """The learned model on the bus: published on ``obik/model`` so that late joiners get the latest (an advanced
-publisher with a one-sample cache), and answered on ``obik/model/latest`` for a plain ``get``."""
+publisher with a one-sample cache), and answered on ``obik/model/latest`` for a plain ``get`` (a named
+mechanism's: ``obik/<mechanism>/model``, ``.../model/latest``; :class:`~shared.topics.Keys`)."""
 
 from __future__ import annotations
 
@@ -13,18 +14,19 @@ from shared.messages import ModelMessage
 
 
 class ModelPublisher:
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, keys: topics.Keys = topics.DEFAULT) -> None:
+        self._key = keys.model_latest
         self._latest: bytes | None = None
         self._lock = threading.Lock()
         self._pub = zenoh.ext.declare_advanced_publisher(
             session,
-            topics.MODEL,
+            keys.model,
             cache=zenoh.ext.CacheConfig(max_samples=1),
             publisher_detection=True,
             congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE,
         )
-        self._queryable = session.declare_queryable(topics.MODEL_LATEST, self._on_query)
+        self._queryable = session.declare_queryable(self._key, self._on_query)
 
     def publish(self, message: ModelMessage) -> None:
         payload = codec.encode(message)
@@ -38,16 +40,18 @@ class ModelPublisher:
         if latest is None:
             query.reply_err("no model has been learned yet")
         else:
-            query.reply(topics.MODEL_LATEST, latest)
+            query.reply(self._key, latest)
 
     def close(self) -> None:
         self._queryable.undeclare()
         self._pub.undeclare()
 
 
-def fetch_latest(session: zenoh.Session, timeout_s: float = 5.0) -> ModelMessage | None:
-    """The latest model from ``obik/model/latest``, or None when no service has one."""
-    for reply in session.get(topics.MODEL_LATEST, timeout=timeout_s):
+def fetch_latest(
+    session: zenoh.Session, timeout_s: float = 5.0, keys: topics.Keys = topics.DEFAULT
+) -> ModelMessage | None:
+    """The latest model from ``obik/model/latest`` (``keys``' mechanism's), or None when no service has one."""
+    for reply in session.get(keys.model_latest, timeout=timeout_s):
         if reply.ok is not None:
             return codec.decode(reply.ok.payload.to_bytes(), ModelMessage)
     return None

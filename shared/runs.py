@@ -28,10 +28,10 @@ log = logging.getLogger(__name__)
 class StatusReporter:
     """Publishes :class:`RunStatus` messages of one service, reliably (they are small and rare)."""
 
-    def __init__(self, session: zenoh.Session, service: str) -> None:
+    def __init__(self, session: zenoh.Session, service: str, keys: topics.Keys = topics.DEFAULT) -> None:
         self.service = service
         self._pub = session.declare_publisher(
-            topics.run_status(service),
+            keys.run_status(service),
             congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE,
         )
@@ -164,9 +164,12 @@ class RunBook:
         return max(failed, key=lambda e: e.at).status if failed else None
 
 
-def request_run(session: zenoh.Session, request: LearnRequest, timeout_s: float = 10.0) -> str | None:
-    """Send ``request`` (start or stop a run) to the simulator; None when it accepted, else its reason."""
-    replies = list(session.get(topics.SIM_CONTROL, payload=codec.encode(request), timeout=timeout_s))
+def request_run(
+    session: zenoh.Session, request: LearnRequest, timeout_s: float = 10.0, keys: topics.Keys = topics.DEFAULT
+) -> str | None:
+    """Send ``request`` (start or stop a run) to the simulator (``keys``' mechanism's); None when it accepted, else
+    its reason."""
+    replies = list(session.get(keys.sim_control, payload=codec.encode(request), timeout=timeout_s))
     if not replies:
         return "no simulator on the bus"
     if replies[0].ok is None:
@@ -178,9 +181,9 @@ class RunFollower:
     """The run statuses on the bus from the moment it is made: make it before starting a run, so that no status
     of the run is missed; close it (``with``) when done."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, keys: topics.Keys = topics.DEFAULT) -> None:
         self._events: queue.Queue[RunStatus] = queue.Queue()
-        self._sub = session.declare_subscriber(topics.RUN_STATUS_ALL, self._on_status)
+        self._sub = session.declare_subscriber(keys.run_status_all, self._on_status)
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         with contextlib.suppress(codec.CodecError):

@@ -11,12 +11,16 @@ from __future__ import annotations
 
 import logging
 import signal
+import sys
 import threading
 from collections.abc import Callable
 from typing import Any, Protocol, TypeVar
 
 import zenoh
+from pydantic import ValidationError
+from pydantic_settings import BaseSettings
 
+from shared import topics
 from shared.bus import BusSettings, declare_presence, open_session
 
 log = logging.getLogger(__name__)
@@ -147,12 +151,27 @@ def _open_when_reachable(bus: BusSettings, stop: threading.Event, retry_ms: int 
     return None
 
 
+Settings = TypeVar("Settings", bound=BaseSettings)
+
+
+def read_settings(service: str, settings: type[Settings]) -> Settings | None:
+    """``settings`` read from the environment, or None after saying on stderr which variables are wrong and why
+    (the service then exits with status 2, before joining the bus)."""
+    try:
+        return settings()
+    except ValidationError as exc:
+        prefix = str(settings.model_config.get("env_prefix", ""))
+        wrong = "; ".join(f"{prefix}{str(e['loc'][0]).upper() if e['loc'] else ''}: {e['msg']}" for e in exc.errors())
+        print(f"{service}: invalid settings: {wrong}", file=sys.stderr)
+        return None
+
+
 def configure_logging(level: str = "INFO") -> None:
     logging.basicConfig(level=level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
 
-def run_service(name: str, bus: BusSettings, start: Start) -> int:
-    """Run service ``name``: open the session, declare ``obik/service/<name>``, call ``start(session, stop)``
+def run_service(name: str, bus: BusSettings, start: Start, keys: topics.Keys = topics.DEFAULT) -> int:
+    """Run service ``name``: open the session, declare ``obik/service/<name>`` (``keys``' mechanism's), call ``start(session, stop)``
     (which declares the service's subscribers and queryables and may return something to close), then wait
     for a signal or a worker's death (:class:`Stop`). Returns the process exit code: 1 when a worker died."""
     stop = Stop()
@@ -169,7 +188,7 @@ def run_service(name: str, bus: BusSettings, start: Start) -> int:
         return 0
     with session:
         handle = start(session, stop)
-        token = declare_presence(session, name)
+        token = declare_presence(session, name, keys)
         log.info("%s: up (%s %s)", name, bus.mode, ",".join(bus.connect or bus.listen))
         stop.wait()
         token.undeclare()

@@ -167,3 +167,29 @@ def test_the_router_process_serves_its_users_with_a_healthcheck_user_in_its_envi
     finally:
         router.terminate()
         router.wait(10)
+
+
+def test_a_named_mechanisms_keys_are_owned_as_the_default_ones_are(secured):
+    """``obik/<mechanism>/...`` (issue 23, part 3): only the structure service publishes a mechanism's model and
+    answers its rollbacks, which only the api and the operator may ask for."""
+    endpoint, bus_dir = secured
+    keys = topics.mechanism_keys("crane")
+    got: queue.Queue = queue.Queue()
+    with as_user(endpoint, bus_dir, "api") as api, as_user(endpoint, bus_dir, "structure") as structure:
+        sub = api.declare_subscriber(keys.model, lambda s: got.put(s.payload.to_bytes()))
+        q = structure.declare_queryable(keys.model_current, lambda query: query.reply(keys.model_current, b"{}"))
+        fake = api.declare_queryable(keys.model_current, lambda query: query.reply(keys.model_current, b"fake"))
+        time.sleep(0.5)
+        for user in ("api", "sim", OPERATOR):
+            with as_user(endpoint, bus_dir, user) as other:
+                other.put(keys.model, b"forged by " + user.encode())
+        time.sleep(0.5)
+        assert got.empty(), got.get()
+        structure.put(keys.model, b"learned")
+        assert got.get(timeout=5) == b"learned"
+        for user, answered in (("api", True), (OPERATOR, True), ("tracker", False)):
+            with as_user(endpoint, bus_dir, user) as asker:
+                replies = [r.ok.payload.to_bytes() for r in asker.get(keys.model_current, timeout=2) if r.ok]
+                assert replies == ([b"{}"] if answered else []), (user, replies)
+        for key in (fake, q, sub):
+            key.undeclare()
