@@ -24,7 +24,7 @@ import zenoh
 from services.sim.live import CommandRefused, Mechanism, Speeds, check_command
 from services.sim.settings import SimSettings
 from services.sim.simulator import SimConfig, Simulation
-from shared import codec, topics
+from shared import codec
 from shared.messages import FrameSet, JointCommand, RunStatus, SimJoints, SimState
 from shared.runs import run_finished
 from shared.service import Stop, guarded, spawn
@@ -61,12 +61,13 @@ class LiveSim:
     def __init__(self, session: zenoh.Session, settings: SimSettings, stop: Stop) -> None:
         self.settings = settings
         self._stop = stop
-        self._frames = session.declare_publisher(topics.SIM_LIVE, congestion_control=zenoh.CongestionControl.DROP)
+        keys = settings.keys
+        self._frames = session.declare_publisher(keys.sim_live, congestion_control=zenoh.CongestionControl.DROP)
         self._lock = threading.Lock()
         self._mechanism: Mechanism | None = None  # set once the worker has prepared the scene
-        self._commands = session.declare_queryable(topics.SIM_COMMAND, guarded(self._on_command))
+        self._commands = session.declare_queryable(keys.sim_command, guarded(self._on_command))
         self.learning = LearningRuns()
-        self._statuses = session.declare_subscriber(topics.RUN_STATUS_ALL, guarded(self._on_status))
+        self._statuses = session.declare_subscriber(keys.run_status_all, guarded(self._on_status))
         self._worker = spawn("sim-live", self._run, stop)
 
     def _on_status(self, sample: zenoh.Sample) -> None:

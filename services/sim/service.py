@@ -18,7 +18,7 @@ import zenoh
 
 from services.sim.settings import SimSettings
 from services.sim.simulator import SimConfig, Simulation
-from shared import codec, topics
+from shared import codec
 from shared.dataset import Dataset, depth_to_mm
 from shared.messages import CameraInfo, FrameSet, InvalidName, LearnRequest, SimJoints, under
 from shared.rig import rig_message
@@ -31,16 +31,17 @@ log = logging.getLogger(__name__)
 class SimService:
     def __init__(self, session: zenoh.Session, settings: SimSettings) -> None:
         self.settings = settings
-        self.status = StatusReporter(session, "sim")
-        self._frames = session.declare_publisher(topics.SIM_FRAMES, congestion_control=zenoh.CongestionControl.DROP)
+        keys = settings.keys
+        self.status = StatusReporter(session, "sim", keys)
+        self._frames = session.declare_publisher(keys.sim_frames, congestion_control=zenoh.CongestionControl.DROP)
         self._lock = threading.Lock()
         self._worker: threading.Thread | None = None
         self._stop_run = threading.Event()
         self._rig: bytes | None = None
         self.rejections = Rejections()
         self._queryables = [
-            session.declare_queryable(topics.SIM_CONTROL, guarded(self._on_control, self.rejections)),
-            session.declare_queryable(topics.SIM_RIG, guarded(self._on_rig, self.rejections)),
+            session.declare_queryable(keys.sim_control, guarded(self._on_control, self.rejections)),
+            session.declare_queryable(keys.sim_rig, guarded(self._on_rig, self.rejections)),
         ]
 
     def config(self, request: LearnRequest) -> SimConfig:

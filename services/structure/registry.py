@@ -1,4 +1,5 @@
-"""The model registry on the bus, answered by the structure service, which owns the model store:
+"""The model registry on the bus, answered by the structure service, which owns the model store (the keys of
+its mechanism, :class:`~shared.topics.Keys`; a named mechanism's under ``obik/<mechanism>/``):
 
 - ``obik/model/versions``: the kept versions, newest first (:class:`~shared.messages.ModelVersions`);
 - ``obik/model/versions/<version>``: that version's ``model.json``, as written;
@@ -40,31 +41,32 @@ class RegistryAnswers:
         made_current: Callable[[Model], None],
         stop: Stop,
         rejections: Rejections,
+        keys: topics.Keys = topics.DEFAULT,
     ) -> None:
-        self.store = store
+        self.store, self.keys = store, keys
         self._make_current, self._made_current = make_current, made_current
         self._queryables = [
-            session.declare_queryable(topics.MODEL_VERSIONS, guarded(self._on_versions, rejections)),
-            session.declare_queryable(topics.MODEL_VERSION_ALL, guarded(self._on_version, rejections)),
+            session.declare_queryable(keys.model_versions, guarded(self._on_versions, rejections)),
+            session.declare_queryable(keys.model_version_all, guarded(self._on_version, rejections)),
         ]
-        self._rollbacks = session.declare_queryable(topics.MODEL_CURRENT, zenoh.handlers.FifoChannel(8))
+        self._rollbacks = session.declare_queryable(keys.model_current, zenoh.handlers.FifoChannel(8))
         self._worker = spawn(
             "structure-registry", lambda: drain(self._rollbacks, stop, self._on_make_current, rejections), stop
         )
 
     def _on_versions(self, query: zenoh.Query) -> None:
         answer = ModelVersions(versions=self.store.catalogue(), keep=self.store.keep)
-        query.reply(topics.MODEL_VERSIONS, codec.encode(answer))
+        query.reply(self.keys.model_versions, codec.encode(answer))
 
     def _on_version(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
         try:
-            version = check_name("model version", key.removeprefix(topics.MODEL_VERSIONS + "/"))
+            version = check_name("model version", key.removeprefix(self.keys.model_versions + "/"))
             doc = self.store.doc(version)
         except (ModelError, InvalidName) as exc:
             _refuse(query, exc)
             return
-        query.reply(topics.model_version(version), json.dumps(doc).encode())
+        query.reply(self.keys.model_version(version), json.dumps(doc).encode())
 
     def _on_make_current(self, query: zenoh.Query) -> None:
         try:
@@ -73,7 +75,7 @@ class RegistryAnswers:
         except (ValueError, OSError) as exc:  # ModelError, UnknownVersion, CodecError, InvalidName; a disk fault
             _refuse(query, exc)
             return
-        query.reply(topics.MODEL_CURRENT, codec.encode(describe(model.version, model.doc, current=True)))
+        query.reply(self.keys.model_current, codec.encode(describe(model.version, model.doc, current=True)))
         query.drop()  # answered and finalised before the report is drawn
         self._made_current(model)
 

@@ -22,7 +22,7 @@ from services.structure.model_codec import Model, ModelError, model_message, wor
 from services.structure.registry import RegistryAnswers
 from services.structure.settings import StructureSettings
 from services.structure.store import ModelStore
-from shared import codec, topics
+from shared import codec
 from shared.messages import TrackSet
 from shared.model_channel import ModelPublisher
 from shared.rig import Camera
@@ -36,15 +36,16 @@ log = logging.getLogger(__name__)
 class StructureService:
     def __init__(self, session: zenoh.Session, settings: StructureSettings, stop: Stop) -> None:
         self.settings = settings
-        self.status = StatusReporter(session, "structure")
-        self.models = ModelPublisher(session)
+        keys = settings.keys
+        self.status = StatusReporter(session, "structure", keys)
+        self.models = ModelPublisher(session, keys)
         self.store = ModelStore(settings.model_dir, keep=settings.max_versions)
         self.rejections = Rejections()
         self.current: Model | None = None
         self._lock = threading.Lock()  # the current model: on disk, here and on the bus, changed as one
         self._report_lock = threading.Lock()
         self._reporter: threading.Thread | None = None
-        self._sub = session.declare_subscriber(topics.TRACKS, zenoh.handlers.FifoChannel(8))
+        self._sub = session.declare_subscriber(keys.tracks, zenoh.handlers.FifoChannel(8))
         try:
             self.current, why = self.store.load_any()
             if why is not None:
@@ -57,7 +58,7 @@ class StructureService:
             log.info("no model yet (%s)", exc)
         self._worker = spawn("structure-tracks", lambda: drain(self._sub, stop, self._on_tracks, self.rejections), stop)
         self.registry = RegistryAnswers(
-            session, self.store, self.make_current, self._report_later, stop, self.rejections
+            session, self.store, self.make_current, self._report_later, stop, self.rejections, keys
         )
 
     def _on_tracks(self, sample: zenoh.Sample) -> None:
