@@ -3,8 +3,9 @@ when the gateway joins late), are validated completely, persisted in the gateway
 them even with no bus) and swapped in; every estimate is published on ``obik/joints``; learning runs are started on
 ``obik/sim/control`` and followed on ``obik/run/status/**`` (:class:`~shared.runs.RunBook`, with the services'
 presence on ``obik/service/**``); the model registry is asked of the structure service (``registry``, a
-:class:`~services.api.registry.BusRegistry`). Model samples are handled by a worker thread, not in the Zenoh
-callback; every handler is guarded (a bad sample is logged, counted and skipped)."""
+:class:`~services.api.registry.BusRegistry`). One per mechanism: a named mechanism's keys are under
+``obik/<mechanism>/`` (``keys``, :class:`~shared.topics.Keys`). Model samples are handled by a worker thread,
+not in the Zenoh callback; every handler is guarded (a bad sample is logged, counted and skipped)."""
 
 from __future__ import annotations
 
@@ -49,25 +50,27 @@ class GatewayBus:
         stop: Stop,
         runs: RunBook,
         registry_timeout_s: float = 5.0,
+        keys: topics.Keys = topics.DEFAULT,
     ) -> None:
         self.holder = holder
         self.store = store
         self.runs = runs
-        self.registry = BusRegistry(session, registry_timeout_s)
+        self.keys = keys
+        self.registry = BusRegistry(session, registry_timeout_s, keys)
         self.rejections = Rejections()
         self._stop = stop
         self._session = session
         self._models = zenoh.ext.declare_advanced_subscriber(
             session,
-            topics.MODEL,
+            keys.model,
             zenoh.handlers.FifoChannel(4),
             history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
         )
-        self._joints = session.declare_publisher(topics.JOINTS)
+        self._joints = session.declare_publisher(keys.joints)
         self._presence = session.liveliness().declare_subscriber(
-            topics.SERVICES_ALL, guarded(self._on_presence, self.rejections), history=True
+            keys.services_all, guarded(self._on_presence, self.rejections), history=True
         )
-        self._status = session.declare_subscriber(topics.RUN_STATUS_ALL, guarded(self._on_status, self.rejections))
+        self._status = session.declare_subscriber(keys.run_status_all, guarded(self._on_status, self.rejections))
         self._worker = spawn("gateway-models", lambda: drain(self._models, stop, self._on_model, self.rejections), stop)
 
     def _on_model(self, sample: zenoh.Sample) -> None:
@@ -89,7 +92,7 @@ class GatewayBus:
         return self.store.save(model)
 
     def _on_presence(self, sample: zenoh.Sample) -> None:
-        name = topics.service_name(str(sample.key_expr))
+        name = self.keys.service_name(str(sample.key_expr))
         if sample.kind == zenoh.SampleKind.DELETE:
             self._stop_runs(self.runs.service_gone(name, time.monotonic()))
         else:
@@ -100,12 +103,13 @@ class GatewayBus:
         thread: a Zenoh callback must not block on a query."""
         for run_id in run_ids:
             stop = LearnRequest(run_id=run_id, action="stop")
-            threading.Thread(target=request_run, args=(self._session, stop), name=f"stop-{run_id}", daemon=True).start()
+            args = (self._session, stop, 10.0, self.keys)
+            threading.Thread(target=request_run, args=args, name=f"stop-{run_id}", daemon=True).start()
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         status = codec.decode(sample.payload.to_bytes(), RunStatus)
         key = str(sample.key_expr)
-        if key != topics.run_status(status.service):
+        if key != self.keys.run_status(status.service):
             raise ValueError(f"a status of the {status.service} service on {key}")
         if (why := self.runs.take(status, time.monotonic())) is not None:
             raise ValueError(f"status of run {status.run_id} refused: {why}")
@@ -125,7 +129,7 @@ class GatewayBus:
 
     def start_run(self, request: LearnRequest) -> str | None:
         """Ask the simulator for a learning run; None when it accepted, else its reason."""
-        if (why := request_run(self._session, request, timeout_s=5.0)) is not None:
+        if (why := request_run(self._session, request, 5.0, self.keys)) is not None:
             return why
         self.runs.requested(request.run_id, time.monotonic())
         return None

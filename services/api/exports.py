@@ -3,7 +3,8 @@
 ``GET /v1/model/mjcf`` (meshes inline); for people ``GET /v1/model/report`` (:mod:`services.structure.report`,
 one HTML page with its images inline; the dendrogram and the dissimilarity matrix need the learning's arrays,
 which a model on the bus does not carry: ``obik report`` draws them from a model directory). Each built once per
-model version, on first request; 503 without a model, like the estimates."""
+model version, on first request (per mechanism: the routes are mounted under ``/v1`` and
+``/v1/mechanisms/{mechanism}``); 503 without a model, like the estimates."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
 
+from services.api.mechanisms import mechanism_dep
 from services.api.routes import Served
 from services.structure import export as ex
 from services.structure import report
@@ -24,7 +26,7 @@ from services.structure.model_codec import Model
 STEM = "robot"
 XML = "application/xml"
 
-files = APIRouter(prefix="/v1/model")
+files = APIRouter()  # mounted under /v1 and under /v1/mechanisms/{mechanism}
 
 
 @dataclass(frozen=True)
@@ -67,9 +69,14 @@ def _build(model: Model) -> Built:
     return Built(model.version, ex.to_urdf(exported, prefix), ex.meshes(exported, prefix), mjcf, why)
 
 
+def _exports(request: Request) -> Exports:
+    """The exports of the request's mechanism (``request.app.state.exports``, by mechanism name)."""
+    return request.app.state.exports[mechanism_dep(request).name]
+
+
 async def _built(request: Request, model: Model) -> Built:
     try:
-        return await run_in_threadpool(request.app.state.exports.get, model)
+        return await run_in_threadpool(_exports(request).get, model)
     except ex.ExportError as exc:
         raise HTTPException(409, f"the model cannot be exported: {exc}") from exc
 
@@ -79,13 +86,13 @@ def _file(body: str | bytes, media_type: str, name: str, version: str) -> Respon
     return Response(body, media_type=media_type, headers=headers)
 
 
-@files.get("/urdf")
+@files.get("/model/urdf")
 async def urdf(request: Request, model: Served) -> Response:
     built = await _built(request, model)
     return _file(built.urdf, XML, f"{STEM}.urdf", built.version)
 
 
-@files.get("/urdf.zip")
+@files.get("/model/urdf.zip")
 async def urdf_zip(request: Request, model: Served) -> Response:
     built = await _built(request, model)
     buffer = io.BytesIO()
@@ -96,7 +103,7 @@ async def urdf_zip(request: Request, model: Served) -> Response:
     return _file(buffer.getvalue(), "application/zip", f"{STEM}.zip", built.version)
 
 
-@files.get("/mjcf")
+@files.get("/model/mjcf")
 async def mjcf(request: Request, model: Served) -> Response:
     built = await _built(request, model)
     if built.mjcf is None:
@@ -105,7 +112,7 @@ async def mjcf(request: Request, model: Served) -> Response:
     return _file(built.mjcf, XML, f"{STEM}.xml", built.version)
 
 
-@files.get("/report")
+@files.get("/model/report")
 async def model_report(request: Request, model: Served) -> Response:
-    page = await run_in_threadpool(request.app.state.exports.report, model)
+    page = await run_in_threadpool(_exports(request).report, model)
     return Response(page, media_type="text/html; charset=utf-8", headers={"ETag": f'"{model.version}"'})

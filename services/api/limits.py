@@ -30,8 +30,8 @@ def media_type(content_type: str) -> str:
 
 
 class Limits:
-    """See the module docstring. ``media_types``: the media type each POST route takes, by path; ``paths``: the
-    app's route paths, which label the request counter."""
+    """See the module docstring. ``media_types``: the media type each POST route takes, by path (as written, with
+    its parameters); ``paths``: the app's route paths, which label the request counter."""
 
     def __init__(
         self,
@@ -101,7 +101,7 @@ class Limits:
         size = headers.get("content-length")
         if size is not None and size.isdigit() and int(size) > self.max_body_bytes:
             return JSONResponse({"detail": self._too_large}, 413)
-        wanted = self.media_types.get(path)
+        wanted = self.media_types.get(self._route(path))
         if scope["method"] == "POST" and wanted is not None:
             kind = headers.get("content-type", "")
             if media_type(kind) != wanted:

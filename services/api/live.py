@@ -63,7 +63,8 @@ def estimate_frame_set(
 
 
 class LiveFollower:
-    """Subscribes to ``obik/sim/live`` (newest sample only) and estimates each frame set taken in a worker."""
+    """Subscribes to ``obik/sim/live`` (``keys``' mechanism's; newest sample only) and estimates each frame set
+    taken in a worker."""
 
     def __init__(
         self,
@@ -72,6 +73,7 @@ class LiveFollower:
         publish: Callable[[JointState], None],
         stop: Stop,
         rejections: Rejections | None = None,
+        keys: topics.Keys = topics.DEFAULT,
     ) -> None:
         self.holder = holder
         self._publish = publish
@@ -79,7 +81,7 @@ class LiveFollower:
         self._newest: zenoh.Sample | None = None  # a slot of one: a frame set arriving replaces the one waiting
         self._lock = threading.Lock()
         self._arrived = threading.Event()
-        self._frames = session.declare_subscriber(topics.SIM_LIVE, self._on_sample)
+        self._frames = session.declare_subscriber(keys.sim_live, self._on_sample)
         self._take = guarded(self._estimate, rejections)
         self._worker = spawn("api-live", self._run, stop)
 

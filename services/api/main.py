@@ -1,7 +1,8 @@
 """Composition root of the api service: the gateway on ``API_HOST:API_PORT`` through uvicorn, the latest model
 from ``obik/model`` (persisted under ``API_MODEL_DIR``), estimates published on ``obik/joints``: those of HTTP
 image sets and (``API_LIVE``) those of the live simulator's frame sets; the model registry asked of the structure
-service.
+service. One process serves every mechanism of ``API_MECHANISMS``, each with its keys, its model store and its
+learning runs (:mod:`services.api.mechanisms`).
 
 HTTP comes up first, with the persisted model, and the bus joins when its router answers: a gateway restarted
 while the router is down still serves the model it had."""
@@ -11,6 +12,8 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from dataclasses import dataclass
+from functools import reduce
 from typing import Any
 
 import uvicorn
@@ -20,13 +23,15 @@ from services.api.app import create_app
 from services.api.bus import GatewayBus, load_persisted
 from services.api.gateway import ModelHolder
 from services.api.live import LiveFollower
+from services.api.mechanisms import Mechanism
 from services.api.registry import RegistryUnavailable
 from services.api.settings import ApiSettings
 from services.structure.store import ModelStore
+from shared import topics
 from shared.bus import BusSettings
 from shared.messages import JointState, LearnRequest, ModelVersion, ModelVersions, RunStatus
 from shared.runs import RunBook
-from shared.service import Both, Closeable, Stop, configure_logging, run_service
+from shared.service import Both, Closeable, Stop, configure_logging, read_settings, run_service
 
 STARTUP_S = 10.0
 
@@ -84,14 +89,40 @@ def _serve(server: uvicorn.Server) -> threading.Thread:
     return thread
 
 
+@dataclass(frozen=True)
+class Served:
+    """One mechanism in the api process: its keys, its model (persisted in ``store``) and its bus, once joined."""
+
+    name: str
+    keys: topics.Keys
+    holder: ModelHolder
+    store: ModelStore
+    slot: BusSlot
+
+    @classmethod
+    def load(cls, settings: ApiSettings, name: str) -> Served:
+        holder = ModelHolder(max_streams=settings.max_streams, stream_idle_s=settings.stream_idle_s)
+        store = ModelStore(settings.mechanism_dir(name), keep=settings.max_versions)
+        load_persisted(store, holder)
+        return cls(name, settings.keys(name), holder, store, BusSlot())
+
+    def join(self, session: zenoh.Session, stop: Stop, settings: ApiSettings) -> Closeable:
+        runs = RunBook(settings.run_timeouts_s)
+        bus = GatewayBus(session, self.holder, self.store, stop, runs, settings.registry_timeout_s, self.keys)
+        self.slot.attach(bus)
+        if not settings.live:
+            return bus
+        return Both(bus, LiveFollower(session, self.holder, bus.publish, stop, bus.rejections, self.keys))
+
+
 def main() -> int:
-    settings = ApiSettings()
+    if (settings := read_settings("api", ApiSettings)) is None:
+        return 2
     configure_logging(settings.log_level)
-    holder = ModelHolder(max_streams=settings.max_streams, stream_idle_s=settings.stream_idle_s)
-    store = ModelStore(settings.model_dir, keep=settings.max_versions)
-    load_persisted(store, holder)
-    slot = BusSlot()
-    app = create_app(settings, holder, slot, slot)
+    served = [Served.load(settings, name) for name in settings.mechanisms]
+    first, others = served[0], served[1:]
+    mechanisms = [Mechanism(s.name, s.holder, s.slot, s.slot, s.keys) for s in others]
+    app = create_app(settings, first.holder, first.slot, first.slot, mechanisms)
     server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning"))
     thread = _serve(server)
     if not server.started:
@@ -99,12 +130,7 @@ def main() -> int:
         return 2
 
     def start(session: zenoh.Session, stop: Stop) -> Closeable:
-        bus = slot.attach(
-            GatewayBus(session, holder, store, stop, RunBook(settings.run_timeouts_s), settings.registry_timeout_s)
-        )
-        if not settings.live:
-            return bus
-        return Both(bus, LiveFollower(session, holder, bus.publish, stop, bus.rejections))
+        return reduce(Both, [s.join(session, stop, settings) for s in served])
 
     try:
         return run_service("api", BusSettings(), start)

@@ -54,10 +54,11 @@ class LocalRegistry:
 
 
 class BusRegistry:
-    """The structure service's registry, asked on its keys; at most ``timeout_s`` for an answer."""
+    """The structure service's registry, asked on its keys (``keys``' mechanism's); at most ``timeout_s`` for an
+    answer."""
 
-    def __init__(self, session: zenoh.Session, timeout_s: float) -> None:
-        self._session, self._timeout_s = session, timeout_s
+    def __init__(self, session: zenoh.Session, timeout_s: float, keys: topics.Keys = topics.DEFAULT) -> None:
+        self._session, self._timeout_s, self._keys = session, timeout_s, keys
 
     def _ask(self, key: str, payload: bytes | None = None) -> bytes:
         for reply in self._session.get(key, payload=payload, timeout=self._timeout_s):
@@ -69,10 +70,11 @@ class BusRegistry:
         raise RegistryUnavailable(f"no structure service answered on {key} within {self._timeout_s:g} s")
 
     def versions(self) -> ModelVersions:
-        return _read(topics.MODEL_VERSIONS, self._ask(topics.MODEL_VERSIONS), ModelVersions)
+        key = self._keys.model_versions
+        return _read(key, self._ask(key), ModelVersions)
 
     def doc(self, version: str) -> dict[str, Any]:
-        key = topics.model_version(version)
+        key = self._keys.model_version(version)
         try:
             doc = json.loads(self._ask(key))
         except ValueError as exc:
@@ -82,8 +84,8 @@ class BusRegistry:
         return doc
 
     def make_current(self, version: str) -> ModelVersion:
-        answer = self._ask(topics.MODEL_CURRENT, codec.encode(MakeCurrent(version=version)))
-        return _read(topics.MODEL_CURRENT, answer, ModelVersion)
+        key = self._keys.model_current
+        return _read(key, self._ask(key, codec.encode(MakeCurrent(version=version))), ModelVersion)
 
 
 def _read(key: str, payload: bytes, msg_type: type[codec.M]) -> codec.M:

@@ -1,6 +1,8 @@
 """The gateway's routes. What they need comes through dependencies on ``request.app.state`` (set by
-:func:`services.api.app.create_app`): the settings, the model holder, the bus (``Runs``; None without one), the
-metrics and the estimates in flight. CPU-bound estimation runs in the thread pool, so the health endpoints stay
+:func:`services.api.app.create_app`): the settings, the request's mechanism
+(:func:`~services.api.mechanisms.mechanism_dep`: its model holder, its bus, ``Runs``, None without one), the
+metrics and the estimates in flight. The :data:`v1` routes are mounted twice: under ``/v1`` for the default
+mechanism and under ``/v1/mechanisms/{mechanism}`` for each. CPU-bound estimation runs in the thread pool, so the health endpoints stay
 responsive. Errors are JSON ``{"detail": ...}``."""
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Annotated, Any, Protocol
+from typing import Annotated, Any
 
 import msgspec
 import numpy as np
@@ -24,34 +26,28 @@ from starlette.concurrency import run_in_threadpool
 
 from services.api.errors import GatewayError, TooLarge, WrongType
 from services.api.gateway import LIVE_STREAM, KeypointObservation, ModelHolder, StreamsFull, estimate_images
+from services.api.mechanisms import PREFIX, Mechanisms, Runs, mechanism_dep
 from services.api.schemas import EstimateResponse, KeypointsRequest, LearnBody
 from services.api.settings import ApiSettings
 from services.estimation.image_sets import estimate_keypoints
 from services.structure.model_codec import Model
 from shared.codec import json_number
-from shared.messages import InvalidName, JointState, LearnRequest, RunStatus, check_name
+from shared.messages import InvalidName, JointState, LearnRequest, check_name
 
-IMAGES = "/v1/estimate"
-KEYPOINTS = "/v1/estimate/keypoints"
-LEARN = "/v1/learn"
-MEDIA_TYPES = {IMAGES: "multipart/form-data", KEYPOINTS: "application/json", LEARN: "application/json"}
+IMAGES = "/estimate"
+KEYPOINTS = "/estimate/keypoints"
+LEARN = "/learn"
+MEDIA_TYPES = {
+    prefix + path: kind
+    for prefix in ("/v1", PREFIX)
+    for path, kind in {IMAGES: "multipart/form-data", KEYPOINTS: "application/json", LEARN: "application/json"}.items()
+}
 STREAM_HEADER = (
     "the client's stream of image sets, a name of 1-64 letters, digits, '_', '.', '-' (else 422): each stream is "
     "followed from where its last image set left off, until it has had no image set for API_STREAM_IDLE_S; a new "
     "stream while API_MAX_STREAMS are live gets 429. Without it, the image set is a cold start: estimated from "
     "itself alone, continuing no stream"
 )
-
-
-class Runs(Protocol):
-    """What the routes need of the bus: joint estimates out, learning runs started and followed, and the count of
-    bus samples refused."""
-
-    def publish(self, state: JointState) -> None: ...
-    def learning(self) -> RunStatus | None: ...
-    def last_failure(self) -> RunStatus | None: ...
-    def start_run(self, request: LearnRequest) -> str | None: ...
-    def rejected(self) -> dict[str, int]: ...
 
 
 @dataclass(frozen=True)
@@ -104,11 +100,11 @@ def settings_dep(request: Request) -> ApiSettings:
 
 
 def holder_dep(request: Request) -> ModelHolder:
-    return _state(request, "holder")
+    return mechanism_dep(request).holder
 
 
 def bus_dep(request: Request) -> Runs | None:
-    return _state(request, "bus")
+    return mechanism_dep(request).bus
 
 
 def metrics_dep(request: Request) -> Metrics:
@@ -143,7 +139,7 @@ Measures = Annotated[Metrics, Depends(metrics_dep)]
 Served = Annotated[Model, Depends(model_dep)]
 
 probes = APIRouter()
-v1 = APIRouter(prefix="/v1")
+v1 = APIRouter()  # mounted under /v1 and under /v1/mechanisms/{mechanism}
 
 
 @probes.get("/healthz")
@@ -160,12 +156,14 @@ def readyz(holder: Holder) -> JSONResponse:
 
 
 @probes.get("/metrics")
-def metrics(holder: Holder, measures: Measures, bus: Bus) -> Response:
+def metrics(request: Request, holder: Holder, measures: Measures) -> Response:
     model = holder.get()
     if model is not None:
         measures.version.labels(model.version).set(1)
-    for key, n in (bus.rejected() if bus is not None else {}).items():
-        measures.rejected.labels(key).set(n)
+    mechanisms: Mechanisms = _state(request, "mechanisms")
+    for m in mechanisms:  # each mechanism's keys are its own
+        for key, n in (m.bus.rejected() if m.bus is not None else {}).items():
+            measures.rejected.labels(key).set(n)
     return Response(generate_latest(measures.registry), media_type=CONTENT_TYPE_LATEST)
 
 
@@ -186,7 +184,7 @@ def get_model(holder: Holder, bus: Bus) -> dict[str, Any]:
     return {"state": "ready", **model.doc, **extra}
 
 
-@v1.post("/learn", status_code=202, dependencies=[Depends(no_duplicate_keys)])
+@v1.post(LEARN, status_code=202, dependencies=[Depends(no_duplicate_keys)])
 def start_learning(body: LearnBody, bus: Bus) -> dict[str, str]:
     if bus is None:
         raise HTTPException(503, "no bus: this gateway serves a model from disk and cannot learn")
@@ -227,7 +225,7 @@ async def _files(request: Request) -> dict[str, tuple[bytes, str | None]]:
     return files
 
 
-@v1.post("/estimate", response_model=EstimateResponse)
+@v1.post(IMAGES, response_model=EstimateResponse)
 async def estimate_from_images(
     request: Request,
     holder: Holder,
@@ -272,7 +270,7 @@ async def estimate_from_images(
     return _answer(state, measures, bus)
 
 
-@v1.post("/estimate/keypoints", response_model=EstimateResponse, dependencies=[Depends(no_duplicate_keys)])
+@v1.post(KEYPOINTS, response_model=EstimateResponse, dependencies=[Depends(no_duplicate_keys)])
 def estimate(body: KeypointsRequest, model: Served, measures: Measures, bus: Bus) -> dict[str, Any]:
     try:
         obs = KeypointObservation.parse(body.points, model)

@@ -1,21 +1,19 @@
 """The model registry's routes (:mod:`services.api.registry`): ``GET {prefix}/models`` lists the kept versions,
 ``GET {prefix}/models/{version}`` answers one version's ``model.json``, ``POST {prefix}/models/{version}/current``
-makes a kept version current again (a rollback). :func:`versions_router` builds them over a registry dependency,
-so that one mechanism's registry (``/v1/models``, from ``request.app.state.registry``) or several
-(``/v1/mechanisms/{name}/models``, a dependency taking the ``name``) are served by the same routes."""
+makes a kept version current again (a rollback). The routes are mounted under ``/v1`` (the default mechanism's
+registry) and under ``/v1/mechanisms/{mechanism}`` (that mechanism's: :func:`~services.api.mechanisms.mechanism_dep`)."""
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Request
 from fastapi.responses import JSONResponse
 
-from services.api.gateway import ModelHolder
+from services.api.mechanisms import mechanism_dep
 from services.api.registry import Registry, RegistryUnavailable
-from services.api.routes import holder_dep, settings_dep
+from services.api.routes import Holder, Settings
 from services.api.schemas import CurrentVersion, ModelVersionList
-from services.api.settings import ApiSettings
 from services.structure.model_codec import ModelError
 from services.structure.store import UnknownVersion
 from shared.messages import NAME_PATTERN, InvalidName, check_name
@@ -30,8 +28,8 @@ REFUSALS: dict[int | str, dict[str, Any]] = {
 
 
 def registry_dep(request: Request) -> Registry:
-    """The default mechanism's registry: ``request.app.state.registry``; 503 where the gateway has none."""
-    registry = request.app.state.registry
+    """The registry of the request's mechanism; 503 where the gateway has none."""
+    registry = mechanism_dep(request).registry
     if registry is None:
         raise HTTPException(503, "this gateway has no model registry")
     return registry
@@ -52,54 +50,48 @@ def _refusals() -> Iterator[None]:
         raise HTTPException(503, str(exc), headers={"Retry-After": "5"}) from exc
 
 
-def versions_router(
-    prefix: str = "/v1",
-    registry: Callable[..., Registry] = registry_dep,
-    holder: Callable[..., ModelHolder] = holder_dep,
-) -> APIRouter:
-    """The registry's routes under ``prefix``, on the registry and the model holder that the FastAPI dependencies
-    ``registry`` and ``holder`` give (the default mechanism's: ``request.app.state``)."""
-    router = APIRouter(prefix=prefix, tags=["model registry"])
-    Reg = Annotated[Registry, Depends(registry)]
-    Version = Annotated[str, VERSION]
+versions = APIRouter(tags=["model registry"])  # mounted under /v1 and under /v1/mechanisms/{mechanism}
+Reg = Annotated[Registry, Depends(registry_dep)]
+Version = Annotated[str, VERSION]
 
-    @router.get("/models", response_model=ModelVersionList, responses=REFUSALS)
-    def list_versions(reg: Reg) -> dict[str, Any]:
-        """Every kept model version, newest first: the newest ``keep`` (``STRUCTURE_MAX_VERSIONS``, 20) and the
-        current one."""
-        with _refusals():
-            listed = reg.versions()
-        current = next((v.version for v in listed.versions if v.current), None)
-        entries = [
-            {"version": v.version, "created": v.created, "current": v.current, "bodies": v.bodies, "joints": v.joints}
-            for v in listed.versions
-        ]
-        return {"current": current, "keep": listed.keep, "versions": entries}
 
-    @router.get("/models/{version}", responses=REFUSALS)
-    def get_version(version: Version, reg: Reg) -> dict[str, Any]:
-        """A kept version's ``model.json`` (the contract's model format)."""
-        with _refusals():
-            return reg.doc(check_name("model version", version))
+@versions.get("/models", response_model=ModelVersionList, responses=REFUSALS)
+def list_versions(reg: Reg) -> dict[str, Any]:
+    """Every kept model version, newest first: the newest ``keep`` (``STRUCTURE_MAX_VERSIONS``, 20) and the
+    current one."""
+    with _refusals():
+        listed = reg.versions()
+    current = next((v.version for v in listed.versions if v.current), None)
+    entries = [
+        {"version": v.version, "created": v.created, "current": v.current, "bodies": v.bodies, "joints": v.joints}
+        for v in listed.versions
+    ]
+    return {"current": current, "keep": listed.keep, "versions": entries}
 
-    @router.post(
-        "/models/{version}/current",
-        response_model=CurrentVersion,
-        responses={**REFUSALS, 202: {"model": CurrentVersion, "description": "current, not yet served here"}},
-    )
-    def make_current(
-        version: Version,
-        reg: Reg,
-        held: Annotated[ModelHolder, Depends(holder)],
-        configured: Annotated[ApiSettings, Depends(settings_dep)],
-    ) -> JSONResponse:
-        """Make a kept version the current model again (a rollback; no version is removed). It is made current
-        on disk first (a restart serves it); 200 once this gateway estimates with it, 202 where it does not yet
-        within ``API_REGISTRY_TIMEOUT_S`` (its publication on ``obik/model`` is on its way, or a newer model
-        replaced it meanwhile)."""
-        with _refusals():
-            made = reg.make_current(check_name("model version", version))
-        serving = held.wait_serving(made.version, configured.registry_timeout_s)
-        return JSONResponse({"version": made.version, "serving": serving}, status_code=200 if serving else 202)
 
-    return router
+@versions.get("/models/{version}", responses=REFUSALS)
+def get_version(version: Version, reg: Reg) -> dict[str, Any]:
+    """A kept version's ``model.json`` (the contract's model format)."""
+    with _refusals():
+        return reg.doc(check_name("model version", version))
+
+
+@versions.post(
+    "/models/{version}/current",
+    response_model=CurrentVersion,
+    responses={**REFUSALS, 202: {"model": CurrentVersion, "description": "current, not yet served here"}},
+)
+def make_current(
+    version: Version,
+    reg: Reg,
+    held: Holder,
+    configured: Settings,
+) -> JSONResponse:
+    """Make a kept version the current model again (a rollback; no version is removed). It is made current
+    on disk first (a restart serves it); 200 once this gateway estimates with it, 202 where it does not yet
+    within ``API_REGISTRY_TIMEOUT_S`` (its publication on ``obik/model`` is on its way, or a newer model
+    replaced it meanwhile)."""
+    with _refusals():
+        made = reg.make_current(check_name("model version", version))
+    serving = held.wait_serving(made.version, configured.registry_timeout_s)
+    return JSONResponse({"version": made.version, "serving": serving}, status_code=200 if serving else 202)
