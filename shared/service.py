@@ -171,9 +171,9 @@ def configure_logging(level: str = "INFO") -> None:
 
 
 def run_service(name: str, bus: BusSettings, start: Start, keys: topics.Keys = topics.DEFAULT) -> int:
-    """Run service ``name``: open the session, declare ``obik/service/<name>`` (``keys``' mechanism's), call ``start(session, stop)``
-    (which declares the service's subscribers and queryables and may return something to close), then wait
-    for a signal or a worker's death (:class:`Stop`). Returns the process exit code: 1 when a worker died."""
+    """Run service ``name``: open the session, declare ``obik/service/<name>`` (``keys``' mechanism's), call
+    ``start(session, stop)`` (which declares the service's subscribers and queryables and may return something to
+    close), then wait for a signal or a worker's death (:class:`Stop`). Returns the process exit code: 1 when a worker died."""
     stop = Stop()
 
     def on_signal(signum: int, _frame: object) -> None:

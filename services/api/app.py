@@ -16,7 +16,7 @@ from fastapi import Depends, FastAPI
 from services.api.exports import Exports, files
 from services.api.gateway import ModelHolder
 from services.api.limits import Limits
-from services.api.mechanisms import PREFIX, Mechanism, Mechanisms, Runs, listing, named_mechanism
+from services.api.mechanisms import PREFIX, REFUSALS, Mechanism, Mechanisms, Runs, listing, named_mechanism
 from services.api.registry import Registry
 from services.api.routes import MEDIA_TYPES, InFlight, Metrics, probes, v1
 from services.api.settings import ApiSettings
@@ -43,7 +43,8 @@ def create_app(
     for router in MECHANISM_ROUTES:
         app.include_router(router, prefix="/v1")
     for router in MECHANISM_ROUTES:
-        app.include_router(router, prefix=PREFIX, tags=["mechanisms"], dependencies=[Depends(named_mechanism)])
+        named = [Depends(named_mechanism)]
+        app.include_router(router, prefix=PREFIX, tags=["mechanisms"], dependencies=named, responses=REFUSALS)
     mounted = [("", probes), ("", listing), *((p, r) for p in ("/v1", PREFIX) for r in MECHANISM_ROUTES)]
     app.state.settings = settings
     app.state.mechanisms = mechanisms

@@ -2,8 +2,8 @@
 :func:`services.api.app.create_app`): the settings, the request's mechanism
 (:func:`~services.api.mechanisms.mechanism_dep`: its model holder, its bus, ``Runs``, None without one), the
 metrics and the estimates in flight. The :data:`v1` routes are mounted twice: under ``/v1`` for the default
-mechanism and under ``/v1/mechanisms/{mechanism}`` for each. CPU-bound estimation runs in the thread pool, so the health endpoints stay
-responsive. Errors are JSON ``{"detail": ...}``."""
+mechanism and under ``/v1/mechanisms/{mechanism}`` for each. CPU-bound estimation runs in the thread pool, so the
+health endpoints stay responsive. Errors are JSON ``{"detail": ...}``."""
 
 from __future__ import annotations
 

@@ -1,7 +1,8 @@
 """The model registry's routes (:mod:`services.api.registry`): ``GET {prefix}/models`` lists the kept versions,
 ``GET {prefix}/models/{version}`` answers one version's ``model.json``, ``POST {prefix}/models/{version}/current``
 makes a kept version current again (a rollback). The routes are mounted under ``/v1`` (the default mechanism's
-registry) and under ``/v1/mechanisms/{mechanism}`` (that mechanism's: :func:`~services.api.mechanisms.mechanism_dep`)."""
+registry) and under ``/v1/mechanisms/{mechanism}`` (that mechanism's,
+:func:`~services.api.mechanisms.mechanism_dep`)."""
 
 from collections.abc import Iterator
 from contextlib import contextmanager
