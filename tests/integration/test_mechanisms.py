@@ -20,7 +20,7 @@ from services.structure.model import build_model
 from services.structure.service import StructureService
 from services.structure.settings import StructureSettings
 from services.structure.store import ModelStore
-from shared import codec
+from shared import codec, topics
 from shared.bus import BusSettings, open_session
 from shared.messages import JointState, TrackSet
 from shared.service import Stop
@@ -161,6 +161,19 @@ def test_one_api_serves_two_mechanisms_apart(tmp_path):
             r = httpx.post(api.url + f"/v1/models/{old_model.version}/current", timeout=10)  # not the arm's
             assert r.status_code == 404 and f"no model version '{old_model.version}'" in r.json()["detail"]
 
+            # a learning run asked of the gantry's simulator (a stand-in that takes it), none of the arm's
+            asked = []
+            sim = router.declare_queryable(
+                keys["gantry"].sim_control, lambda q: (asked.append(q.payload.to_bytes()), q.reply(q.key_expr, b"{}"))
+            )
+            r = httpx.post(api.url + "/v1/mechanisms/gantry/learn", json={"frames": 20}, timeout=10)
+            assert r.status_code == 202 and r.json()["run_id"].encode() in asked[0], r.text
+            assert httpx.get(api.url + "/v1/mechanisms/gantry/model").json()["state"] == "learning"
+            r = httpx.post(api.url + "/v1/learn", json={"frames": 20}, timeout=10)
+            assert r.status_code == 503 and "no simulator on the bus" in r.json()["detail"], r.text
+            assert httpx.get(api.url + "/v1/model").json()["state"] == "ready" and len(asked) == 1
+            sim.undeclare()
+
             api.stop()  # restarted, the api serves each mechanism's version from its own store
             api = Api(endpoint, tmp_path / "api", free_port())
             assert api.versions() == {"arm": learned["arm"], "gantry": old_model.version}
@@ -171,3 +184,23 @@ def test_one_api_serves_two_mechanisms_apart(tmp_path):
                 service.close()
             for sub in subs:
                 sub.undeclare()
+
+
+def test_a_mechanisms_simulator_answers_on_its_keys_only(tmp_path):
+    """``SIM_MECHANISM``: the simulator takes learning runs on ``obik/<mechanism>/sim/control`` and no other."""
+    from services.sim.service import SimService
+    from services.sim.settings import SimSettings
+    from shared.messages import LearnRequest
+    from shared.runs import request_run
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with open_session(BusSettings(mode="router", connect=[], listen=[endpoint])) as router:
+        sim = SimService(router, SimSettings(mechanism="gantry", dataset_root=tmp_path))
+        try:
+            with open_session(BusSettings(connect=[endpoint])) as operator:
+                stop = LearnRequest(run_id="r", action="stop")
+                assert request_run(operator, stop, 3.0, topics.mechanism_keys("gantry")) is None
+                assert request_run(operator, stop, 1.0) == "no simulator on the bus"
+                assert request_run(operator, stop, 1.0, topics.mechanism_keys("arm")) == "no simulator on the bus"
+        finally:
+            sim.close()
