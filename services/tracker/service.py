@@ -20,7 +20,7 @@ import zenoh
 
 from services.tracker.pipeline import TrackConfig, track_dataset
 from services.tracker.settings import TrackerSettings
-from shared import codec, topics
+from shared import codec
 from shared.dataset import Dataset, depth_to_mm, frame_name, write_depth, write_rgb
 from shared.messages import CameraInfo, FrameSet, RunStatus, SimJoints, TrackSet, under
 from shared.rig import Camera, save_rig
@@ -80,16 +80,17 @@ def check_frame(frame: FrameSet, cameras: list[CameraInfo] | None) -> None:
 class TrackerService:
     def __init__(self, session: zenoh.Session, settings: TrackerSettings, stop: Stop) -> None:
         self.settings = settings
-        self.status = StatusReporter(session, "tracker")
+        keys = settings.keys
+        self.status = StatusReporter(session, "tracker", keys)
         self._stop = stop
         self._tracks = session.declare_publisher(
-            topics.TRACKS, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+            keys.tracks, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
         )
-        self._sub = session.declare_subscriber(topics.SIM_FRAMES, zenoh.handlers.FifoChannel(512))
+        self._sub = session.declare_subscriber(keys.sim_frames, zenoh.handlers.FifoChannel(512))
         self._cancelled: set[str] = set()  # runs the simulator gave up on (stopped or failed): not tracked
         self.rejections = Rejections()
         self._sim_status = session.declare_subscriber(
-            topics.run_status("sim"), guarded(self._on_sim_status, self.rejections)
+            keys.run_status("sim"), guarded(self._on_sim_status, self.rejections)
         )
         self._writer = ThreadPoolExecutor(max_workers=2)
         self._worker = spawn("tracker-frames", self._drain, stop)

@@ -1,6 +1,7 @@
 """The tracker service on a real Zenoh session (a router on 127.0.0.1): a run whose first motion frame was lost on
 the way (frames travel with drop-on-congestion) keeps its reference frame, and so the joints' zeros, at the pose
-the motion starts from."""
+the motion starts from. The tracker serves a named mechanism (``TRACKER_MECHANISM``): its frames and tracks are on
+that mechanism's keys, and nothing reaches the default mechanism's."""
 
 import queue
 
@@ -29,10 +30,15 @@ def test_a_lost_first_motion_frame_does_not_move_the_reference(tmp_path):
     bus = BusSettings(mode="router", connect=[], listen=[f"tcp/127.0.0.1:{free_port()}"])
     got: queue.Queue = queue.Queue()
     stop = Stop()
+    keys = topics.mechanism_keys("crane")
+    default_tracks: queue.Queue = queue.Queue()
     with open_session(bus) as session:
-        sub = session.declare_subscriber(topics.TRACKS, lambda s: got.put(codec.decode(s.payload.to_bytes(), TrackSet)))
-        service = TrackerService(session, TrackerSettings(work_dir=tmp_path, points_per_camera=200), stop)
-        frames_pub = session.declare_publisher(topics.SIM_FRAMES)
+        sub = session.declare_subscriber(keys.tracks, lambda s: got.put(codec.decode(s.payload.to_bytes(), TrackSet)))
+        other = session.declare_subscriber(topics.TRACKS, lambda s: default_tracks.put(s))
+        settings = TrackerSettings(work_dir=tmp_path, points_per_camera=200, mechanism="crane")
+        service = TrackerService(session, settings, stop)
+        session.declare_publisher(topics.SIM_FRAMES).put(b"not for the crane")  # the default's: never read
+        frames_pub = session.declare_publisher(keys.sim_frames)
         for f in frames:
             segment = "static" if f.index < STATIC else "motion"
             last = f.index == len(qpos) - 1
@@ -42,6 +48,8 @@ def test_a_lost_first_motion_frame_does_not_move_the_reference(tmp_path):
         stop.set()
         service.close()
         sub.undeclare()
+        other.undeclare()
+    assert default_tracks.empty() and not service.rejections.counts()
     # the reference is the last static frame (the rest pose), not the motion frame after the lost one
     assert tracks.static_frames == STATIC - 1
     np.testing.assert_array_equal(tracks.reference_rgb, frames[STATIC - 1].rgb)

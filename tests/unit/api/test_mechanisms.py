@@ -147,6 +147,7 @@ def test_api_mechanisms_are_validated():
     [
         ("services.api", "API_MECHANISMS", '["arm", "a/b"]', "api: invalid settings: API_MECHANISMS: Value error, "),
         ("services.structure", "STRUCTURE_MECHANISM", "sim", "structure: invalid settings: STRUCTURE_MECHANISM: "),
+        ("services.tracker", "TRACKER_MECHANISM", "../up", "tracker: invalid settings: TRACKER_MECHANISM: "),
     ],
 )
 def test_bad_mechanism_settings_stop_a_service_before_it_starts(module, variable, value, message):
