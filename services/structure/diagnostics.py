@@ -23,6 +23,7 @@ from services.structure.joints import JointFit
 
 WEAK = 3.0  # a joint's child moving less than this many times the rigid limit is weakly excited
 THIN = "a body whose keypoints mostly moved with other bodies once the chain was known"
+STRAY = "a small body that no single joint joins to the chain: a mix of links' points, or points tracked astray"
 UNSURE = (
     f"a small body at the end of the chain, whose joint moved it less than {WEAK:g} times the motion that noise"
     " alone gives, or fits its motion only beyond the noise: a joint not told from noise, or a mix of two links'"
@@ -109,6 +110,13 @@ def unsure_leaves(joints: list[JointFit], counts: np.ndarray, small: int) -> lis
     parents = {j.parent for j in joints}
     unsure = [j for j in joints if _weak(j) or j.residual > j.limit]
     return [j.child for j in unsure if j.child not in parents and counts[j.child] < small]
+
+
+def stray(unconnected: list[int], counts: np.ndarray, small: int) -> list[int]:
+    """The ``unconnected`` bodies with fewer than ``small`` keypoints (``counts`` by body): no single joint joins
+    them to the chain. Learning drops them: on the zoo's klt tracks such bodies were a few points of two or three
+    links that clustered together (the SCARA's seed 1: 7 of the quill, 3 of the outer arm)."""
+    return [b for b in unconnected if counts[b] < small]
 
 
 def weakly_excited(joints: list[JointFit]) -> list[Diagnostic]:

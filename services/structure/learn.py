@@ -55,7 +55,8 @@ class LearnConfig:
     # least apart_min_turn are never merged: a small cluster near a joint's axis fits rigid against both sides.
     apart_min_tracks: int = 30
     apart_min_turn: float = 0.175  # radians, 10 deg
-    split_clusters: bool = False  # split a cluster that moves as two rigid parts (services.structure.segment)
+    # split a cluster whose keypoints move as two rigid parts joined by one joint (services.structure.segment)
+    split_clusters: bool = True
 
 
 @dataclass(frozen=True)
@@ -154,9 +155,12 @@ def learn(
         counts = np.bincount(built.kinematics.body[built.kinematics.body >= 0], minlength=len(built.bodies))
         thin = [b for b, body in enumerate(built.bodies) if counts[b] < max(config.min_body, KEPT_SHARE * len(body.X))]
         unsure = [b for b in dg.unsure_leaves(built.chain.joints, counts, config.apart_min_tracks) if b not in thin]
-        if not thin + unsure:
+        stray = [
+            b for b in dg.stray(built.chain.unconnected, counts, config.apart_min_tracks) if b not in thin + unsure
+        ]
+        if not thin + unsure + stray:
             break
-        labels = np.where(np.isin(built.kinematics.body, thin + unsure), -1, built.kinematics.body)
+        labels = np.where(np.isin(built.kinematics.body, thin + unsure + stray), -1, built.kinematics.body)
         kept = np.unique(labels[labels >= 0])
         try:
             again = _built(tracks, np.where(labels >= 0, np.searchsorted(kept, labels), -1), config, noise, level)
@@ -166,6 +170,7 @@ def learn(
             break
         notes += [dg.dropped(len(built.bodies[b].X), dg.THIN) for b in thin]
         notes += [dg.dropped(int(counts[b]), dg.UNSURE) for b in unsure]
+        notes += [dg.dropped(int(counts[b]), dg.STRAY) for b in stray]
         built = again
     k = built.kinematics
     notes += built.diagnostics + dg.unexplained(built.chain.unconnected, built.chain.fits)
@@ -192,13 +197,16 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     merged, joints fitted, the chain, its refinement, the keypoints reassigned, refined again, joint values."""
     ref = config.reference_frame
 
-    def joined(a: Body, b: Body) -> bool:
-        return analyse_pair(0, 1, a, b, tracks.frames, config.fit_tolerance).type == "rigid"
+    def no_joint(a: Body, b: Body) -> bool:
+        """Two parts of a cluster are two links only where one joint explains their relative motion: the halves
+        of one link, told apart by noise (as on the UR5's klt tracks: its shoulder link and wrist 3 were split
+        where any relative motion beyond the noise counted), fit none."""
+        return analyse_pair(0, 1, a, b, tracks.frames, config.fit_tolerance).type not in ("revolute", "prismatic")
 
     notes: list[dg.Diagnostic] = []
     pieces: list[tuple[Body, np.ndarray]] = []
     for b in range(labels.max() + 1):
-        found = split(tracks, np.flatnonzero(labels == b), ref, level, config.min_body, joined, config.split_clusters)
+        found = split(tracks, np.flatnonzero(labels == b), ref, level, config.min_body, no_joint, config.split_clusters)
         if not found:
             notes.append(
                 dg.dropped(int((labels == b).sum()), "a cluster not posed (on a line, or unseen at reference)")

@@ -26,21 +26,30 @@ from shared.tracks import Tracks3D
 MIN_INLIER_RATE = 0.6  # share of its frames in which a keypoint must fit its body's pose
 ITERATIONS = 8  # two-motion reassignment rounds at most
 WORST_SHARE = 1 / 3  # the first start: this share of the keypoints, those the whole cluster fits worst
+# a keypoint farther from its cluster's median (in the reference frame) than FAR times the median such distance,
+# and FAR_FLOOR metres, is not posed with it: one such point steers a least-squares pose by its lever (the
+# zoo's arm7, seed 2: a point lifted 1.36 m off its hand turned the hand's poses 40 deg in a tenth of the frames)
+FAR, FAR_FLOOR = 6.0, 0.05
 
 
 def pose_body(tracks: Tracks3D, members: np.ndarray, ref: int, noise: float) -> tuple[Body, np.ndarray] | None:
     """Poses of the body made of tracks ``members`` (n,) and the members kept: those that move with the body in
     most of the frames they are seen in (the others were clustered in by chance: near a joint axis a point of the
-    next link moves little). ``noise``: the keypoints' per-axis noise, metres. None when fewer than 3 are seen
-    in the reference frame ``ref``, or posed in any frame."""
+    next link moves little) and lie with the others (``FAR``). ``noise``: the keypoints' per-axis noise, metres.
+    None when fewer than 3 are seen in the reference frame ``ref``, or posed in any frame."""
     Y = tracks.points[:, members].astype(np.float64)
     vis = tracks.visible[:, members]
     at_ref = vis[ref]
     if at_ref.sum() < 3:
         return None
+    centre = np.median(Y[ref, at_ref], 0)
+    d = np.linalg.norm(Y[ref, at_ref] - centre, axis=1)
+    far = max(FAR * float(np.median(d)), FAR_FLOOR)
+    at_ref[at_ref] = d <= far
     poses = robust_poses(Y[ref, at_ref], Y[:, at_ref], vis[:, at_ref], noise)
     X = body_coordinates(Y, vis, poses)
-    ok = np.isfinite(X).all(1)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(X).all(1) & (np.linalg.norm(X - centre, axis=1) <= far)
     if ok.sum() < 3:  # no frame posed it (its points lie on a line)
         return None
     for _ in range(2):

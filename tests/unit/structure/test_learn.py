@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from services.structure.estimator import estimate
 from services.structure.learn import LearnConfig, LearnError, learn
@@ -303,3 +304,24 @@ def test_a_cluster_rigid_with_both_sides_of_a_joint_does_not_join_them(monkeypat
     _assert_bodies_match(L, label)
     merged = learn(tracks, LearnConfig(apart_min_tracks=10**6))  # every rigid pair merged, as before
     assert len(merged.bodies) == 2 and not merged.chain.joints
+
+
+def test_a_small_body_no_joint_joins_is_dropped_saying_why():
+    """Twelve keypoints that move together but with no joint to anything (a few points of several links that
+    clustered together, tracked astray): a body of their own, which no single joint joins to the chain. Learning
+    drops it and says so, and the arm's joint is learned as before."""
+    m = chain([Joint("revolute", (0, 1, 0), (0, 0, 0.15))], noise=0.001)
+    rng = np.random.default_rng(5)
+    frames = m.tracks.frames
+    k = np.linspace(0, 1, frames)[:, None]
+    wobble = Rotation.from_rotvec(0.4 * np.c_[np.sin(7 * k), np.cos(5 * k) - 1, np.sin(3 * k)]).as_matrix()
+    stray = np.array([0.5, 0.0, 0.3]) + rng.uniform(-0.03, 0.03, (12, 3))
+    P = np.einsum("kij,nj->kni", wobble, stray - stray.mean(0)) + stray.mean(0) + 0.05 * np.sin(4 * k)[:, None]
+    P += rng.normal(0, 0.001, P.shape)
+    points = np.concatenate([m.tracks.points, P.astype(np.float32)], axis=1)
+    visible = np.concatenate([m.tracks.visible, np.ones((frames, 12), bool)], axis=1)
+    learned = learn(Tracks3D.create(points, visible))
+    assert len(learned.bodies) == 2 and [j.type for j in learned.chain.joints] == ["revolute"]
+    assert (learned.labels[-12:] < 0).all()
+    (note,) = [d for d in learned.diagnostics if "no single joint joins" in d.message]
+    assert note.kind == "dropped" and note.evidence["keypoints"] == 12

@@ -49,3 +49,22 @@ def test_collinear_points_give_no_pose():
     X = np.c_[np.linspace(0, 1, 5), np.zeros(5), np.zeros(5)]
     poses = robust_poses(X, X[None].repeat(3, 0), np.ones((3, 5), bool), noise=1e-3)
     assert not poses.valid.any()
+
+
+def test_a_keypoint_far_from_its_body_does_not_steer_its_poses(rng):
+    """A hand of 40 keypoints within 5 cm turning 30 deg, and one keypoint of its cluster lifted 1.3 m away (a
+    silhouette's background depth) that stops following it for a third of the frames: posed with the others it
+    would turn the hand's poses by its lever; posed without, every frame is within a degree."""
+    from services.structure.segment import pose_body
+    from shared.tracks import Tracks3D
+
+    frames, n = 60, 40
+    X = np.vstack([rng.uniform(-0.05, 0.05, (n, 3)), [[1.3, 0.0, 0.0]]])
+    R = Rotation.from_rotvec(np.outer(np.linspace(0, np.radians(30), frames), [0, 0, 1])).as_matrix()
+    Y = np.einsum("kij,nj->kni", R, X) + rng.normal(0, 0.0005, (frames, n + 1, 3))
+    Y[20:40, n] = Y[20, n]  # the far keypoint stays put for a third of the frames
+    tracks = Tracks3D.create(Y.astype(np.float32), np.ones((frames, n + 1), bool))
+    body, kept = pose_body(tracks, np.arange(n + 1), 0, 0.0005)
+    assert n not in kept
+    err = Rotation.from_matrix(np.einsum("kji,kjl->kil", R, body.poses.R)).magnitude()
+    assert body.poses.valid.all() and np.degrees(err).max() < 1.0

@@ -154,15 +154,10 @@ def _cases() -> list:
     return cases
 
 
-# Clean tracks: clusters that move as two rigid parts are split (the arm7's and the scara's need it); the default
-# leaves it off, because on klt tracks of the UR5 it split rigid links.
-CLEAN = LearnConfig(split_clusters=True)
-
-
 @pytest.mark.parametrize("name", _cases())
 def test_zoo_mechanism_is_learned_exactly_from_ground_truth_tracks(name):
     z = zoo_tracks(name)
-    learned = learn(z.tracks, CLEAN, static_frames=STATIC_FRAMES)
+    learned = learn(z.tracks, LearnConfig(), static_frames=STATIC_FRAMES)
     v = verdict(z, learned)
     assert v.bodies == v.links, f"{v.bodies} bodies for {v.links} links"
     for truth, row in zip(z.truths, v.joints, strict=True):
