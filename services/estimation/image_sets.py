@@ -16,7 +16,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from services.estimation.predict import guess, predicted_warps
+from services.estimation.predict import guess, predicted_warps, surface_normals
 from services.estimation.search import SEARCH_MIN_FOUND, View, place_unseen, unsupported
 from services.structure.estimator import Estimate, estimate, spread
 from services.structure.model_codec import Model
@@ -48,6 +48,7 @@ class Prepared:
     model: Model
     cameras: dict[str, Camera]  # by id
     keypoints: dict[str, np.ndarray]  # per camera, the model keypoints its image estimates use
+    normals: dict[str, np.ndarray]  # per camera, their surfaces' world normals (len, 3) in its reference frame
     references: dict[str, Reference]
     tracker: Relocator
     pool: ThreadPoolExecutor  # the cameras of one image set are worked on in parallel (OpenCV releases the GIL)
@@ -57,10 +58,11 @@ class Prepared:
         """Each camera's keypoints are found in image sets from the model's reference frame. Image estimates use up to
         ``BODY_KEYPOINTS`` of each camera's keypoints on each body the joints move (more add little to a body's
         pose and cost search time), and up to ``BASE_KEYPOINTS`` on the base (its pose is fixed; they tell that
-        it is seen) but none on bodies no joint reaches: they cannot inform a joint value."""
+        it is seen) but none on bodies no joint reaches: they cannot inform a joint value. Where the model has
+        a camera's reference depth, it fixes the keypoints' surfaces (:func:`surface_normals`)."""
         k = model.kinematics
         tracker = Relocator(KltTracker(SPARSE))
-        keypoints, refs = {}, {}
+        keypoints, normals, refs = {}, {}, {}
         for i, cid in enumerate(model.camera_ids):
             mine = model.camera == i
             bodies = [spread(np.flatnonzero(mine & (k.body == b)), BODY_KEYPOINTS) for b in k.children]
@@ -70,7 +72,12 @@ class Prepared:
             if image is not None:
                 refs[cid] = tracker.reference(image, model.uv[sel])
         cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])} if model.doc["cameras"] else {}
-        return cls(model, cameras, keypoints, refs, tracker, pool)
+        for cid, sel in keypoints.items():
+            depth = model.reference_depth_mm(cid)
+            normals[cid] = np.full((len(sel), 3), np.nan)
+            if depth is not None and cid in cameras:
+                normals[cid] = surface_normals(cameras[cid], model.uv[sel], depth_from_mm(depth))
+        return cls(model, cameras, keypoints, normals, refs, tracker, pool)
 
 
 @dataclass(frozen=True)
@@ -148,7 +155,7 @@ def second_look(prepared: Prepared, look: Look, positions: np.ndarray) -> Look |
     todo = ~look.seen.visible & (np.linalg.norm(start - look.start, axis=1) > SECOND_LOOK_PX)
     if not todo.any():
         return None
-    warps = predicted_warps(prepared.model, look.camera, look.sel, positions)
+    warps = predicted_warps(prepared.model, look.camera, look.sel, positions, prepared.normals[look.camera.id])
     seen = prepared.tracker.recover(prepared.references[look.camera.id], look.seen, start, warps, todo)
     return Look(look.camera, look.sel, start, seen, look.depth)
 
@@ -213,12 +220,20 @@ def estimate_image_set(
     cold = last is None  # nothing was followed: what the first look found from the reference pixels is checked
     lost = np.ones(len(q), bool) if last is None else jumped(model, looks, last)
     views = [  # smoothed for the search and the checks below, which a followed set without a jump does not need
-        View(x.camera, x.sel, refs[x.camera.id].smooth, refs[x.camera.id].queries, for_matching(x.seen.gray))
+        View(
+            x.camera,
+            x.sel,
+            refs[x.camera.id].smooth,
+            refs[x.camera.id].queries,
+            for_matching(x.seen.gray),
+            prepared.normals[x.camera.id],
+            x.points(),
+        )
         for x in looks
         if cold or lost.any()
     ]
     if cold:
-        q = np.where(unsupported(model, views, q, patch), np.nan, q)
+        q = np.where(unsupported(model, views, q, patch, found=False), np.nan, q)
     if lost.any() and not np.isfinite(q).all():
         q = place_unseen(model, views, q, patch, lost)
     if lost.any() and np.isfinite(q).any():
@@ -227,6 +242,7 @@ def estimate_image_set(
             looks = [look if x is None else x for look, x in zip(looks, again, strict=True)]
             est = estimate_looks(model, looks, q)
     if cold:  # a value the images do not bear out is not given
+        views = [replace(v, points=look.points()) for v, look in zip(views, looks, strict=True)]
         est = replace(est, positions=np.where(unsupported(model, views, est.positions, patch), np.nan, est.positions))
     sightings = {look.camera.id: look.seen for look in looks}
     return joint_state(model, est, t), sightings

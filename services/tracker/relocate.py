@@ -131,14 +131,15 @@ def match_warped(
     guess: np.ndarray,
     warps: np.ndarray,
     patch: int,
+    radius: int = RECOVER_RADIUS_PX,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Where each of the ``reference`` image's points ``queries`` (L, 2) is in ``image`` (both as
     :func:`for_matching` gives them): its ``patch``-wide
-    patch, warped by ``warps`` (L, 2, 2), matched (NCC) at every pixel within ``RECOVER_RADIUS_PX`` of its
+    patch, warped by ``warps`` (L, 2, 2), matched (NCC) at every pixel within ``radius`` of its
     ``guess`` (L, 2). Returns the best positions (L, 2) and whether each is a match (L,): NCC at least
     ``RECOVER_NCC`` and ``RECOVER_MARGIN`` above the best elsewhere in the window, farther than a patch's
     half-width from it (a repeating texture has look-alikes within reach)."""
-    r, half = RECOVER_RADIUS_PX, patch // 2
+    r, half = radius, patch // 2
     pos = np.asarray(guess, np.float32).reshape(-1, 2).copy()
     ok = np.zeros(len(pos), bool)
     templates, usable = warped_patches(reference, queries, warps, patch)

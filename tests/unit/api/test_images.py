@@ -145,6 +145,8 @@ def test_the_images_bear_out_a_joint_value_only_where_it_is(served):
                 prepared.references[c.id].smooth,
                 prepared.references[c.id].queries,
                 for_matching(cv2.cvtColor(ds.rgb(c.id, k), cv2.COLOR_RGB2GRAY)),
+                prepared.normals[c.id],
+                np.full((len(prepared.keypoints[c.id]), 3), np.nan),  # nothing found by a look
             )
             for c in ds.cameras
         ]
