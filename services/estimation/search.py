@@ -25,13 +25,15 @@ SEARCH_RADIUS_PX = 8  # how far from where a candidate value puts a keypoint its
 SEARCH_STEP_PX = float(SEARCH_RADIUS_PX)  # the most the child's keypoints move between two candidate values ...
 SEARCH_STEP_RAD = np.deg2rad(3.0)  # ... and the most a revolute joint turns between them
 SEARCH_FINE = 8  # steps between the best candidate's neighbours, searched once more
+WIDE_RADIUS = {False: SEARCH_RADIUS_PX, True: RECOVER_RADIUS_PX}  # a coarse search's match radius, by ``wide``
 PAIR_STRIDE = 2  # two joints placed together are searched over every this-th candidate of each
 SEARCH_KEYPOINTS = 24  # per camera, of the child's keypoints, matched at each candidate ...
 LEVER_SHARE = 0.3  # ... of those the joint moves in the images at least this share as fast as the fastest ...
 LEVER_PX_PER_RAD = 60.0  # ... or at least this fast (a degree's turn moves them a pixel)
 VISIBLE_AREA = 0.2  # a keypoint whose surface a candidate shrinks below this share in the image is hidden there
 LEVER_STEP = 1e-3  # rad or m: the change of a joint value over which its keypoints' image speed is taken
-SEARCH_WIDEN = 0.25  # the learned range is widened by this share of its span on each side
+SEARCH_WIDEN = 0.25  # the learned range is widened by this share of its span on each side ...
+WIDE_WIDEN = 1.0  # ... or this, where nothing placed the joint within it
 SEARCH_MAX_CANDIDATES = 90
 SEARCH_MIN_FOUND = 6  # keypoints, over all cameras, a candidate must match to place a joint
 SUPPORT_PX = 3.0  # a joint value is borne out by keypoints matched this close to where it puts them ...
@@ -60,15 +62,18 @@ class View:
         )
 
 
-def candidates(model: Model, j: int, pixels: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+def candidates(model: Model, j: int, pixels: Callable[[np.ndarray], np.ndarray], wide: bool = False) -> np.ndarray:
     """Candidate values of joint ``j``: its learned range widened by ``SEARCH_WIDEN``, sampled so that the
     child's keypoints (``pixels(values)``: their predicted pixels (S, M, 2) at S values) move at most ``SEARCH_STEP_PX``
     between neighbours, and a revolute joint turns at most ``SEARCH_STEP_RAD`` (at most ``SEARCH_MAX_CANDIDATES``):
     the warped reference patches match where the child's keypoints are only near the joint's true value, where
-    they look as they do in the image; a child near the joint's axis, as a wrist is, moves little in the image."""
+    they look as they do in the image; a child near the joint's axis, as a wrist is, moves little in the image.
+    ``wide``: the range widened by ``WIDE_WIDEN``, stepped by ``RECOVER_RADIUS_PX`` pixels alone (a coarse look
+    for a value beyond the learned range)."""
     lo, hi = model.doc["joints"][j]["range"]
     span = max(hi - lo, 1e-6)
-    lo, hi = lo - SEARCH_WIDEN * span, hi + SEARCH_WIDEN * span
+    widen = WIDE_WIDEN if wide else SEARCH_WIDEN
+    lo, hi = lo - widen * span, hi + widen * span
     if model.joint_types[j] == "revolute" and hi - lo > 2 * np.pi:
         lo, hi = -np.pi, np.pi
     fine = np.linspace(lo, hi, 4 * SEARCH_MAX_CANDIDATES + 1)
@@ -76,8 +81,8 @@ def candidates(model: Model, j: int, pixels: Callable[[np.ndarray], np.ndarray])
     path = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(uv, axis=0), axis=-1).max(axis=1))])
     if not path[-1] > 0:
         return fine[[len(fine) // 2]]
-    steps = path[-1] / SEARCH_STEP_PX
-    if model.joint_types[j] == "revolute":
+    steps = path[-1] / (RECOVER_RADIUS_PX if wide else SEARCH_STEP_PX)
+    if model.joint_types[j] == "revolute" and not wide:
         steps = max(steps, (hi - lo) / SEARCH_STEP_RAD)
     n = int(np.clip(np.ceil(steps), 1, SEARCH_MAX_CANDIDATES - 1)) + 1
     return np.interp(np.linspace(0.0, path[-1], n), path, fine)
@@ -111,11 +116,13 @@ def matches(model: Model, views: Sequence[View], q: np.ndarray, patch: int, with
     return int((offsets(model, views, q[None], patch) <= within).sum())
 
 
-def best(model: Model, views: Sequence[View], Q: np.ndarray, patch: int) -> tuple[int, int]:
+def best(
+    model: Model, views: Sequence[View], Q: np.ndarray, patch: int, radius: int = SEARCH_RADIUS_PX
+) -> tuple[int, int]:
     """Of the joint values ``Q`` (S, J), the index of the one whose keypoints of ``views`` match closest to where
-    it puts them (each found within ``SEARCH_RADIUS_PX`` counts the more the nearer), and how many match there."""
-    d = offsets(model, views, Q, patch, SEARCH_RADIUS_PX)
-    score = np.clip(1.0 - d / (SEARCH_RADIUS_PX + 1), 0.0, None).sum(1)
+    it puts them (each found within ``radius`` counts the more the nearer), and how many match there."""
+    d = offsets(model, views, Q, patch, radius)
+    score = np.clip(1.0 - d / (radius + 1), 0.0, None).sum(1)
     i = int(np.argmax(score))
     return i, int(np.isfinite(d[i]).sum())
 
@@ -188,7 +195,7 @@ def place_unseen(
     """``q`` (J,) with its NaN joints (of ``which`` (J,) bool, default all) placed where the ``views`` show their
     child bodies, down the chain: each at the candidate value (:func:`candidates`) whose child's keypoints match
     best (:func:`best`), then at the best of the values between its neighbours, where at least
-    ``SEARCH_MIN_FOUND`` match. A joint whose child does not place it (a wrist link that turns about its own
+    ``SEARCH_MIN_FOUND`` match; where none does, the same from coarser candidates over a wider range (``wide``). A joint whose child does not place it (a wrist link that turns about its own
     axis shows the turn little; its surface may face away) is placed together with the next joint of the chain,
     by their children's keypoints over both joints' candidates (every ``PAIR_STRIDE``-th). Still NaN where none
     does, or an earlier joint of the chain is NaN. Keypoints are matched with ``patch`` wide patches."""
@@ -197,12 +204,12 @@ def place_unseen(
     which = np.ones(len(q), bool) if which is None else which
     placed = {k.base}
 
-    def values(j: int, mine: list[View]) -> np.ndarray:
+    def values(j: int, mine: list[View], wide: bool = False) -> np.ndarray:
         def pixels(v: np.ndarray) -> np.ndarray:
             Q = with_joint(q, j, v)
             return np.concatenate([guess(model, x.camera, x.sel, Q) for x in mine], axis=1)
 
-        return candidates(model, j, pixels)
+        return candidates(model, j, pixels, wide)
 
     for j, (parent, child) in enumerate(zip(k.parents, k.children, strict=True)):
         if np.isfinite(q[j]):
@@ -211,14 +218,18 @@ def place_unseen(
         if parent not in placed or not which[j]:
             continue
         mine = child_views(model, views, j, q)
-        if mine:
-            coarse = values(j, mine)
-            fine = around(coarse, best(model, mine, with_joint(q, j, coarse), patch)[0])
+        for wide in (False, True):
+            if not mine:
+                break
+            coarse = values(j, mine, wide)
+            fine = around(coarse, best(model, mine, with_joint(q, j, coarse), patch, WIDE_RADIUS[wide])[0])
             i, found = best(model, mine, with_joint(q, j, fine), patch)
             if found >= SEARCH_MIN_FOUND:
                 q[j] = fine[i]
                 placed.add(child)
-                continue
+                break
+        if child in placed:
+            continue
         nxt = [n for n, p in enumerate(k.parents) if p == child and which[n] and not np.isfinite(q[n])]
         if nxt and (pair := place_pair(model, views, q, j, nxt[0], patch, values)) is not None:
             q[[j, nxt[0]]] = pair
