@@ -145,6 +145,7 @@ class JointState(msgspec.Struct, frozen=True):
     latency_ms: float
     bodies_seen: list[int] = []
     bodies_missing: list[int] = []
+    bodies_found: dict[int, bool] = {}  # per model body: seen and, beyond the base, each joint value up to it given
     stamp: float | None = None  # seconds since the epoch, when the frame set was rendered (or captured)
     seq: int | None = None
 

@@ -33,8 +33,12 @@ class EstimateResponse(BaseModel):
     type: list[str]
     residual_mm: float | None
     latency_ms: float
-    bodies_seen: list[int]
-    bodies_missing: list[int]
+    bodies_seen: list[int] = Field(description="the model's bodies with 3 or more of their keypoints seen")
+    bodies_missing: list[int] = Field(description="the model's bodies with fewer")
+    bodies_found: dict[int, bool] = Field(
+        description="per model body (by id), whether the estimate found it: seen, and (a moving body) every joint "
+        "value from the base to it given (a cold start gives no value the images do not bear out)"
+    )
 
 
 class ModelVersionEntry(BaseModel):

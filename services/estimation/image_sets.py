@@ -90,6 +90,15 @@ class Last:
     arrival: int  # of the image set they came from (a number that grows with the image sets' arrival)
 
 
+def bodies_found(model: Model, est: Estimate) -> dict[int, bool]:
+    """Per body of the model, whether ``est`` found it: seen, and every joint value from the base to it given."""
+    k = model.kinematics
+    given = {k.base: True}  # the base stands still: its pose is known
+    for j, (parent, child) in enumerate(zip(k.parents, k.children, strict=True)):  # in chain order
+        given[child] = given.get(parent, False) and bool(np.isfinite(est.positions[j]))
+    return {b: b in est.bodies_seen and known for b, known in given.items()}
+
+
 def joint_state(model: Model, est: Estimate, started: float) -> JointState:
     """The JointState answer of an estimate that began at ``started`` (``time.perf_counter()``)."""
     return JointState(
@@ -101,6 +110,7 @@ def joint_state(model: Model, est: Estimate, started: float) -> JointState:
         latency_ms=(time.perf_counter() - started) * 1000,
         bodies_seen=est.bodies_seen,
         bodies_missing=est.bodies_missing,
+        bodies_found=bodies_found(model, est),
     )
 
 

@@ -51,9 +51,10 @@ def _moving_joint(model, doc):
     return i, truth, 1.0 if np.dot(model.doc["joints"][i]["axis"], truth.axis) >= 0 else -1.0
 
 
-def _errors_deg(ds, model, doc, frames, fresh=False):
+def _errors_deg(ds, model, doc, frames, fresh=False, found=None):
     """The joint errors (deg, inf where null) of the image sets of ``frames`` posted in order on one stream, or
-    each without one (``fresh``: a cold start, nothing to follow)."""
+    each without one (``fresh``: a cold start, nothing to follow); each answer's ``bodies_found`` appended to
+    ``found``."""
     i, truth, sign = _moving_joint(model, doc)
     c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
     headers = {} if fresh else {"X-Obik-Stream": "controller"}
@@ -63,6 +64,8 @@ def _errors_deg(ds, model, doc, frames, fresh=False):
         assert r.status_code == 200, r.text
         value = r.json()["position"][i]
         errors.append(np.inf if value is None else abs(sign * value - truth.values[k]))
+        if found is not None:
+            found.append(r.json()["bodies_found"])
     return np.degrees(errors)
 
 
@@ -99,8 +102,10 @@ def test_a_first_image_set_far_from_the_reference_gives_the_joint_values(served)
     _, truth, _ = _moving_joint(model, doc)
     far = np.flatnonzero(np.abs(truth.values) > np.deg2rad(20))
     assert len(far) >= 3, np.degrees(truth.values)  # the case this test is about
-    errors = _errors_deg(ds, model, doc, far[np.linspace(0, len(far) - 1, 3).astype(int)], fresh=True)
+    found = []
+    errors = _errors_deg(ds, model, doc, far[np.linspace(0, len(far) - 1, 3).astype(int)], fresh=True, found=found)
     assert np.isfinite(errors).all() and np.max(errors) < 0.5, errors
+    assert all(f == {str(b["id"]): True for b in model.doc["bodies"]} for f in found), found
 
 
 def test_two_clients_on_two_streams_each_get_their_own_joint_values(served):

@@ -54,6 +54,7 @@ def test_keypoints_give_the_joint_values(mechanism):
         sign = 1.0 if np.nansum(learned.joint_values[:, i] * m.values[:, i]) >= 0 else -1.0
         assert abs(sign * body["position"][i] - m.values[k, i]) < math.radians(0.3)
     assert body["residual_mm"] < 3 and body["latency_ms"] > 0 and body["bodies_missing"] == []
+    assert body["bodies_found"] == {str(b["id"]): True for b in model.doc["bodies"]}
 
 
 def test_unseen_bodies_are_reported_and_their_joints_null(mechanism):
@@ -63,6 +64,9 @@ def test_unseen_bodies_are_reported_and_their_joints_null(mechanism):
     pts = [None if model.kinematics.body[i] == last else p for i, p in enumerate(pts)]
     body = client(model).post("/v1/estimate/keypoints", json={"points": pts}).json()
     assert last in body["bodies_missing"] and body["position"][1] is None and body["position"][0] is not None
+    assert (
+        body["bodies_found"][str(last)] is False and sum(body["bodies_found"].values()) == len(model.doc["bodies"]) - 1
+    )
 
 
 BAD = [
