@@ -2,9 +2,9 @@
 posting a held-out sequence in order, and estimates per second with 4 concurrent clients (each on its own
 connection, together posting the sequence twice, in order), against
 ``obik serve`` (its own process, real uvicorn on 127.0.0.1; the clients do not share its interpreter). Also the
-joint error of those estimates against the simulator's ground truth, and cold starts: the image sets of another
-run (``COLD_SETS`` configurations), each posted alone without a stream, with the share in which every body was
-found, their joint errors and latency.
+joint error of those estimates against the simulator's ground truth, and cold starts: ``COLD_SETS`` image sets
+of configurations drawn at random within the model's learned joint ranges, each posted alone without a stream,
+with the share in which every body was found, their joint errors and latency.
 Run: ``python -m bench.api`` (records and learns a UR5 multisine model first)."""
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def main() -> None:
         reference = {c.id: (ds.rgb(c.id, 0), depth_to_mm(np.nan_to_num(ds.depth(c.id, 0)))) for c in ds.cameras}
         model = ModelStore(tmp / "model").save(build_model(learn(tracks), tracks, list(ds.cameras), reference))
         held = Dataset.open(record(Simulation.prepare(SimConfig(frames=40, seed=2)), tmp / "held"))
-        cold = Dataset.open(record(Simulation.prepare(SimConfig(frames=COLD_SETS, seed=3)), tmp / "cold"))
+        cold = Dataset.open(record(_within_ranges(model, ds, COLD_SETS, seed=3), tmp / "cold"))
         port = free_port()
         serve = [sys.executable, "-m", "services.cli", "serve", "--model", str(tmp / "model"), "--port", str(port)]
         server = subprocess.Popen(serve)
@@ -109,25 +109,44 @@ def _measure(api: str, model, held: Dataset) -> dict:
     }
 
 
-def _joint_errors_deg(model, ds: Dataset, answers: list[dict]) -> tuple[int, np.ndarray]:
+def _joint_errors_deg(model, ds: Dataset, answers: list[dict], frames: range | None = None) -> tuple[int, np.ndarray]:
     """How many of the model's joints stand for true ones of ``ds``, and the errors (T, M) in degrees (NaN where
-    null) of ``answers`` to ``ds``'s image sets over those M joints (one column of NaN where none does)."""
+    null) of ``answers`` to ``ds``'s image sets of ``frames`` (default all) over those M joints (one column of NaN
+    where none does)."""
     truths = ev.truth_from_ground_truth(json.loads((ds.root / "ground_truth.json").read_text()))
     matched = ev.match_by_geometry(model.doc["joints"], truths)
     est = np.array([[np.nan if v is None else v for v in a["position"]] for a in answers])
-    columns = [np.degrees(ev.value_error(t.values, est[:, i])) for i, t in matched.items()]
+    at = list(frames if frames is not None else range(ds.frames))
+    columns = [np.degrees(ev.value_error(t.values[at], est[:, i])) for i, t in matched.items()]
     return len(matched), np.stack(columns, axis=1) if columns else np.full((len(answers), 1), np.nan)
 
 
+def _within_ranges(model, learned: Dataset, n: int, seed: int) -> Simulation:
+    """A simulation of ``n`` configurations after the reference one (frame 0, the truth's zero), each joint the
+    model learned drawn uniformly within its learned range (the others at the reference), one per frame."""
+    sim = Simulation.prepare(SimConfig(frames=n + 1, seed=seed))
+    doc = json.loads((learned.root / "ground_truth.json").read_text())
+    names = [j["name"] for j in doc["joints"]]
+    home, rng = np.asarray(doc["qpos"][0]), np.random.default_rng(seed)
+    qpos = np.repeat(home[None], n + 1, 0)
+    for i, truth in ev.match_by_geometry(model.doc["joints"], ev.truth_from_ground_truth(doc)).items():
+        lo, hi = model.doc["joints"][i]["range"]
+        sign = 1.0 if np.dot(model.doc["joints"][i]["axis"], truth.axis) >= 0 else -1.0
+        qpos[1:, names.index(truth.name)] += sign * rng.uniform(lo, hi, n)
+    return Simulation(sim.scene, sim.cameras, qpos, sim.config, sim.motions)
+
+
 def _cold_starts(api: str, model, cold: Dataset) -> dict:
-    """Each image set of ``cold`` (a multisine run of another seed) posted alone, without a stream: estimated
-    from itself, nothing followed. Errors over the matched joints' values given; the share of null values beside."""
+    """Each image set of ``cold`` but the reference one (frame 0) posted alone, without a stream: estimated from
+    itself, nothing followed. Errors over the matched joints' values given; the share of null values beside."""
     with httpx.Client(timeout=60) as client:
-        answers = [client.post(api + "/v1/estimate", files=image_set_files(cold, k)).json() for k in range(cold.frames)]
-    _, errors = _joint_errors_deg(model, cold, answers)
+        answers = [
+            client.post(api + "/v1/estimate", files=image_set_files(cold, k)).json() for k in range(1, cold.frames)
+        ]
+    _, errors = _joint_errors_deg(model, cold, answers, frames=range(1, cold.frames))
     return {
-        "cold_start_image_sets": cold.frames,
-        "cold_start_all_bodies_found_share": float(np.mean([not a["bodies_missing"] for a in answers])),
+        "cold_start_image_sets": len(answers),
+        "cold_start_all_bodies_found_share": float(np.mean([all(a["bodies_found"].values()) for a in answers])),
         "cold_start_not_estimated_share": float(np.isnan(errors).mean()),
         "cold_start_joint_error_deg_median": float(np.nanmedian(errors)),
         "cold_start_joint_error_deg_p95": float(np.nanpercentile(errors, 95)),  # of the values given
