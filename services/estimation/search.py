@@ -1,9 +1,11 @@
 """Placing joints that an image set's first look could not fix: where a joint's child body was not found (it moved
 too far from where the search started, a client's first image set far from the reference configuration), its
 value is searched for over the joint's learned range, widened: at each candidate value the model predicts where
-the child's keypoints are in each camera and how the image around each moved, and the candidate whose warped
-reference patches match best (:func:`~services.tracker.relocate.match_warped`) places the joint. Joints are placed
-in chain order, each from its parent's placed pose, so a chain is placed one joint at a time.
+the child's keypoints are in each camera and how the image around each moved (each keypoint's surface turned with
+its body, :func:`~services.estimation.predict.predicted_warps`), and the candidate whose warped reference patches
+match best near where it puts them (:func:`~services.tracker.relocate.match_warped`) places the joint, refined
+between its neighbours. Joints are placed in chain order, each from its parent's placed pose; a joint whose own
+child cannot place it (a wrist turning about its own axis) is placed together with the next joint.
 
 Joint values are the model's (radians or metres, relative to its reference frame); pixels are OpenCV's.
 """
@@ -24,7 +26,7 @@ from shared.rig import Camera
 SEARCH_RADIUS_PX = 8  # how far from where a candidate value puts a keypoint its warped patch is matched
 SEARCH_STEP_PX = float(SEARCH_RADIUS_PX)  # the most the child's keypoints move between two candidate values ...
 SEARCH_STEP_RAD = np.deg2rad(3.0)  # ... and the most a revolute joint turns between them
-SEARCH_FINE = 8  # steps between the best candidate's neighbours, searched once more
+SEARCH_FINE = 3  # steps between the best candidate's neighbours, searched once more
 WIDE_RADIUS = {False: SEARCH_RADIUS_PX, True: RECOVER_RADIUS_PX}  # a coarse search's match radius, by ``wide``
 PAIR_STRIDE = 2  # two joints placed together are searched over every this-th candidate of each
 SEARCH_KEYPOINTS = 24  # per camera, of the child's keypoints, matched at each candidate ...
