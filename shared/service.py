@@ -17,7 +17,7 @@ from collections.abc import Callable
 from typing import Any, Protocol, TypeVar
 
 import zenoh
-from pydantic import ValidationError
+from pydantic import ValidationError, field_validator
 from pydantic_settings import BaseSettings
 
 from shared import topics
@@ -152,6 +152,23 @@ def _open_when_reachable(bus: BusSettings, stop: threading.Event, retry_ms: int 
 
 
 Settings = TypeVar("Settings", bound=BaseSettings)
+
+
+class MechanismSettings(BaseSettings):
+    """A service's mechanism (``<PREFIX>_MECHANISM``): it serves that mechanism's keys ``obik/<mechanism>/...``;
+    "" (unset) the default mechanism's (``obik/...``). Checked when read: a bad name stops the service."""
+
+    mechanism: str = ""
+
+    @field_validator("mechanism")
+    @classmethod
+    def _a_mechanism(cls, name: str) -> str:
+        topics.mechanism_keys(name)  # InvalidName, a ValueError, names the problem
+        return name
+
+    @property
+    def keys(self) -> topics.Keys:
+        return topics.mechanism_keys(self.mechanism)
 
 
 def read_settings(service: str, settings: type[Settings]) -> Settings | None:

@@ -1,20 +1,19 @@
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field
+from pydantic_settings import SettingsConfigDict
 
 from services.sim.simulator import SimConfig
-from shared import topics
+from shared.service import MechanismSettings
 
 
-class SimSettings(BaseSettings):
+class SimSettings(MechanismSettings):
     """Settings of the sim service, from ``SIM_*`` environment variables."""
 
     model_config = SettingsConfigDict(env_prefix="SIM_", frozen=True)
 
     log_level: str = "INFO"
-    mechanism: str = ""  # the mechanism simulated, its keys obik/<mechanism>/sim/...; "": the default one (obik/...)
     mjcf: Path | None = None  # default: the built-in UR5-class arm
     rig: Path | None = None
     width: int = Field(default=640, gt=0)
@@ -30,16 +29,6 @@ class SimSettings(BaseSettings):
         default=1.0, gt=0
     )  # kinematic joints move toward their targets at up to these speeds
     live_speed_m_s: float = Field(default=0.25, gt=0)
-
-    @field_validator("mechanism")
-    @classmethod
-    def _a_mechanism(cls, name: str) -> str:
-        topics.mechanism_keys(name)  # InvalidName, a ValueError, names the problem
-        return name
-
-    @property
-    def keys(self) -> topics.Keys:
-        return topics.mechanism_keys(self.mechanism)
 
     def sim_config(self, **run: Any) -> SimConfig:
         """The simulation of these settings' scene, rig, image size and depth noise, with ``run``'s fields

@@ -93,10 +93,8 @@ def _stationary(world: Body, body: Body, frames: int, config: LearnConfig) -> bo
     than ``config.apart_min_turn`` (far, noisy bodies; a small body turning about an axis through it moves
     its keypoints little, but it turns)."""
     fit = analyse_pair(-1, 0, world, body, frames, config.fit_tolerance)
-    if fit.type == "rigid":
-        return True
     still = fit.residuals.get("rigid", np.inf) <= 2 * float(np.median(body.poses.residual))
-    return still and turn(world, body) < config.apart_min_turn
+    return fit.type == "rigid" or (still and turn(world, body) < config.apart_min_turn)
 
 
 def _fixed(body: Body) -> Body:
@@ -107,8 +105,7 @@ def _fixed(body: Body) -> Body:
     return Body(body.X, BodyPoses(eye, np.zeros((T, 3)), np.ones(T, bool), p.residual, p.inliers))
 
 
-def _world(frames: int) -> Body:
-    T = frames
+def _world(T: int) -> Body:
     eye = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
     poses = BodyPoses(eye, np.zeros((T, 3)), np.ones(T, bool), np.zeros(T), np.ones((T, 1), bool))
     return Body(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), poses)
@@ -154,10 +151,9 @@ def learn(
     for _ in range(THIN_ROUNDS):  # reassignment took most of a body's tracks (they move with others): learn again
         counts = np.bincount(built.kinematics.body[built.kinematics.body >= 0], minlength=len(built.bodies))
         thin = [b for b, body in enumerate(built.bodies) if counts[b] < max(config.min_body, KEPT_SHARE * len(body.X))]
-        unsure = [b for b in dg.unsure_leaves(built.chain.joints, counts, config.apart_min_tracks) if b not in thin]
-        stray = [
-            b for b in dg.stray(built.chain.unconnected, counts, config.apart_min_tracks) if b not in thin + unsure
-        ]
+        small = config.apart_min_tracks
+        unsure = [b for b in dg.unsure_leaves(built.chain.joints, counts, small) if b not in thin]
+        stray = [b for b in dg.stray(built.chain.unconnected, counts, small) if b not in thin + unsure]
         if not thin + unsure + stray:
             break
         labels = np.where(np.isin(built.kinematics.body, thin + unsure + stray), -1, built.kinematics.body)
@@ -198,9 +194,7 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     ref = config.reference_frame
 
     def no_joint(a: Body, b: Body) -> bool:
-        """Two parts of a cluster are two links only where one joint explains their relative motion: the halves
-        of one link, told apart by noise (as on the UR5's klt tracks: its shoulder link and wrist 3 were split
-        where any relative motion beyond the noise counted), fit none."""
+        """Parts of a cluster are two links only where one joint explains their motion (noise splits a link)."""
         return analyse_pair(0, 1, a, b, tracks.frames, config.fit_tolerance).type not in ("revolute", "prismatic")
 
     notes: list[dg.Diagnostic] = []

@@ -1,33 +1,22 @@
 from pathlib import Path
 
 from pydantic import field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import SettingsConfigDict
 
-from shared import topics
+from shared.service import MechanismSettings
 
 
-class TrackerSettings(BaseSettings):
+class TrackerSettings(MechanismSettings):
     """Settings of the tracker service, from ``TRACKER_*`` environment variables."""
 
     model_config = SettingsConfigDict(env_prefix="TRACKER_", frozen=True)
 
     log_level: str = "INFO"
-    mechanism: str = ""  # the mechanism tracked, its keys obik/<mechanism>/...; "": the default one (obik/...)
     backend: str = "klt"  # klt | oracle | cotracker3
     checkpoint: Path | None = None  # the cotracker3 backend's weights, a local file (never downloaded)
     points_per_camera: int = 600
     work_dir: Path = Path(".obik/tracker")  # each run's frames are recorded here as a dataset
     idle_timeout_s: float = 15.0  # a run whose last frame never arrives ends this long after its last frame
-
-    @field_validator("mechanism")
-    @classmethod
-    def _a_mechanism(cls, name: str) -> str:
-        topics.mechanism_keys(name)  # InvalidName, a ValueError, names the problem
-        return name
-
-    @property
-    def keys(self) -> topics.Keys:
-        return topics.mechanism_keys(self.mechanism)
 
     @field_validator("checkpoint", mode="before")
     @classmethod
