@@ -22,6 +22,7 @@ import numpy as np
 from services.structure.joints import JointFit
 
 WEAK = 3.0  # a joint's child moving less than this many times the rigid limit is weakly excited
+COAXIAL_RAD, COAXIAL_M = np.radians(5.0), 0.01  # two revolute axes this near in direction and line are one
 THIN = "a body whose keypoints mostly moved with other bodies once the chain was known"
 STRAY = "a small body that no single joint joins to the chain: a mix of links' points, or points tracked astray"
 UNSURE = (
@@ -106,10 +107,24 @@ def unsure_leaves(joints: list[JointFit], counts: np.ndarray, small: int) -> lis
     their own and a joint that is unsure: weakly excited, or leaving more than the noise allows (taken only for
     explaining most of the motion). Learning drops them. The demo's UR5, seed 2, had 12 points of the shoulder
     and upper arm hung on the upper arm by a joint that moved them 7 mm RMS; with the queries of issue 19, its
-    seed 2 had 15 points of three links hung on the world by a joint leaving 5.8 mm against a 3.3 mm limit."""
+    seed 2 had 15 points of three links hung on the world by a joint leaving 5.8 mm against a 3.3 mm limit. A
+    revolute joint on the axis of its parent's own revolute joint is unsure too: its child's points lie about that
+    joint, some of the links on both sides (the UR5, seed 10: 3 of the shoulder and 7 of the upper arm hung on the
+    upper arm about the shoulder-lift axis, 2.8 deg and 5 mm from it)."""
     parents = {j.parent for j in joints}
-    unsure = [j for j in joints if _weak(j) or j.residual > j.limit]
+    above = {j.child: j for j in joints}
+    unsure = [j for j in joints if _weak(j) or j.residual > j.limit or _coaxial(j, above.get(j.parent))]
     return [j.child for j in unsure if j.child not in parents and counts[j.child] < small]
+
+
+def _coaxial(fit: JointFit, parent: JointFit | None) -> bool:
+    """Both revolute, about one line: within ``COAXIAL_RAD`` and ``COAXIAL_M``."""
+    if parent is None or fit.type != "revolute" or parent.type != "revolute":
+        return False
+    a, b = fit.axis / np.linalg.norm(fit.axis), parent.axis / np.linalg.norm(parent.axis)
+    d = np.asarray(fit.point) - np.asarray(parent.point)
+    off = float(np.linalg.norm(d - np.dot(d, b) * b))
+    return bool(np.arccos(min(abs(float(np.dot(a, b))), 1.0)) < COAXIAL_RAD and off < COAXIAL_M)
 
 
 def stray(unconnected: list[int], counts: np.ndarray, small: int) -> list[int]:

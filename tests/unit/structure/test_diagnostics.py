@@ -1,6 +1,8 @@
 """Which end bodies learning treats as unsure: small, with no child, and a joint that either barely moves them or
 fits their motion only beyond the noise."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -8,11 +10,14 @@ from services.structure import diagnostics as dg
 from services.structure.joints import JointFit
 
 
-def _fit(parent: int, child: int, rigid_mm: float, joint_mm: float, limit_mm: float) -> JointFit:
+def _fit(
+    parent: int, child: int, rigid_mm: float, joint_mm: float, limit_mm: float, point=(0.3, 0.0, 0.0), axis=(0, 0, 1)
+) -> JointFit:
+    """A revolute joint fit; by default each child's axis is parallel to its parent's, 0.3 m from it."""
     nan3 = np.full(3, np.nan)
     residuals = {"rigid": rigid_mm / 1000, "revolute": joint_mm / 1000, "prismatic": 2 * joint_mm / 1000}
     return JointFit(
-        parent, child, "revolute", np.array([0.0, 0, 1]), np.zeros(3), np.zeros(10), joint_mm / 1000,
+        parent, child, "revolute", np.array(axis, float), np.array(point) * child, np.zeros(10), joint_mm / 1000,
         limit_mm / 3000, residuals, nan3, nan3, 1, 2, nan3, limit_mm / 1000,
     )  # fmt: skip
 
@@ -35,3 +40,18 @@ def test_an_end_body_is_unsure_when_small_and_its_joint_weak_or_misfit(rigid_mm,
 def test_a_body_with_a_child_is_never_unsure():
     joints = [_fit(0, 1, 8.0, 5.8, 3.0), _fit(1, 2, 80.0, 1.0, 3.0)]
     assert dg.unsure_leaves(joints, np.array([500, 10, 200]), 30) == []
+
+
+@pytest.mark.parametrize(
+    ("point", "axis", "unsure"),
+    [
+        ((0.0, 0.0, 0.05), (0.0, 0.05, 1.0), True),  # about its parent's axis (0.05 m along it, 2.9 deg off)
+        ((0.0, 0.02, 0.0), (0.0, 0.0, 1.0), False),  # parallel, 2 cm away
+        ((0.0, 0.0, 0.05), (0.0, 0.2, 1.0), False),  # through it, 11 deg off
+    ],
+)
+def test_a_small_end_body_turning_about_its_parents_own_axis_is_unsure(point, axis, unsure):
+    """A well excited, well fitted end joint on the axis of its parent's joint: its points lie about that joint."""
+    joints = [_fit(0, 1, 100.0, 1.0, 3.0), _fit(1, 2, 80.0, 1.0, 3.0, point=point, axis=axis)]
+    joints[1] = dataclasses.replace(joints[1], point=np.array(point) + joints[0].point)
+    assert dg.unsure_leaves(joints, np.array([500, 200, 15]), 30) == ([2] if unsure else [])
