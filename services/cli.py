@@ -51,14 +51,20 @@ def _later(module: str, name: str) -> Callable[[argparse.Namespace], int]:
 
 
 def _cmd_ping(args: argparse.Namespace) -> int:
+    from shared import topics
     from shared.bus import BusSettings, alive_services, open_session
+    from shared.messages import InvalidName
 
+    try:
+        keys = topics.mechanism_keys(args.mechanism)
+    except InvalidName as exc:
+        raise CliError(str(exc)) from exc
     try:
         # a client that listens nowhere, also inside the router's container, where OBIK_ZENOH_LISTEN is the router's
         # and without the router's configuration file, which is not a client's
         settings = BusSettings(listen=[], config=None, connect_timeout_ms=int(args.timeout * 1000))
         with open_session(settings) as session:
-            alive = set(alive_services(session, timeout_s=args.timeout))
+            alive = set(alive_services(session, timeout_s=args.timeout, keys=keys))
     except Exception as exc:  # zenoh raises a bare ZError when no router answers
         raise CliError(f"cannot reach the bus at {', '.join(BusSettings().connect)}") from exc
     missing = [name for name in args.services if name not in alive]
@@ -194,6 +200,11 @@ def build_parser() -> argparse.ArgumentParser:
     png = sub.add_parser("ping", help="exit 0 when the named services are present on the bus (OBIK_ZENOH_*)")
     png.add_argument("services", nargs="+", metavar="SERVICE", help="router, sim, tracker, structure or api")
     png.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the bus")
+    png.add_argument(
+        "--mechanism",
+        default="",
+        help="the services of this mechanism (its keys obik/<mechanism>/...; default: the default one's)",
+    )
     png.set_defaults(func=_cmd_ping)
 
     srv = sub.add_parser("servo", help="close a PD loop on live joint estimates (a live simulator on the bus)")

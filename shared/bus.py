@@ -68,8 +68,8 @@ def declare_presence(session: zenoh.Session, name: str, keys: topics.Keys = topi
     return session.liveliness().declare_token(keys.service(name))
 
 
-def alive_services(session: zenoh.Session, timeout_s: float = 2.0) -> list[str]:
-    """Names of the services whose presence tokens are alive now, sorted."""
-    replies = session.liveliness().get(topics.SERVICES_ALL, timeout=timeout_s)
-    names = {topics.service_name(str(r.ok.key_expr)) for r in replies if r.ok is not None}
+def alive_services(session: zenoh.Session, timeout_s: float = 2.0, keys: topics.Keys = topics.DEFAULT) -> list[str]:
+    """Names of the services whose presence tokens are alive now on ``keys``' mechanism's keys, sorted."""
+    replies = session.liveliness().get(keys.services_all, timeout=timeout_s)
+    names = {keys.service_name(str(r.ok.key_expr)) for r in replies if r.ok is not None}
     return sorted(names)

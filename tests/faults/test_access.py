@@ -118,6 +118,41 @@ def test_a_service_presence_cannot_be_faked(secured):
         real.undeclare()
 
 
+def test_a_mechanisms_services_are_pinged_on_its_keys(secured):
+    """``obik ping --mechanism M`` (a mechanism's services' compose healthcheck): present on ``obik/M/service/...``,
+    as each service's own user only; the default mechanism's ping does not see them, nor M's the default one's."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    endpoint, bus_dir = secured
+    env = {
+        **os.environ,
+        "OBIK_ZENOH_CONNECT": json.dumps([endpoint]),
+        "OBIK_ZENOH_USER": OPERATOR,
+        "OBIK_ZENOH_PASSWORD_FILE": str(password_file(bus_dir, OPERATOR)),
+    }
+
+    def ping(*args: str) -> subprocess.CompletedProcess:
+        cmd = [sys.executable, "-m", "services.cli", "ping", *args, "--timeout", "2"]
+        return subprocess.run(cmd, env=env, capture_output=True, text=True)
+
+    keys = topics.mechanism_keys("crane")
+    with as_user(endpoint, bus_dir, "tracker") as tracker, as_user(endpoint, bus_dir, "sim") as sim:
+        tokens = [declare_presence(tracker, "tracker", keys), declare_presence(sim, "structure", keys)]
+        default = declare_presence(sim, "sim")
+        assert ping("--mechanism", "crane", "tracker").returncode == 0
+        faked = ping("--mechanism", "crane", "structure")
+        assert faked.returncode == 1 and "absent: structure" in faked.stdout
+        assert ping("tracker").returncode == 1 and ping("--mechanism", "crane", "sim").returncode == 1
+        assert ping("sim").returncode == 0
+        bad = ping("--mechanism", "../x", "sim")
+        assert bad.returncode == 2 and "mechanism" in bad.stderr, bad
+        for token in (*tokens, default):
+            token.undeclare()
+
+
 @pytest.mark.slow
 def test_the_local_stack_runs_on_a_secured_bus(tmp_path):
     from services import stack
