@@ -34,6 +34,15 @@ services:
   structure:
     network_mode: host
     environment: *bus
+  sim-planar2r:
+    network_mode: host
+    environment: *bus
+  tracker-planar2r:
+    network_mode: host
+    environment: *bus
+  structure-planar2r:
+    network_mode: host
+    environment: *bus
   api:
     network_mode: host
     environment:

@@ -7,6 +7,10 @@
 # router's user dictionary and access control into the volume "bus" (kept across runs); every service joins as
 # its own user, and only the structure service may publish on obik/model, only the api and the operator
 # (`docker compose run --rm bus-setup cat /data/bus/operator.password`) may start runs on obik/sim/control.
+# Two mechanisms (README, "Mechanisms"): the UR5, the default one (its keys obik/model, ...; routes /v1/...), and
+# the zoo's planar 2R arm, "planar2r" (keys obik/planar2r/...; routes /v1/mechanisms/planar2r/...), each learned by
+# its own sim, tracker and structure services, both served by the one api. Another mechanism is three more such
+# services with its *_MECHANISM set, and its name in API_MECHANISMS.
 
 x-obik: &obik
   image: ${OBIK_IMAGE:-obik:latest}
@@ -106,6 +110,62 @@ services:
       <<: *presence
       test: ["CMD", "obik", "ping", "structure"]
 
+  # the second mechanism: the same services on its keys (the same bus users: the access control is per key, the
+  # same for every mechanism's), with directories of their own
+  sim-planar2r:
+    <<: *obik
+    command: ["python", "-m", "services.sim"]
+    environment:
+      <<: *bus
+      OBIK_ZENOH_USER: sim
+      OBIK_ZENOH_PASSWORD_FILE: /data/bus/sim.password
+      SIM_MECHANISM: planar2r
+      SIM_MJCF: /opt/obik/lib/python3.11/site-packages/services/sim/assets/zoo/planar2r.xml  # the image's zoo
+      SIM_WIDTH: ${PLANAR2R_SIM_WIDTH:-640}
+      SIM_HEIGHT: ${PLANAR2R_SIM_HEIGHT:-480}
+      SIM_DATASET_ROOT: /data/datasets/planar2r
+      SIM_FPS: ${SIM_FPS:-30}
+    volumes:
+      - datasets:/data/datasets
+      - bus:/data/bus:ro
+    healthcheck:
+      <<: *presence
+      test: ["CMD", "obik", "ping", "--mechanism", "planar2r", "sim"]
+
+  tracker-planar2r:
+    <<: *obik
+    command: ["python", "-m", "services.tracker"]
+    environment:
+      <<: *bus
+      OBIK_ZENOH_USER: tracker
+      OBIK_ZENOH_PASSWORD_FILE: /data/bus/tracker.password
+      TRACKER_MECHANISM: planar2r
+      TRACKER_BACKEND: ${TRACKER_BACKEND:-klt}
+      TRACKER_WORK_DIR: /data/datasets/planar2r/runs
+    volumes:
+      - datasets:/data/datasets
+      - bus:/data/bus:ro
+    healthcheck:
+      <<: *presence
+      test: ["CMD", "obik", "ping", "--mechanism", "planar2r", "tracker"]
+
+  structure-planar2r:
+    <<: *obik
+    command: ["python", "-m", "services.structure"]
+    environment:
+      <<: *bus
+      OBIK_ZENOH_USER: structure
+      OBIK_ZENOH_PASSWORD_FILE: /data/bus/structure.password
+      STRUCTURE_MECHANISM: planar2r
+      STRUCTURE_MODEL_DIR: /data/models/structure-planar2r
+      STRUCTURE_CLUSTERING: ${STRUCTURE_CLUSTERING:-quasi-clique}
+    volumes:
+      - models:/data/models
+      - bus:/data/bus:ro
+    healthcheck:
+      <<: *presence
+      test: ["CMD", "obik", "ping", "--mechanism", "planar2r", "structure"]
+
   api:
     <<: *obik
     command: ["python", "-m", "services.api"]
@@ -117,6 +177,7 @@ services:
       API_PORT: "8000"
       API_MODEL_DIR: /data/models/api
       API_API_KEY: ${API_API_KEY:-}
+      API_MECHANISMS: '["ur5", "planar2r"]'  # the first the default one (the un-prefixed routes and keys)
     ports:
       - "${API_PUBLISH:-127.0.0.1:8000}:8000"
     volumes:
@@ -128,6 +189,8 @@ services:
       bus-setup:
         condition: service_completed_successfully
       structure:
+        condition: service_healthy
+      structure-planar2r:
         condition: service_healthy
     healthcheck:
       interval: 5s
