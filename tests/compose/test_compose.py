@@ -2,7 +2,10 @@
 host networking, everything on 127.0.0.1, the Python router): a learning run from the sim through the tracker and
 structure to the api, held-out image sets posted over HTTP and checked against ground truth, the same estimates on
 ``obik/joints``, the api serving on while the structure container is killed and while the router is down, and
-``down -v`` leaving nothing behind.
+``down -v`` leaving nothing behind. Beside the UR5 (the default mechanism), the stack's second mechanism, the zoo's
+planar 2R arm (its own sim, tracker and structure containers on ``obik/planar2r/...``), is learned twice over its
+routes, estimated at the same time as the UR5 on held-out image sets, rolled back to its first version over HTTP
+(the UR5's untouched) and served again, both versions, by the restarted api.
 
 Needs a Docker engine and the built image (``.ci/run`` makes both); skipped without them, failed instead when
 ``OBIK_COMPOSE_REQUIRED=1`` (CI)."""
@@ -14,8 +17,9 @@ import os
 import queue
 import shutil
 import subprocess
+import threading
 import urllib.request
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import httpx
@@ -23,8 +27,10 @@ import numpy as np
 import pytest
 import yaml
 
+from services.demo import held_out_simulation
 from services.sim.ground_truth import ground_truth_doc
 from services.sim.recorder import record
+from services.sim.scene import zoo_mjcf
 from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
 from shared import codec, topics
@@ -40,6 +46,21 @@ ROOT = Path(__file__).resolve().parents[2]
 SERVICES = ("router", "sim", "tracker", "structure", "api")
 IMAGE = os.environ.get("OBIK_IMAGE", "obik:latest")
 TRAJECTORY = "single:shoulder_lift"
+# the second mechanism (compose.yaml): its containers, its routes, its learning runs (both at 256x192: the first a
+# shorter one, the version to roll back to; still frames to spare: a loaded tracker loses frames, which go out
+# drop-on-congestion, and learning needs 5 still ones) and its held-out motion
+ARM = "planar2r"
+ARM_SERVICES = {"sim": "sim-planar2r", "tracker": "tracker-planar2r", "structure": "structure-planar2r"}
+ARM_ROUTES = f"/v1/mechanisms/{ARM}"
+ARM_SIZE = (256, 192)
+ARM_RUNS = (
+    {"trajectory": "multisine", "frames": 30, "static_frames": 24},
+    {"trajectory": "multisine", "frames": 48, "static_frames": 24},
+)
+ARM_LOOK_SEED = 0  # the learning runs' seed (LearnRequest's default): the generated textures the model saw
+# held-out joint errors (deg): median, p95. The arm's median is looser than the UR5's: a pixel of its 256x192
+# images spans 2.5 times the angle (its elbow measured 0.59 / 0.96 on a loaded machine, frames lost in learning)
+LIMITS_DEG = {"ur5": (0.5, 2.0), ARM: (1.0, 2.0)}
 
 
 @dataclass(frozen=True)
@@ -49,6 +70,7 @@ class Stack:
     api: str
     zenoh: str
     secrets: Path  # where the operator's password is copied out of the bus volume
+    arm_runs: list[str] = field(default_factory=list)  # the second mechanism's learning runs started, by id
 
     def compose(self, *args: str, check: bool = True, timeout: float = 300) -> subprocess.CompletedProcess:
         cmd = ["docker-compose", "-p", self.project, "-f", str(self.file), *args]
@@ -114,6 +136,8 @@ def stack(tmp_path_factory):
         "SIM_LIVE": "true",
         "SIM_FPS": "10",
         "SIM_LIVE_TRAJECTORY": TRAJECTORY,
+        "PLANAR2R_SIM_WIDTH": str(ARM_SIZE[0]),
+        "PLANAR2R_SIM_HEIGHT": str(ARM_SIZE[1]),
     }
     file = _render(tmp_path_factory.mktemp("compose") / "compose.yaml", env)
     s = Stack(
@@ -125,7 +149,7 @@ def stack(tmp_path_factory):
     )
     try:
         s.compose("up", "-d", "--no-build")
-        s.healthy(*SERVICES)
+        s.healthy(*SERVICES, *ARM_SERVICES.values())
         yield s
     finally:
         s.compose("down", "-v", "--remove-orphans", check=False)
@@ -136,24 +160,79 @@ def _get(url: str) -> dict:
         return json.loads(r.read())
 
 
-def _model_state(stack: Stack) -> dict:
+def _model_state(stack: Stack, routes: str = "/v1") -> dict:
     try:
-        return _get(stack.api + "/v1/model")
+        return _get(stack.api + routes + "/model")
     except OSError:
         return {}
 
 
+def _versions(stack: Stack) -> dict[str, str | None]:
+    """Each mechanism's current model version, as ``GET /v1/mechanisms`` lists them."""
+    return {m["name"]: m["version"] for m in _get(stack.api + "/v1/mechanisms")["mechanisms"]}
+
+
+def _learn(stack: Stack, routes: str, body: dict) -> str:
+    """The run id of a learning run started over ``routes``."""
+    r = httpx.post(stack.api + routes + "/learn", json=body, timeout=30)
+    assert r.status_code == 202, r.text
+    return r.json()["run_id"]
+
+
 @pytest.fixture(scope="module")
 def learned(stack):
-    """A learning run started over HTTP, as a user would: the model the api serves when it is done."""
-    body = {"trajectory": TRAJECTORY, "frames": 60, "static_frames": 12}
-    r = httpx.post(stack.api + "/v1/learn", json=body, timeout=30)
-    assert r.status_code == 202, r.text
+    """A learning run started over HTTP, as a user would: the model the api serves when it is done. The second
+    mechanism's first learning run starts beside it (``arm_learned`` waits for it)."""
+    _learn(stack, "/v1", {"trajectory": TRAJECTORY, "frames": 60, "static_frames": 12})
+    stack.arm_runs.append(_learn(stack, ARM_ROUTES, ARM_RUNS[0]))
     assert wait_for(lambda: _model_state(stack).get("state") == "ready", 400, interval_s=2.0), (
         _model_state(stack),
         stack.compose("logs", "--tail=30").stdout[-6000:],
     )
     return _model_state(stack)
+
+
+@pytest.fixture(scope="module")
+def arm_learned(stack, learned) -> list[dict]:
+    """The second mechanism's models, learned over its routes: the first learning run's (what a rollback returns
+    to), then the second's (current)."""
+    models: list[dict] = []
+    for k, body in enumerate(ARM_RUNS):
+        run_id = stack.arm_runs[0] if k == 0 else _learn(stack, ARM_ROUTES, body)
+        earlier = models[-1]["version"] if models else None
+
+        def done(run_id=run_id, earlier=earlier) -> bool:
+            state = _model_state(stack, ARM_ROUTES)
+            if state.get("last_failure", {}).get("run_id") == run_id:
+                logs = stack.compose("logs", "--tail=40", *ARM_SERVICES.values()).stdout[-8000:]
+                pytest.fail(f"{ARM}'s run {run_id} failed: {state['last_failure']}\n{logs}")
+            return state.get("state") == "ready" and state.get("version") != earlier
+
+        assert wait_for(done, 300, interval_s=2.0), (
+            _model_state(stack, ARM_ROUTES),
+            stack.compose("logs", "--tail=30", *ARM_SERVICES.values()).stdout[-6000:],
+        )
+        models.append(_model_state(stack, ARM_ROUTES))
+    return models
+
+
+@pytest.fixture(scope="module")
+def arm_held_out(tmp_path_factory, arm_learned):
+    """A held-out motion of the second mechanism (another seed), rendered here by the product's simulator as its
+    learning runs were: with the current model's cameras (its rig) and the look of the runs' seed."""
+    root = tmp_path_factory.mktemp("arm")
+    rig = root / "rig.yaml"
+    rig.write_text(yaml.safe_dump({"cameras": arm_learned[-1]["cameras"]}))
+    return Dataset.open(record(held_out_simulation(zoo_mjcf(ARM), rig, 12, 7, ARM_LOOK_SEED), root / "ds"))
+
+
+@pytest.fixture(scope="module")
+def rolled_back(stack, learned, arm_learned) -> dict[str, str]:
+    """The second mechanism made to serve its first version again over HTTP: each mechanism's version after it."""
+    first = arm_learned[0]["version"]
+    r = httpx.post(stack.api + f"{ARM_ROUTES}/models/{first}/current", timeout=30)
+    assert r.status_code == 200 and r.json() == {"version": first, "serving": True}, r.text
+    return {"ur5": learned["version"], ARM: first}
 
 
 @pytest.fixture(scope="module")
@@ -175,6 +254,8 @@ def _ground_truth(ds: Dataset) -> dict:
 def test_the_stack_is_on_the_bus_and_not_ready_before_learning(stack):
     with open_session(stack.bus()) as session:
         assert set(SERVICES) <= set(alive_services(session))
+        assert set(ARM_SERVICES) <= set(alive_services(session, keys=topics.mechanism_keys(ARM)))
+    assert _versions(stack) == {"ur5": None, ARM: None}
     assert _get(stack.api + "/healthz") == {"status": "ok"}
     assert httpx.get(stack.api + "/readyz").status_code == 503
     assert _model_state(stack)["state"] == "none"
@@ -264,7 +345,82 @@ def test_the_bus_refuses_whom_it_does_not_know_and_what_a_user_does_not_own(stac
     assert state["version"] == learned["version"] and state["state"] == "ready"
 
 
-def test_api_serves_on_without_structure_and_without_router(stack, learned, held_out):
+def _estimates(stack: Stack, routes: str, ds: Dataset, stream: str) -> list[dict]:
+    """Every image set of ``ds`` posted in order on ``stream`` to the estimate route under ``routes``."""
+    answers = []
+    with httpx.Client(timeout=60) as client:
+        for k in range(ds.frames):
+            r = client.post(
+                stack.api + routes + "/estimate", files=image_set_files(ds, k), headers={"X-Obik-Stream": stream}
+            )
+            assert r.status_code == 200, (routes, k, r.text)
+            answers.append(r.json())
+    return answers
+
+
+def _errors_deg(model: dict, ds: Dataset, answers: list[dict], names: set[str]) -> dict[str, np.ndarray]:
+    """Per true joint of ``names``, the answers' errors (deg) against the ground truth of ``ds``: each learned joint
+    matched to the true one by its axis (NaN where a joint was not estimated)."""
+    truths = [t for t in ev.truth_from_ground_truth(_ground_truth(ds)) if t.name in names]
+    matched = ev.match_by_geometry(model["joints"], truths)
+    assert {t.name for t in matched.values()} == names, (model["joints"], names)
+    out = {}
+    for i, truth in matched.items():
+        values = np.array([np.nan if a["position"][i] is None else a["position"][i] for a in answers])
+        out[truth.name] = np.degrees(ev.value_error(truth.values, values))
+    return out
+
+
+def test_two_mechanisms_estimate_at_once(stack, learned, held_out, arm_learned, arm_held_out):
+    """The UR5 on the default routes and the planar arm on its own, held-out image sets of both posted at the same
+    time: each answered by its own current model, the UR5's as accurately as alone (above)."""
+    arm = arm_learned[-1]
+    assert [j["type"] for j in arm["joints"]] == ["revolute", "revolute"], arm["joints"]
+    assert _versions(stack) == {"ur5": learned["version"], ARM: arm["version"]}
+    answers: dict[str, list[dict]] = {}
+    jobs = {"ur5": ("/v1", held_out), ARM: (ARM_ROUTES, arm_held_out)}
+
+    def run(name: str) -> None:
+        routes, ds = jobs[name]
+        answers[name] = _estimates(stack, routes, ds, f"both-{name}")
+
+    threads = [threading.Thread(target=run, args=(name,)) for name in jobs]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(timeout=300)
+    assert set(answers) == set(jobs), "an estimating client failed (its assertion above)"
+    scored = {
+        "ur5": _errors_deg(learned, held_out, answers["ur5"], {"shoulder_lift"}),
+        ARM: _errors_deg(arm, arm_held_out, answers[ARM], {"shoulder", "elbow"}),
+    }
+    for name, model in (("ur5", learned), (ARM, arm)):
+        assert {a["model_version"] for a in answers[name]} == {model["version"]}, name
+        for joint, errors in scored[name].items():
+            assert np.isfinite(errors).mean() >= 0.8, (name, joint, errors)
+            median, p95 = LIMITS_DEG[name]
+            assert np.nanmedian(errors) < median and np.nanpercentile(errors, 95) < p95, (name, joint, errors)
+
+
+def test_a_rollback_of_one_mechanism_leaves_the_other_alone(
+    stack, learned, held_out, arm_learned, arm_held_out, rolled_back
+):
+    first, second = (m["version"] for m in arm_learned)
+    listed = _get(stack.api + ARM_ROUTES + "/models")["versions"]
+    assert {v["version"]: v["current"] for v in listed} == {first: True, second: False}, listed
+    assert _versions(stack) == rolled_back
+    assert _model_state(stack)["version"] == learned["version"]
+    assert [v["version"] for v in _get(stack.api + "/v1/models")["versions"]] == [learned["version"]]
+    r = httpx.post(stack.api + f"/v1/models/{first}/current", timeout=30)  # not one of the UR5's versions
+    assert r.status_code == 404 and f"no model version '{first}'" in r.json()["detail"], r.text
+    # estimates: the arm's by its first version, the UR5's by its own as before
+    arm = httpx.post(stack.api + ARM_ROUTES + "/estimate", files=image_set_files(arm_held_out, 0), timeout=60).json()
+    assert arm["model_version"] == first, arm
+    ur5 = httpx.post(stack.api + "/v1/estimate", files=image_set_files(held_out, 0), timeout=60).json()
+    assert ur5["model_version"] == learned["version"], ur5
+
+
+def test_api_serves_on_without_structure_and_without_router(stack, learned, held_out, rolled_back):
     version = learned["version"]
     stack.compose("kill", "-s", "SIGKILL", "structure")
     assert stack.state("structure") == "exited"
@@ -279,12 +435,14 @@ def test_api_serves_on_without_structure_and_without_router(stack, learned, held
         latest = fetch_latest(session)
         assert latest is not None and latest.model["version"] == version
 
-    # the api restarted while the router is down serves the model it persisted
+    # the api restarted while the router is down serves the models it persisted: each mechanism's current one
     stack.compose("stop", "router")
     stack.compose("restart", "api")
     assert wait_for(lambda: _model_state(stack).get("version") == version, 60, interval_s=1.0)
+    assert _versions(stack) == rolled_back
     stack.compose("start", "router")
-    stack.healthy(*SERVICES)
+    stack.healthy(*SERVICES, *ARM_SERVICES.values())
+    assert _versions(stack) == rolled_back  # and so does the bus, the structure services' current versions
 
 
 def test_down_removes_everything(stack):
