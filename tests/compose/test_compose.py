@@ -19,7 +19,7 @@ import shutil
 import subprocess
 import threading
 import urllib.request
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
@@ -70,7 +70,6 @@ class Stack:
     api: str
     zenoh: str
     secrets: Path  # where the operator's password is copied out of the bus volume
-    arm_runs: list[str] = field(default_factory=list)  # the second mechanism's learning runs started, by id
 
     def compose(self, *args: str, check: bool = True, timeout: float = 300) -> subprocess.CompletedProcess:
         cmd = ["docker-compose", "-p", self.project, "-f", str(self.file), *args]
@@ -181,10 +180,8 @@ def _learn(stack: Stack, routes: str, body: dict) -> str:
 
 @pytest.fixture(scope="module")
 def learned(stack):
-    """A learning run started over HTTP, as a user would: the model the api serves when it is done. The second
-    mechanism's first learning run starts beside it (``arm_learned`` waits for it)."""
+    """A learning run started over HTTP, as a user would: the model the api serves when it is done."""
     _learn(stack, "/v1", {"trajectory": TRAJECTORY, "frames": 60, "static_frames": 12})
-    stack.arm_runs.append(_learn(stack, ARM_ROUTES, ARM_RUNS[0]))
     assert wait_for(lambda: _model_state(stack).get("state") == "ready", 400, interval_s=2.0), (
         _model_state(stack),
         stack.compose("logs", "--tail=30").stdout[-6000:],
@@ -197,8 +194,9 @@ def arm_learned(stack, learned) -> list[dict]:
     """The second mechanism's models, learned over its routes: the first learning run's (what a rollback returns
     to), then the second's (current)."""
     models: list[dict] = []
-    for k, body in enumerate(ARM_RUNS):
-        run_id = stack.arm_runs[0] if k == 0 else _learn(stack, ARM_ROUTES, body)
+    for body in ARM_RUNS:
+        run_id = _learn(stack, ARM_ROUTES, body)  # one after the other, after the UR5's: on 2 cores a loaded
+        # tracker loses frames (they go out drop-on-congestion), and a run with too few still ones fails
         earlier = models[-1]["version"] if models else None
 
         def done(run_id=run_id, earlier=earlier) -> bool:
