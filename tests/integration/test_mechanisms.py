@@ -5,10 +5,6 @@ mechanism ("arm", the zoo's planar 2R arm) learns on ``obik/tracker/tracks``, th
 both at once answer each one's true joint values and go out on each one's ``.../joints``; a rollback of the
 gantry leaves the arm alone; a restarted api serves the same versions."""
 
-import os
-import signal
-import subprocess
-import sys
 import threading
 
 import httpx
@@ -25,6 +21,7 @@ from shared.bus import BusSettings, open_session
 from shared.messages import JointState, TrackSet
 from shared.service import Stop
 from tests.conftest import free_port, keypoint_rows, wait_for
+from tests.integration.api_process import ApiProcess
 from tests.unit.structure.synthetic import Joint, chain
 from tests.unit.structure.test_zoo import STATIC_FRAMES, zoo_tracks
 
@@ -35,35 +32,15 @@ FRAMES = (10, 45, 80, 115)  # motion frames estimated
 TOLERANCE = {"revolute": np.deg2rad(1.0), "prismatic": 0.003}  # rad, m
 
 
-class Api:
-    """``python -m services.api`` on 127.0.0.1 serving both mechanisms, a client of the router at ``endpoint``."""
+class Api(ApiProcess):
+    """The api serving both mechanisms."""
 
     def __init__(self, endpoint: str, model_dir, port: int) -> None:
-        env = {
-            **os.environ,
-            "API_PORT": str(port),
-            "API_MODEL_DIR": str(model_dir),
-            "API_MECHANISMS": '["arm", "gantry"]',
-            "API_REGISTRY_TIMEOUT_S": "3",
-            "OBIK_ZENOH_CONNECT": f'["{endpoint}"]',
-        }
-        self.url = f"http://127.0.0.1:{port}"
-        self.proc = subprocess.Popen([sys.executable, "-m", "services.api"], env=env, stderr=subprocess.PIPE)
-        assert wait_for(lambda: self.status("/healthz") == 200, 60), self.proc.poll()
-
-    def status(self, path: str) -> int:
-        try:
-            return httpx.get(self.url + path, timeout=2).status_code
-        except httpx.HTTPError:
-            return 0
+        super().__init__(endpoint, model_dir, port, API_MECHANISMS='["arm", "gantry"]')
 
     def versions(self) -> dict[str, str | None]:
         listed = httpx.get(self.url + "/v1/mechanisms", timeout=5).json()["mechanisms"]
         return {m["name"]: m["version"] for m in listed}
-
-    def stop(self) -> None:
-        self.proc.send_signal(signal.SIGTERM)
-        assert self.proc.wait(timeout=20) == 0
 
 
 def track_set(tracks, run_id: str) -> TrackSet:

@@ -2,11 +2,6 @@
 service on a Zenoh router on 127.0.0.1. A rollback over HTTP and one over the bus are served by the gateway; after
 restarting either process the same version is current and every version is still listed."""
 
-import os
-import signal
-import subprocess
-import sys
-
 import httpx
 import pytest
 
@@ -21,38 +16,15 @@ from shared.messages import MakeCurrent, ModelVersion, RegistryRefusal
 from shared.service import Stop
 from tests.conftest import free_port, wait_for
 from tests.faults.test_registry_store import versions
+from tests.integration.api_process import ApiProcess
 from tests.unit.structure.synthetic import Joint, chain
 
 pytestmark = pytest.mark.integration
 
 
-class Api:
-    """``python -m services.api`` on 127.0.0.1, a client of the router at ``endpoint``."""
-
-    def __init__(self, endpoint: str, model_dir, port: int) -> None:
-        env = {
-            **os.environ,
-            "API_PORT": str(port),
-            "API_MODEL_DIR": str(model_dir),
-            "API_REGISTRY_TIMEOUT_S": "3",
-            "OBIK_ZENOH_CONNECT": f'["{endpoint}"]',
-        }
-        self.url = f"http://127.0.0.1:{port}"
-        self.proc = subprocess.Popen([sys.executable, "-m", "services.api"], env=env, stderr=subprocess.PIPE)
-        assert wait_for(lambda: self.status("/healthz") == 200, 60), self.proc.poll()
-
-    def status(self, path: str) -> int:
-        try:
-            return httpx.get(self.url + path, timeout=2).status_code
-        except httpx.HTTPError:
-            return 0
-
+class Api(ApiProcess):
     def version(self) -> str | None:
         return httpx.get(self.url + "/v1/model", timeout=5).json().get("version")
-
-    def stop(self) -> None:
-        self.proc.send_signal(signal.SIGTERM)
-        assert self.proc.wait(timeout=20) == 0
 
 
 def _make_current(session, version: str):
