@@ -63,36 +63,36 @@ class Prepared:
         reference depth, it fixes the keypoints' surfaces (:func:`surface_normals`)."""
         k = model.kinematics
         tracker = Relocator(KltTracker(SPARSE))
+        cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])} if model.doc["cameras"] else {}
         keypoints, normals, refs = {}, {}, {}
         for i, cid in enumerate(model.camera_ids):
             mine = model.camera == i
-            first = mine & _on_one_surface(model, cid)
+            depth_mm = model.reference_depth_mm(cid)
+            depth = None if depth_mm is None else depth_from_mm(depth_mm)
+            first = mine & _on_one_surface(model.uv, depth)
             bodies = [_preferred(first & (k.body == b), mine & (k.body == b), BODY_KEYPOINTS) for b in k.children]
             base = spread(np.flatnonzero(mine & (k.body == k.base)), BASE_KEYPOINTS)
             keypoints[cid] = sel = np.sort(np.concatenate([*bodies, base]))
             image = model.reference_rgb(cid) if len(sel) else None
             if image is not None:
                 refs[cid] = tracker.reference(image, model.uv[sel])
-        cameras = {c.id: c for c in cameras_from_dicts(model.doc["cameras"])} if model.doc["cameras"] else {}
-        for cid, sel in keypoints.items():
-            depth = model.reference_depth_mm(cid)
             normals[cid] = np.full((len(sel), 3), np.nan)
             if depth is not None and cid in cameras:
-                normals[cid] = surface_normals(cameras[cid], model.uv[sel], depth_from_mm(depth))
+                normals[cid] = surface_normals(cameras[cid], model.uv[sel], depth)
         return cls(model, cameras, keypoints, normals, refs, tracker, pool)
 
 
-def _on_one_surface(model: Model, camera_id: str) -> np.ndarray:
-    """(N,) bool: the model's keypoints whose patch in the reference frame of ``camera_id`` lies on one surface
-    (:func:`~services.tracker.lift.query_mask`; all where the model has no reference depth). Learning takes a
-    moving link's keypoints nearer its silhouette too (small links get some); a jump's search warps reference
-    patches far, and one holding background then matches wrongly (18 deg off on the test scene's last sets)."""
-    depth = model.reference_depth_mm(camera_id)
+def _on_one_surface(uv: np.ndarray, depth: np.ndarray | None) -> np.ndarray:
+    """(N,) bool: the keypoints at ``uv`` (N, 2) whose patch in the reference frame (its ``depth`` (H, W) metres)
+    lies on one surface (:func:`~services.tracker.lift.query_mask`; all where there is no reference depth).
+    Learning takes a moving link's keypoints nearer its silhouette too (small links get some); a jump's search
+    warps reference patches far, and one holding background then matches wrongly (18 deg off on the test
+    scene's last sets)."""
     if depth is None:
-        return np.ones(len(model.uv), bool)
-    mask = query_mask(depth_from_mm(depth), LiftConfig())
-    u = np.clip(np.rint(model.uv[:, 0]).astype(int), 0, mask.shape[1] - 1)
-    v = np.clip(np.rint(model.uv[:, 1]).astype(int), 0, mask.shape[0] - 1)
+        return np.ones(len(uv), bool)
+    mask = query_mask(depth, LiftConfig())
+    u = np.clip(np.rint(uv[:, 0]).astype(int), 0, mask.shape[1] - 1)
+    v = np.clip(np.rint(uv[:, 1]).astype(int), 0, mask.shape[0] - 1)
     return mask[v, u]
 
 
