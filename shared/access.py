@@ -10,7 +10,8 @@ without a valid user and password, and refuses, from every user but the owners b
   joints, each service's run status) or hold its queryables and liveliness tokens;
 - query ``obik/sim/control`` (start or stop a learning run) or ``obik/model/current`` (make a kept model version
   current again): only the api and the operator may; query ``obik/sim/command`` (move the live mechanism): only
-  the operator (the command line's servo) may.
+  the operator (the command line's servo) may; query an estimate worker (``obik/estimate/<worker>``): only the
+  api may (its workers join as the api's user).
 
 The same holds for every named mechanism's keys (``obik/<mechanism>/model``, ...: ``obik/*/...`` in the ACL).
 Everything else (subscribing, querying the model, liveliness queries) stays open to authenticated users.
@@ -45,6 +46,7 @@ def _owned(keys: topics.Keys) -> dict[str, tuple[str, ...]]:
         keys.sim_command: ("sim",),
         keys.tracks: ("tracker",),
         keys.joints: ("api",),
+        keys.estimate_workers_all: ("api",),  # estimate workers join as the api's user
         **{keys.run_status(s): (s,) for s in SERVICES},
         **{keys.service(s): (s,) for s in SERVICES},
     }
@@ -56,6 +58,7 @@ def _queried(keys: topics.Keys) -> dict[str, tuple[str, ...]]:
         keys.sim_control: ("api", OPERATOR),
         keys.model_current: ("api", OPERATOR),
         keys.sim_command: (OPERATOR,),
+        keys.estimate_workers_all: ("api",),
     }
 
 

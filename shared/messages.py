@@ -217,6 +217,34 @@ class RegistryRefusal(msgspec.Struct, frozen=True):
     message: str
 
 
+class ImageFile(msgspec.Struct, frozen=True):
+    """One uploaded file of an image set, as the client sent it: its form field (``rgb_<camera>``,
+    ``depth_<camera>``), content type and bytes ((n,) uint8)."""
+
+    field: str
+    content_type: str | None
+    data: np.ndarray
+
+
+class EstimateRequest(msgspec.Struct, frozen=True):
+    """An uploaded image set for an estimate worker (a query on ``obik/estimate/<worker>``), to be estimated
+    with model ``model_version``. ``stream``: the client's stream (None: a cold start); ``continues``: whether
+    the stream's last image set was this worker's (else the worker starts the stream afresh)."""
+
+    model_version: Name
+    stream: Name | None
+    continues: bool
+    files: list[ImageFile]
+
+
+class EstimateRefusal(msgspec.Struct, frozen=True):
+    """Why an estimate worker did not estimate an image set: ``status``, the HTTP status the gateway answers
+    with (413, 415, 422 the image set's fault; 503 the worker's), and a message naming the problem."""
+
+    status: int
+    message: str
+
+
 MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (
     CameraInfo,
     Rig,
@@ -232,4 +260,7 @@ MESSAGE_TYPES: tuple[type[msgspec.Struct], ...] = (
     ModelVersions,
     MakeCurrent,
     RegistryRefusal,
+    ImageFile,
+    EstimateRequest,
+    EstimateRefusal,
 )

@@ -7,7 +7,7 @@ un-prefixed ones below (:data:`DEFAULT`); mechanism ``<m>``'s are the same under
 Public (see the contracts): ``obik/model``, ``obik/model/latest``, ``obik/joints``, ``obik/service/<name>``; the
 model registry: ``obik/model/versions``, ``obik/model/versions/<version>``, ``obik/model/current``.
 Internal (a learning run over the bus): frames, tracks, run control and run status; the live simulator's frames
-and joint commands.
+and joint commands; the estimate workers' ``obik/estimate/<worker>`` (image sets the gateway hands them).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from shared.messages import InvalidName, check_name
 
 ROOT = "obik"
 # the first level under obik/ of the default mechanism's keys: no mechanism may take one of these names
-RESERVED = frozenset({"service", "model", "joints", "sim", "tracker", "run"})
+RESERVED = frozenset({"service", "model", "joints", "sim", "tracker", "run", "estimate"})
 
 
 def check_mechanism(name: object) -> str:
@@ -97,6 +97,18 @@ class Keys:
     @property
     def tracks(self) -> str:
         return f"{self.root}/tracker/tracks"
+
+    @property
+    def estimate_workers_all(self) -> str:  # the estimate workers' queryables and liveliness tokens
+        return f"{self.root}/estimate/*"
+
+    def estimate_worker(self, worker: str) -> str:
+        """Queryable and liveliness key of estimate worker ``worker``: EstimateRequest in, JointState out."""
+        return f"{self.root}/estimate/{_one_level('worker id', worker)}"
+
+    def estimate_worker_id(self, key: str) -> str:
+        """The worker id of a key built by :meth:`estimate_worker`."""
+        return key.removeprefix(f"{self.root}/estimate/")
 
     @property
     def run_status_prefix(self) -> str:

@@ -10,9 +10,11 @@ front door (:mod:`services.api.limits`: the API key, body sizes, media types, re
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 from fastapi import Depends, FastAPI
 
+from services.api.estimates import Estimates, HereEstimates
 from services.api.exports import Exports, files
 from services.api.gateway import ModelHolder
 from services.api.limits import Limits
@@ -31,12 +33,16 @@ def create_app(
     bus: Runs | None = None,
     registry: Registry | None = None,
     others: Sequence[Mechanism] = (),
+    estimates: Estimates | None = None,
 ) -> FastAPI:
     """The gateway's routes over the default mechanism (named first in ``settings.mechanisms``): ``holder``'s
-    current model; with a ``bus``, estimates go out on ``obik/joints`` and ``POST /v1/learn`` starts learning
-    runs; with a ``registry``, the model's versions are listed and one can be made current again (else those
-    routes answer 503). ``others``: the other mechanisms served, each with its own."""
-    mechanisms = Mechanisms([Mechanism(settings.mechanisms[0], holder, bus, registry), *others])
+        current model; with a ``bus``, estimates go out on ``obik/joints`` and ``POST /v1/learn`` starts learning
+        runs; with a ``registry``, the model's versions are listed and one can be made current again (else those
+        routes answer 503). ``others``: the other mechanisms served, each with its own. ``estimates``: where the default
+    mechanism's image sets are estimated (None: in this process; ``others`` each say theirs)."""
+    served = [Mechanism(settings.mechanisms[0], holder, bus, registry, estimates=estimates), *others]
+    here = [replace(m, estimates=m.estimates or HereEstimates(m.holder, settings.max_file_bytes)) for m in served]
+    mechanisms = Mechanisms(here)
     app = FastAPI(title="obik gateway", version="0.1.0")
     app.include_router(probes)
     app.include_router(listing)

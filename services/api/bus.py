@@ -1,6 +1,7 @@
-"""The gateway on the bus: models arrive on ``obik/model`` (an advanced subscriber that also gets the latest one
-when the gateway joins late), are validated completely, persisted in the gateway's model store (so a restart serves
-them even with no bus) and swapped in; every estimate is published on ``obik/joints``; learning runs are started on
+"""The gateway on the bus: models arrive on ``obik/model`` (:class:`ModelFeed`: an advanced subscriber that also
+gets the latest one when the gateway joins late), are validated completely, persisted in the gateway's model store
+(so a restart serves them even with no bus) and swapped in; image sets go to the estimate workers where it has
+them (``workers``, a :class:`~services.api.workers.WorkerPool`); every estimate is published on ``obik/joints``; learning runs are started on
 ``obik/sim/control`` and followed on ``obik/run/status/**`` (:class:`~shared.runs.RunBook`, with the services'
 presence on ``obik/service/**``); the model registry is asked of the structure service (``registry``, a
 :class:`~services.api.registry.BusRegistry`). One per mechanism: a named mechanism's keys are under
@@ -18,6 +19,7 @@ import zenoh.ext
 
 from services.api.gateway import ModelHolder
 from services.api.registry import BusRegistry
+from services.api.workers import WorkerPool
 from services.structure.model_codec import Model, ModelError, from_message
 from services.structure.store import ModelStore
 from shared import codec, topics
@@ -41,37 +43,28 @@ def load_persisted(store: ModelStore, holder: ModelHolder) -> None:
     log.info("serving the persisted model %s from %s", model.version, store.root)
 
 
-class GatewayBus:
+class ModelFeed:
+    """Models of ``keys``' mechanism from ``obik/model`` (an advanced subscriber: the latest one too when joining
+    late), each validated completely, made current in ``store`` and swapped into ``holder`` by a worker thread."""
+
     def __init__(
         self,
         session: zenoh.Session,
         holder: ModelHolder,
         store: ModelStore,
         stop: Stop,
-        runs: RunBook,
-        registry_timeout_s: float = 5.0,
+        rejections: Rejections,
         keys: topics.Keys = topics.DEFAULT,
     ) -> None:
-        self.holder = holder
-        self.store = store
-        self.runs = runs
-        self.keys = keys
-        self.registry = BusRegistry(session, registry_timeout_s, keys)
-        self.rejections = Rejections()
+        self.holder, self.store = holder, store
         self._stop = stop
-        self._session = session
         self._models = zenoh.ext.declare_advanced_subscriber(
             session,
             keys.model,
             zenoh.handlers.FifoChannel(4),
             history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
         )
-        self._joints = session.declare_publisher(keys.joints)
-        self._presence = session.liveliness().declare_subscriber(
-            keys.services_all, guarded(self._on_presence, self.rejections), history=True
-        )
-        self._status = session.declare_subscriber(keys.run_status_all, guarded(self._on_status, self.rejections))
-        self._worker = spawn("gateway-models", lambda: drain(self._models, stop, self._on_model, self.rejections), stop)
+        self._worker = spawn("gateway-models", lambda: drain(self._models, stop, self._on_model, rejections), stop)
 
     def _on_model(self, sample: zenoh.Sample) -> None:
         model = from_message(codec.decode(sample.payload.to_bytes(), ModelMessage))  # validated before any write
@@ -82,14 +75,48 @@ class GatewayBus:
         log.info("now serving model %s", model.version)
 
     def _persist(self, model: Model) -> Model:
-        """``model`` made current in the gateway's store: a version kept there already (a rollback) is switched to,
-        not written again, so the store's order of versions stays the order they were learned in."""
+        """``model`` made current in the store: a version kept there already (a rollback) is switched to, not
+        written again, so the store's order of versions stays the order they were learned in."""
         if model.version in self.store.versions():
             try:
                 return self.store.promote(model.version)
             except ModelError as exc:
                 log.warning("the kept copy of model %s cannot be read (%s); writing it again", model.version, exc)
         return self.store.save(model)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._worker.join(timeout=5)
+        self._models.undeclare()
+
+
+class GatewayBus:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        holder: ModelHolder,
+        store: ModelStore,
+        stop: Stop,
+        runs: RunBook,
+        registry_timeout_s: float = 5.0,
+        keys: topics.Keys = topics.DEFAULT,
+        workers: WorkerPool | None = None,
+    ) -> None:
+        self.holder = holder
+        self.store = store
+        self.runs = runs
+        self.keys = keys
+        self.workers = workers  # the estimate workers image sets go to, None where they are estimated here
+        self.registry = BusRegistry(session, registry_timeout_s, keys)
+        self.rejections = Rejections()
+        self._stop = stop
+        self._session = session
+        self._models = ModelFeed(session, holder, store, stop, self.rejections, keys)
+        self._joints = session.declare_publisher(keys.joints)
+        self._presence = session.liveliness().declare_subscriber(
+            keys.services_all, guarded(self._on_presence, self.rejections), history=True
+        )
+        self._status = session.declare_subscriber(keys.run_status_all, guarded(self._on_status, self.rejections))
 
     def _on_presence(self, sample: zenoh.Sample) -> None:
         name = self.keys.service_name(str(sample.key_expr))
@@ -138,9 +165,9 @@ class GatewayBus:
         self._joints.put(codec.encode(state))
 
     def close(self) -> None:
-        self._stop.set()
-        self._worker.join(timeout=5)
+        self._models.close()
+        if self.workers is not None:
+            self.workers.close()
         self._status.undeclare()
         self._presence.undeclare()
-        self._models.undeclare()
         self._joints.undeclare()

@@ -81,6 +81,11 @@ class ModelHolder:
                 )
             self._used[stream] = now
 
+    def forget(self, stream: str) -> None:
+        """Forget where ``stream``'s last image set left off (its next starts afresh)."""
+        with self._lock:
+            self._last = {key: last for key, last in self._last.items() if key[1] != stream}
+
     def last(self, version: str, stream: str) -> Last | None:
         with self._lock:
             return self._last.get((version, stream))

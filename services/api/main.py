@@ -1,7 +1,8 @@
 """Composition root of the api service: the gateway on ``API_HOST:API_PORT`` through uvicorn, the latest model
 from ``obik/model`` (persisted under ``API_MODEL_DIR``), estimates published on ``obik/joints``: those of HTTP
 image sets and (``API_LIVE``) those of the live simulator's frame sets; the model registry asked of the structure
-service. One process serves every mechanism of ``API_MECHANISMS``, each with its keys, its model store and its
+service. Image sets are estimated here, or (``API_ESTIMATE_WORKERS=bus``) by the estimate workers on the bus
+(:mod:`services.api.workers`). One process serves every mechanism of ``API_MECHANISMS``, each with its keys, its model store and its
 learning runs (:mod:`services.api.mechanisms`).
 
 HTTP comes up first, with the persisted model, and the bus joins when its router answers: a gateway restarted
@@ -21,11 +22,14 @@ import zenoh
 
 from services.api.app import create_app
 from services.api.bus import GatewayBus, load_persisted
+from services.api.estimates import Files, Refused
 from services.api.gateway import ModelHolder
 from services.api.live import LiveFollower
 from services.api.mechanisms import Mechanism
 from services.api.registry import RegistryUnavailable
 from services.api.settings import ApiSettings
+from services.api.workers import WorkerPool
+from services.estimation.image_sets import Prepared
 from services.structure.store import ModelStore
 from shared import topics
 from shared.bus import BusSettings
@@ -79,6 +83,15 @@ class BusSlot:
     def make_current(self, version: str) -> ModelVersion:
         return self._joined().registry.make_current(version)
 
+    def estimate(
+        self, served: Prepared, files: Files, stream: str | None, started: float, arrival: int
+    ) -> tuple[JointState, str | None]:
+        """The image set estimated by the bus's estimate workers (``API_ESTIMATE_WORKERS=bus``)."""
+        workers = None if self._bus is None else self._bus.workers
+        if workers is None:
+            raise Refused(503, "the gateway is not connected to the bus yet: no estimate worker to ask", 5)
+        return workers.estimate(served, files, stream, started, arrival)
+
 
 def _serve(server: uvicorn.Server) -> threading.Thread:
     thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
@@ -108,7 +121,11 @@ class Served:
 
     def join(self, session: zenoh.Session, stop: Stop, settings: ApiSettings) -> Closeable:
         runs = RunBook(settings.run_timeouts_s)
-        bus = GatewayBus(session, self.holder, self.store, stop, runs, settings.registry_timeout_s, self.keys)
+        workers = None
+        if settings.estimate_workers == "bus":
+            workers = WorkerPool(session, self.keys, settings.worker_timeout_s, settings.stream_idle_s)
+        timeout_s = settings.registry_timeout_s
+        bus = GatewayBus(session, self.holder, self.store, stop, runs, timeout_s, self.keys, workers)
         self.slot.attach(bus)
         if not settings.live:
             return bus
@@ -121,8 +138,9 @@ def main() -> int:
     configure_logging(settings.log_level)
     served = [Served.load(settings, name) for name in settings.mechanisms]
     first, others = served[0], served[1:]
-    mechanisms = [Mechanism(s.name, s.holder, s.slot, s.slot, s.keys) for s in others]
-    app = create_app(settings, first.holder, first.slot, first.slot, mechanisms)
+    remote = settings.estimate_workers == "bus"  # else image sets are estimated here
+    mechanisms = [Mechanism(s.name, s.holder, s.slot, s.slot, s.keys, s.slot if remote else None) for s in others]
+    app = create_app(settings, first.holder, first.slot, first.slot, mechanisms, first.slot if remote else None)
     server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port, log_level="warning"))
     thread = _serve(server)
     if not server.started:

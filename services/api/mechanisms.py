@@ -12,6 +12,7 @@ from typing import Annotated, Any, Protocol
 
 from fastapi import APIRouter, HTTPException, Path, Request
 
+from services.api.estimates import Estimates
 from services.api.gateway import ModelHolder
 from services.api.registry import Registry
 from shared import topics
@@ -38,13 +39,15 @@ class Runs(Protocol):
 
 @dataclass(frozen=True)
 class Mechanism:
-    """One mechanism served: its name, its bus keys, its model, its bus and its registry (None without)."""
+    """One mechanism served: its name, its bus keys, its model, its bus and its registry (None without), and where
+    its image sets are estimated (None: in the gateway's threads, :class:`~services.api.estimates.HereEstimates`)."""
 
     name: str
     holder: ModelHolder
     bus: Runs | None = None
     registry: Registry | None = None
     keys: topics.Keys = topics.DEFAULT
+    estimates: Estimates | None = None
 
 
 class Mechanisms:

@@ -18,14 +18,14 @@ from dataclasses import dataclass
 from typing import Annotated, Any
 
 import msgspec
-import numpy as np
 from fastapi import APIRouter, Depends, Header, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from starlette.concurrency import run_in_threadpool
 
-from services.api.errors import GatewayError, TooLarge, WrongType
-from services.api.gateway import LIVE_STREAM, KeypointObservation, ModelHolder, StreamsFull, estimate_images
+from services.api.errors import GatewayError
+from services.api.estimates import Refused
+from services.api.gateway import LIVE_STREAM, KeypointObservation, ModelHolder, StreamsFull
 from services.api.mechanisms import PREFIX, Mechanisms, Runs, mechanism_dep
 from services.api.schemas import EstimateResponse, KeypointsRequest, LearnBody
 from services.api.settings import ApiSettings
@@ -228,6 +228,7 @@ async def _files(request: Request) -> dict[str, tuple[bytes, str | None]]:
 @v1.post(IMAGES, response_model=EstimateResponse)
 async def estimate_from_images(
     request: Request,
+    response: Response,
     holder: Holder,
     settings: Settings,
     measures: Measures,
@@ -236,7 +237,9 @@ async def estimate_from_images(
 ) -> dict[str, Any]:
     """Multipart ``rgb_<camera_id>`` (PNG or JPEG) and ``depth_<camera_id>`` (16-bit PNG, mm) for some or all of
     the model's cameras. Each stream of image sets (header ``X-Obik-Stream``) is followed on its own, from where its
-    last image set left off; an image set without a stream is a cold start, estimated from itself alone."""
+    last image set left off; an image set without a stream is a cold start, estimated from itself alone. Where
+    estimate workers estimate the image sets (``API_ESTIMATE_WORKERS=bus``), the header ``X-Obik-Worker`` of the
+    answer names the one that did."""
     started = time.perf_counter()
     arrival = holder.arrival()
     served = holder.served()
@@ -253,20 +256,16 @@ async def estimate_from_images(
     except StreamsFull as exc:
         raise HTTPException(429, str(exc), headers={"Retry-After": str(round(settings.stream_idle_s))}) from exc
     files = await _files(request)
+    estimates = mechanism_dep(request).estimates
+    assert estimates is not None  # create_app gives every mechanism its estimates
     with _state(request, "in_flight").slot():
-        try:  # decoding and estimating run in worker threads: health endpoints answer meanwhile
-            last = None if stream is None else holder.last(served.model.version, stream)
-            state, sightings = await run_in_threadpool(
-                estimate_images, served, files, settings.max_file_bytes, last, started
-            )
-        except TooLarge as exc:
-            raise HTTPException(413, str(exc)) from exc
-        except WrongType as exc:
-            raise HTTPException(415, str(exc)) from exc
-        except GatewayError as exc:
-            raise HTTPException(422, str(exc)) from exc
-    if stream is not None:
-        holder.remember(served.model.version, np.array(state.position, float), sightings, arrival, stream)
+        try:  # decoding and estimating run in worker threads (or processes): health endpoints answer meanwhile
+            state, worker = await run_in_threadpool(estimates.estimate, served, files, stream, started, arrival)
+        except Refused as exc:
+            retry = {} if exc.retry_after is None else {"Retry-After": str(exc.retry_after)}
+            raise HTTPException(exc.status, exc.message, headers=retry) from exc
+    if worker is not None:
+        response.headers["X-Obik-Worker"] = worker
     return _answer(state, measures, bus)
 
 

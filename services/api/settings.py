@@ -1,9 +1,13 @@
+import os
+import socket
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from shared import topics
+from shared.messages import check_name
 
 
 class ApiSettings(BaseSettings):
@@ -25,6 +29,14 @@ class ApiSettings(BaseSettings):
     # model in model_dir; each other's keys are obik/<name>/..., its routes /v1/mechanisms/<name>/..., its model in
     # model_dir/mechanisms/<name>.
     mechanisms: list[str] = ["default"]
+    # Where uploaded image sets are estimated: "here", in the gateway's threads, or "bus", by the estimate workers
+    # on the bus (``python -m services.api.worker``, configured by these same settings; README, "Estimate workers").
+    estimate_workers: Literal["here", "bus"] = "here"
+    worker_timeout_s: float = Field(default=30.0, gt=0)  # the longest an image set may take a worker
+    worker_id: str = Field(
+        default="", validate_default=True
+    )  # an estimate worker's name on the bus (unique; default <host>-<pid>)
+    worker_threads: int = Field(default=2, ge=1)  # image sets one estimate worker estimates at once
     live: bool = True  # estimate the live simulator's frame sets (obik/sim/live) and publish them on obik/joints
     model_dir: Path = Path(".obik/api-model")  # the model served, persisted so that a restart serves it without a bus
     max_versions: int = Field(default=20, ge=1)  # versions kept in model_dir (and obik serve's), the current besides
@@ -51,6 +63,11 @@ class ApiSettings(BaseSettings):
     def mechanism_dir(self, mechanism: str) -> Path:
         """Where the model of ``mechanism``, one of :attr:`mechanisms`, is persisted."""
         return self.model_dir if mechanism == self.mechanisms[0] else self.model_dir / "mechanisms" / mechanism
+
+    @field_validator("worker_id")
+    @classmethod
+    def _worker_id(cls, name: str) -> str:
+        return check_name("worker id", name or f"{socket.gethostname()[:40]}-{os.getpid()}")
 
     @field_validator("api_key")
     @classmethod

@@ -249,7 +249,7 @@ def test_a_chunked_body_over_the_limit_is_refused(mechanism):
 def test_an_image_set_without_a_stream_is_a_cold_start(mechanism, monkeypatch):
     """Without X-Obik-Stream an image set is estimated from itself alone: it starts from no stream's state, is
     not counted against the streams' bound, and leaves nothing behind for anyone to continue."""
-    from services.api import routes
+    from services.api import estimates
     from shared.messages import JointState
 
     _, _, model = mechanism
@@ -260,7 +260,7 @@ def test_an_image_set_without_a_stream_is_a_cold_start(mechanism, monkeypatch):
         state = JointState(model.version, ["joint_1", "joint_2"], [0.1, 0.2], ["revolute"] * 2, 0.5, 1.0)
         return state, {}
 
-    monkeypatch.setattr(routes, "estimate_images", estimate)
+    monkeypatch.setattr(estimates, "estimate_images", estimate)
     holder = ModelHolder(model, max_streams=1)
     c = TestClient(create_app(ApiSettings(), holder))
     files = {"rgb_cam0": ("a.png", b"png", "image/png")}

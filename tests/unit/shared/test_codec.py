@@ -73,7 +73,19 @@ def _examples(rng):
         m.ModelVersions: m.ModelVersions(versions=[VERSION, msgspec.structs.replace(VERSION, version="v0")], keep=20),
         m.MakeCurrent: m.MakeCurrent(version="v1"),
         m.RegistryRefusal: m.RegistryRefusal(unknown=True, message="no model version 'v9' is kept"),
+        m.ImageFile: _file(rng, "rgb_cam0", "image/png"),
+        m.EstimateRequest: m.EstimateRequest(
+            model_version="v1",
+            stream="client-1",
+            continues=True,
+            files=[_file(rng, "rgb_cam0", "image/png"), _file(rng, "depth_cam0", None)],
+        ),
+        m.EstimateRefusal: m.EstimateRefusal(status=413, message="depth_cam0 is over 8 MiB"),
     }
+
+
+def _file(rng, field: str, content_type: str | None) -> m.ImageFile:
+    return m.ImageFile(field, content_type, rng.integers(0, 255, 37, dtype=np.uint8))
 
 
 def _assert_same(a, b):
@@ -85,6 +97,10 @@ def _assert_same(a, b):
             np.testing.assert_array_equal(x, y)
         elif isinstance(x, msgspec.Struct):
             _assert_same(x, y)
+        elif isinstance(x, list) and x and isinstance(x[0], msgspec.Struct):
+            assert len(x) == len(y)
+            for u, v in zip(x, y, strict=True):
+                _assert_same(u, v)
         else:
             assert x == y
 
