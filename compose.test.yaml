@@ -43,6 +43,12 @@ services:
   structure-planar2r:
     network_mode: host
     environment: *bus
+  estimator-1:
+    network_mode: host
+    environment: *bus
+  estimator-2:
+    network_mode: host
+    environment: *bus
   api:
     network_mode: host
     environment:

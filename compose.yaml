@@ -166,6 +166,40 @@ services:
       <<: *presence
       test: ["CMD", "obik", "ping", "--mechanism", "planar2r", "structure"]
 
+  # two estimate workers (README, "Estimate workers"): the api sends them its image sets, each stream to one of
+  # them, a stopped one's share to the other; more are more such services, each with its own API_WORKER_ID and
+  # model directory. Their models come from the structure services, as the api's do.
+  estimator-1:
+    <<: *obik
+    command: ["python", "-m", "services.api.worker"]
+    environment: &estimator
+      <<: *bus
+      OBIK_ZENOH_USER: api  # the api's estimating half: its bus user
+      OBIK_ZENOH_PASSWORD_FILE: /data/bus/api.password
+      API_WORKER_ID: "1"
+      API_MODEL_DIR: /data/models/estimator-1
+      API_MECHANISMS: '["ur5", "planar2r"]'  # as the api's
+    volumes:
+      - models:/data/models
+      - bus:/data/bus:ro
+    healthcheck:
+      <<: *presence
+      test: ["CMD", "obik", "ping", "estimator-1"]
+
+  estimator-2:
+    <<: *obik
+    command: ["python", "-m", "services.api.worker"]
+    environment:
+      <<: *estimator
+      API_WORKER_ID: "2"
+      API_MODEL_DIR: /data/models/estimator-2
+    volumes:
+      - models:/data/models
+      - bus:/data/bus:ro
+    healthcheck:
+      <<: *presence
+      test: ["CMD", "obik", "ping", "estimator-2"]
+
   api:
     <<: *obik
     command: ["python", "-m", "services.api"]
@@ -178,6 +212,7 @@ services:
       API_MODEL_DIR: /data/models/api
       API_API_KEY: ${API_API_KEY:-}
       API_MECHANISMS: '["ur5", "planar2r"]'  # the first the default one (the un-prefixed routes and keys)
+      API_ESTIMATE_WORKERS: ${API_ESTIMATE_WORKERS:-bus}  # image sets to the estimators ("here": in the api)
     ports:
       - "${API_PUBLISH:-127.0.0.1:8000}:8000"
     volumes:

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -109,7 +110,9 @@ def _measure(api: str, model, held: Dataset) -> dict:
     }
 
 
-def _joint_errors_deg(model, ds: Dataset, answers: list[dict], frames: range | None = None) -> tuple[int, np.ndarray]:
+def _joint_errors_deg(
+    model, ds: Dataset, answers: list[dict], frames: Sequence[int] | None = None
+) -> tuple[int, np.ndarray]:
     """How many of the model's joints stand for true ones of ``ds``, and the errors (T, M) in degrees (NaN where
     null) of ``answers`` to ``ds``'s image sets of ``frames`` (default all) over those M joints (one column of NaN
     where none does)."""

@@ -56,3 +56,34 @@ def image_set_files(ds, k: int, cameras=None) -> dict:
         files[f"rgb_{c.id}"] = (f"{c.id}.png", (ds.root / c.id / "rgb" / frame_name(k)).read_bytes(), "image/png")
         files[f"depth_{c.id}"] = (f"{c.id}_d.png", (ds.root / c.id / "depth" / frame_name(k)).read_bytes(), "image/png")
     return files
+
+
+@pytest.fixture(scope="session")
+def image_model(tmp_path_factory):
+    """A model learned from rendered images (the UR5 scene at 320x240, the shoulder lift moving; klt), for the
+    image-set tests: its recording (a Dataset), the model, the recording's ground truth and the model's
+    directory (a ModelStore). Rendered, tracked and learned once per test session."""
+    import json
+
+    import numpy as np
+
+    from services.sim.recorder import record
+    from services.sim.simulator import SimConfig, Simulation
+    from services.structure.learn import learn
+    from services.structure.model import build_model
+    from services.structure.store import ModelStore
+    from services.tracker.pipeline import TrackConfig, track_dataset
+    from shared.dataset import Dataset, depth_to_mm
+
+    tmp = tmp_path_factory.mktemp("img")
+    root = record(
+        Simulation.prepare(SimConfig(trajectory="single:shoulder_lift", frames=80, width=320, height=240, seed=3)),
+        tmp / "ds",
+    )
+    ds = Dataset.open(root)
+    tracks = track_dataset(ds, TrackConfig(points_per_camera=400))
+    learned = learn(tracks)
+    reference = {c.id: (ds.rgb(c.id, 0), depth_to_mm(np.nan_to_num(ds.depth(c.id, 0)))) for c in ds.cameras}
+    ModelStore(tmp / "model").save(build_model(learned, tracks, list(ds.cameras), reference))
+    model = ModelStore(tmp / "model").load()
+    return ds, model, json.loads((root / "ground_truth.json").read_text()), tmp / "model"

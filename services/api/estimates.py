@@ -79,5 +79,10 @@ class HereEstimates:
     def estimate(
         self, served: Prepared, files: Files, stream: str | None, started: float, arrival: int
     ) -> tuple[JointState, str | None]:
-        state = estimate_here(self._holder, served, files, self._max_file_bytes, stream, started, arrival)
-        return state, None
+        return self.follow(served, files, stream, started, arrival), None
+
+    def follow(
+        self, served: Prepared, files: Files, stream: str | None, started: float, arrival: int, continues: bool = True
+    ) -> JointState:
+        """:func:`estimate_here` with this holder."""
+        return estimate_here(self._holder, served, files, self._max_file_bytes, stream, started, arrival, continues)

@@ -22,7 +22,7 @@ import zenoh
 
 from services.api.app import create_app
 from services.api.bus import GatewayBus, load_persisted
-from services.api.estimates import Files, Refused
+from services.api.estimates import Files, HereEstimates
 from services.api.gateway import ModelHolder
 from services.api.live import LiveFollower
 from services.api.mechanisms import Mechanism
@@ -44,8 +44,9 @@ class BusSlot:
     """The routes' view of the bus before and after it joins: nothing published, no runs and no registry until
     then."""
 
-    def __init__(self) -> None:
+    def __init__(self, here: HereEstimates) -> None:
         self._bus: GatewayBus | None = None
+        self.here = here  # image sets estimated in the gateway
 
     def attach(self, bus: GatewayBus) -> GatewayBus:
         self._bus = bus
@@ -86,10 +87,11 @@ class BusSlot:
     def estimate(
         self, served: Prepared, files: Files, stream: str | None, started: float, arrival: int
     ) -> tuple[JointState, str | None]:
-        """The image set estimated by the bus's estimate workers (``API_ESTIMATE_WORKERS=bus``)."""
+        """The image set estimated by the bus's estimate workers (``API_ESTIMATE_WORKERS=bus``), or here before the
+        gateway joins the bus."""
         workers = None if self._bus is None else self._bus.workers
         if workers is None:
-            raise Refused(503, "the gateway is not connected to the bus yet: no estimate worker to ask", 5)
+            return self.here.estimate(served, files, stream, started, arrival)
         return workers.estimate(served, files, stream, started, arrival)
 
 
@@ -117,13 +119,15 @@ class Served:
         holder = ModelHolder(max_streams=settings.max_streams, stream_idle_s=settings.stream_idle_s)
         store = ModelStore(settings.mechanism_dir(name), keep=settings.max_versions)
         load_persisted(store, holder)
-        return cls(name, settings.keys(name), holder, store, BusSlot())
+        here = HereEstimates(holder, settings.max_file_bytes)
+        return cls(name, settings.keys(name), holder, store, BusSlot(here))
 
     def join(self, session: zenoh.Session, stop: Stop, settings: ApiSettings) -> Closeable:
         runs = RunBook(settings.run_timeouts_s)
         workers = None
         if settings.estimate_workers == "bus":
-            workers = WorkerPool(session, self.keys, settings.worker_timeout_s, settings.stream_idle_s)
+            timeouts = settings.worker_timeout_s, settings.stream_idle_s
+            workers = WorkerPool(session, self.keys, *timeouts, self.slot.here.follow)
         timeout_s = settings.registry_timeout_s
         bus = GatewayBus(session, self.holder, self.store, stop, runs, timeout_s, self.keys, workers)
         self.slot.attach(bus)

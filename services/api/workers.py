@@ -9,7 +9,8 @@ highest of the stream's rendezvous hashes with the live workers), so that it fol
 last image set left off; a cold start to the worker with the fewest image sets in flight. An image set is
 estimated once: it goes to another worker only when its worker left the bus without answering (a killed worker's
 share is taken over by the others: each of its streams starts afresh on its new worker). A worker that answers
-late is not asked again for that image set: the client gets 504.
+late is not asked again for that image set: the client gets 504. While no worker is on the bus (none started
+yet, all gone, the router down) the gateway estimates the image sets itself, as without workers.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import hashlib
 import logging
 import threading
 import time
+from collections.abc import Callable
 
 import msgspec
 import numpy as np
@@ -34,6 +36,9 @@ from shared.service import Rejections, Stop, drain, spawn
 log = logging.getLogger(__name__)
 
 GONE_S = 1.0  # after a query with no answer: how long to wait for its worker's token to vanish (it left the bus)
+HERE = ""  # no worker: the gateway itself
+
+Here = Callable[[Prepared, Files, "str | None", float, int, bool], JointState]  # estimate_here, its holder bound
 
 
 def _rank(stream: str, worker: str) -> bytes:
@@ -42,13 +47,18 @@ def _rank(stream: str, worker: str) -> bytes:
 
 class WorkerPool:
     """The estimate workers of ``keys``' mechanism, as the gateway sees them; :meth:`estimate` is
-    :class:`~services.api.estimates.Estimates`'. ``timeout_s``: how long an image set may take a worker."""
+    :class:`~services.api.estimates.Estimates`'. ``timeout_s``: how long an image set may take a worker. While
+    no worker is on the bus, image sets are estimated ``here`` (in the gateway, following its streams there)."""
 
-    def __init__(self, session: zenoh.Session, keys: topics.Keys, timeout_s: float, stream_idle_s: float) -> None:
+    def __init__(
+        self, session: zenoh.Session, keys: topics.Keys, timeout_s: float, stream_idle_s: float, here: Here
+    ) -> None:
         self._session, self._keys, self._timeout_s, self._idle_s = session, keys, timeout_s, stream_idle_s
+        self._here = here
         self._lock = threading.Condition()
         self._in_flight: dict[str, int] = {}  # by live worker
-        self._last: dict[str, tuple[str, float]] = {}  # by stream: the worker of its last image set, and when
+        self._last: dict[str, tuple[str, float]] = {}  # by stream: the worker of its last image set (HERE), when
+        self._alone = False  # whether the last image set was estimated here for want of a worker
         self._tokens = session.liveliness().declare_subscriber(keys.estimate_workers_all, self._on_token, history=True)
 
     def _on_token(self, sample: zenoh.Sample) -> None:
@@ -67,24 +77,21 @@ class WorkerPool:
         with self._lock:
             return sorted(self._in_flight)
 
-    def _choose(self, stream: str | None, tried: set[str]) -> tuple[str, bool] | None:
-        """A live worker not ``tried`` for an image set of ``stream``, and whether that worker had the stream's last
-        image set; None when there is none. Counts the image set in flight there."""
+    def _choose(self, stream: str | None, tried: set[str]) -> tuple[str, bool]:
+        """A live worker not ``tried`` for an image set of ``stream`` (:data:`HERE` when there is none), and whether
+        it had the stream's last image set. Counts the image set in flight there."""
         now = time.monotonic()
         with self._lock:
             live = [w for w in self._in_flight if w not in tried]
-            if not live:
-                return None
             if stream is None:
-                worker = min(live, key=lambda w: (self._in_flight[w], w))
-                continues = False
-            else:
-                worker = max(live, key=lambda w: _rank(stream, w))
-                last = self._last.get(stream)
-                continues = last is not None and last[0] == worker and now - last[1] <= self._idle_s
-                self._last = {s: wt for s, wt in self._last.items() if now - wt[1] <= self._idle_s}
-                self._last[stream] = (worker, now)
-            self._in_flight[worker] += 1
+                return (min(live, key=lambda w: (self._in_flight[w], w)) if live else HERE), False
+            worker = max(live, key=lambda w: _rank(stream, w)) if live else HERE
+            last = self._last.get(stream)
+            continues = last is not None and last[0] == worker and now - last[1] <= self._idle_s
+            self._last = {s: wt for s, wt in self._last.items() if now - wt[1] <= self._idle_s}
+            self._last[stream] = (worker, now)
+            if worker != HERE:
+                self._in_flight[worker] += 1
             return worker, continues
 
     def _done(self, worker: str) -> None:
@@ -102,8 +109,11 @@ class WorkerPool:
     ) -> tuple[JointState, str | None]:
         uploads = [ImageFile(f, kind, np.frombuffer(data, np.uint8)) for f, (data, kind) in files.items()]
         tried: set[str] = set()
-        while (chosen := self._choose(stream, tried)) is not None:
+        while (chosen := self._choose(stream, tried))[0] != HERE:
             worker, continues = chosen
+            if self._alone:
+                self._alone = False
+                log.info("estimate workers are back: image sets go to them again")
             request = EstimateRequest(served.model.version, stream, continues, uploads)
             try:
                 replies = list(
@@ -119,8 +129,10 @@ class WorkerPool:
                 raise Refused(504, f"estimate worker {worker} did not answer within {self._timeout_s:g} s", 1)
             log.warning("estimate worker %s left before answering; the image set goes to another", worker)
             tried.add(worker)
-        gone = f" ({', '.join(sorted(tried))} left before answering)" if tried else ""
-        raise Refused(503, f"no estimate worker is on the bus{gone}", 5)
+        if not self._alone:
+            self._alone = True
+            log.warning("no estimate worker is on the bus: image sets are estimated in the gateway meanwhile")
+        return self._here(served, files, stream, started, arrival, chosen[1]), None
 
     def _answer(self, reply: zenoh.Reply, worker: str, started: float) -> JointState:
         try:

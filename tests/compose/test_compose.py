@@ -2,7 +2,8 @@
 host networking, everything on 127.0.0.1, the Python router): a learning run from the sim through the tracker and
 structure to the api, held-out image sets posted over HTTP and checked against ground truth, the same estimates on
 ``obik/joints``, the api serving on while the structure container is killed and while the router is down, and
-``down -v`` leaving nothing behind. Beside the UR5 (the default mechanism), the stack's second mechanism, the zoo's
+``down -v`` leaving nothing behind; two estimate workers sharing the api's image sets, one killed under load
+without a request lost. Beside the UR5 (the default mechanism), the stack's second mechanism, the zoo's
 planar 2R arm (its own sim, tracker and structure containers on ``obik/planar2r/...``), is learned twice over its
 routes, estimated at the same time as the UR5 on held-out image sets, rolled back to its first version over HTTP
 (the UR5's untouched) and served again, both versions, by the restarted api.
@@ -44,6 +45,7 @@ pytestmark = [pytest.mark.compose, pytest.mark.integration, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[2]
 SERVICES = ("router", "sim", "tracker", "structure", "api")
+ESTIMATORS = ("estimator-1", "estimator-2")  # the estimate workers' containers (their API_WORKER_IDs: 1, 2)
 IMAGE = os.environ.get("OBIK_IMAGE", "obik:latest")
 TRAJECTORY = "single:shoulder_lift"
 # the second mechanism (compose.yaml): its containers, its routes, its learning runs (both at 256x192: the first a
@@ -148,7 +150,7 @@ def stack(tmp_path_factory):
     )
     try:
         s.compose("up", "-d", "--no-build")
-        s.healthy(*SERVICES, *ARM_SERVICES.values())
+        s.healthy(*SERVICES, *ARM_SERVICES.values(), *ESTIMATORS)
         yield s
     finally:
         s.compose("down", "-v", "--remove-orphans", check=False)
@@ -398,6 +400,54 @@ def test_two_mechanisms_estimate_at_once(stack, learned, held_out, arm_learned, 
             assert np.isfinite(errors).mean() >= 0.8, (name, joint, errors)
             median, p95 = LIMITS_DEG[name]
             assert np.nanmedian(errors) < median and np.nanpercentile(errors, 95) < p95, (name, joint, errors)
+
+
+def test_a_killed_estimate_worker_loses_no_request(stack, learned, held_out):
+    """Four clients on streams of their own post the held-out image sets, shared by the two estimate workers; one
+    worker is killed under the load: every request is answered, accurately, by the other from then on; started
+    again, it takes its share back."""
+    truths = [t for t in ev.truth_from_ground_truth(_ground_truth(held_out)) if t.name == "shoulder_lift"]
+    ((i, truth),) = ev.match_by_geometry(learned["joints"], truths).items()
+    answers: dict[str, list[tuple[int, int, str | None, float | None]]] = {}
+    files = [image_set_files(held_out, k) for k in range(held_out.frames)]
+
+    def client(stream: str) -> None:
+        out = answers.setdefault(stream, [])
+        with httpx.Client(timeout=60) as c:
+            for k in [*range(held_out.frames), *range(held_out.frames - 1, -1, -1)]:
+                r = c.post(stack.api + "/v1/estimate", files=files[k], headers={"X-Obik-Stream": stream})
+                value = r.json()["position"][i] if r.status_code == 200 else None
+                out.append((k, r.status_code, r.headers.get("X-Obik-Worker"), value))
+
+    streams = [f"worker-load-{n}" for n in range(4)]
+    threads = [threading.Thread(target=client, args=(s,)) for s in streams]
+    for th in threads:
+        th.start()
+    assert wait_for(lambda: sum(map(len, answers.values())) >= 12, 120, interval_s=0.1)
+    stack.compose("kill", "-s", "SIGKILL", "estimator-1")
+    for th in threads:
+        th.join(timeout=600)
+    for stream in streams:
+        run = answers[stream]
+        assert [code for _, code, _, _ in run] == [200] * 2 * held_out.frames, (stream, run)
+        assert run[-1][2] == "2", (stream, run)  # after the kill, the other worker answers every stream
+        values = np.array([np.nan if v is None else v for _, _, _, v in run])
+        errors = np.degrees(ev.value_error(truth.values[[k for k, _, _, _ in run]], values))
+        assert np.isfinite(errors).mean() >= 0.8 and np.nanmedian(errors) < 0.5, (stream, errors)
+    assert {w for run in answers.values() for _, _, w, _ in run} == {"1", "2"}  # both had streams before
+    stack.compose("start", "estimator-1")
+    stack.healthy("estimator-1")
+
+    def both_answer() -> bool:
+        seen = set()
+        for n in range(8):
+            r = httpx.post(
+                stack.api + "/v1/estimate", files=files[0], headers={"X-Obik-Stream": f"back-{n}"}, timeout=60
+            )
+            seen.add(r.headers.get("X-Obik-Worker"))
+        return seen == {"1", "2"}
+
+    assert wait_for(both_answer, 30, interval_s=1.0)
 
 
 def test_a_rollback_of_one_mechanism_leaves_the_other_alone(

@@ -1,6 +1,5 @@
 """`POST /v1/estimate` with rendered image sets (slow: renders, tracks and learns a small scene once)."""
 
-import json
 from concurrent.futures import ThreadPoolExecutor
 
 import cv2
@@ -13,35 +12,18 @@ from services.api.gateway import ModelHolder
 from services.api.settings import ApiSettings
 from services.estimation.image_sets import Prepared
 from services.estimation.search import View, unsupported
-from services.sim.recorder import record
-from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
-from services.structure.learn import learn
-from services.structure.model import build_model
-from services.structure.store import ModelStore
 from services.tracker.klt_config import SPARSE
-from services.tracker.pipeline import TrackConfig, track_dataset
 from services.tracker.relocate import for_matching
-from shared.dataset import Dataset, depth_to_mm
 from tests.conftest import image_set_files
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def served(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("img")
-    root = record(
-        Simulation.prepare(SimConfig(trajectory="single:shoulder_lift", frames=80, width=320, height=240, seed=3)),
-        tmp / "ds",
-    )
-    ds = Dataset.open(root)
-    tracks = track_dataset(ds, TrackConfig(points_per_camera=400))
-    learned = learn(tracks)
-    reference = {c.id: (ds.rgb(c.id, 0), depth_to_mm(np.nan_to_num(ds.depth(c.id, 0)))) for c in ds.cameras}
-    ModelStore(tmp / "model").save(build_model(learned, tracks, list(ds.cameras), reference))
-    model = ModelStore(tmp / "model").load()
-    return ds, model, json.loads((root / "ground_truth.json").read_text())
+def served(image_model):
+    ds, model, doc, _ = image_model
+    return ds, model, doc
 
 
 def _moving_joint(model, doc):
