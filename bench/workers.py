@@ -3,7 +3,9 @@ in order (3 cameras, 640x480 PNG), against the api (``python -m services.api``, 
 estimating the image sets itself (``API_ESTIMATE_WORKERS=here``) and sending them to 1 and to 2 estimate workers
 (``python -m services.api.worker``) over a Zenoh router, one setting after the other in one run: estimates per
 second, latency p50/p95 (server side), the held-out joint error. Then, with 2 workers, one killed (SIGKILL) while
-the clients post: the requests that failed (none should: those it held go to the other).
+the clients post: the requests that failed (none should: those it held go to the other). On one host of 2 cores
+the cores bound every setting alike; ``--pin`` puts each worker on a core of its own, as if on a host of one
+core, to show that 2 workers take twice 1 worker's load.
 
 Run: ``python -m bench.workers --model DIR --held DIR`` (a model with its reference images, e.g.
 ``.obik/demo/api-model`` of ``make demo``, and a held-out recording of the same scene, ``.obik/demo/held_out``)."""
@@ -38,24 +40,31 @@ CLIENTS = 4
 
 
 @contextmanager
-def _stack(tmp: Path, model_dir: Path, workers: int) -> Iterator[tuple[str, dict[str, subprocess.Popen]]]:
+def _stack(
+    tmp: Path, model_dir: Path, workers: int, pin: bool = False
+) -> Iterator[tuple[str, dict[str, subprocess.Popen]]]:
     """A router, ``workers`` estimate workers and the api (estimating itself without workers), each with its own
-    copy of the model; yields the api's URL and the workers' processes by id."""
+    copy of the model; yields the api's URL and the workers' processes by id. ``pin``: worker i runs on core i
+    alone (``taskset``), as if each were a host of one core."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = {**os.environ, "OBIK_ZENOH_CONNECT": f'["{endpoint}"]', "API_LIVE": "false"}
     procs: dict[str, subprocess.Popen] = {}
 
-    def spawn(name: str, module: str, **extra: str) -> subprocess.Popen:
+    def spawn(name: str, module: str, core: int | None = None, **extra: str) -> subprocess.Popen:
         if "API_MODEL_DIR" in extra:
             shutil.copytree(model_dir, extra["API_MODEL_DIR"])
         log = open(tmp / f"{name}.log", "w")  # noqa: SIM115 - the process's, closed with it
-        procs[name] = subprocess.Popen([sys.executable, "-m", module], env={**env, **extra}, stdout=log, stderr=log)
+        cmd = [sys.executable, "-m", module]
+        if core is not None:
+            cmd = ["taskset", "-c", str(core), *cmd]
+        procs[name] = subprocess.Popen(cmd, env={**env, **extra}, stdout=log, stderr=log)
         return procs[name]
 
     spawn("router", "shared.router", OBIK_ZENOH_LISTEN=f'["{endpoint}"]')
     ids = [f"w{i + 1}" for i in range(workers)]
-    for w in ids:
-        spawn(w, "services.api.worker", API_MODEL_DIR=str(tmp / w), API_WORKER_ID=w)
+    for n, w in enumerate(ids):
+        core = n % (os.cpu_count() or 1) if pin else None
+        spawn(w, "services.api.worker", core, API_MODEL_DIR=str(tmp / w), API_WORKER_ID=w)
     port = free_port()
     mode = "bus" if workers else "here"
     spawn("api", "services.api", API_MODEL_DIR=str(tmp / "api"), API_PORT=str(port), API_ESTIMATE_WORKERS=mode)
@@ -131,17 +140,23 @@ def main() -> None:
     parser.add_argument("--model", type=Path, required=True, help="a model directory with reference images")
     parser.add_argument("--held", type=Path, required=True, help="a held-out recording of the model's scene")
     parser.add_argument("--frames", type=int, default=40, help="the held-out sequence's first frames posted")
+    parser.add_argument("--pin", action="store_true", help="each worker on one core of its own (taskset)")
     args = parser.parse_args()
     model, held = ModelStore(args.model).load(), Dataset.open(args.held)
     frames = min(args.frames, held.frames)
-    results: dict[str, float | int | str] = {"cameras": len(held.cameras), "clients": CLIENTS, "frames": frames}
+    results: dict[str, float | int | str | bool] = {
+        "cameras": len(held.cameras),
+        "clients": CLIENTS,
+        "frames": frames,
+        "workers_pinned_one_core_each": args.pin,
+    }
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         for workers, name in ((0, "here"), (1, "1_worker"), (2, "2_workers")):
-            with _stack(tmp, args.model, workers) as (api, _):
+            with _stack(tmp, args.model, workers, args.pin) as (api, _):
                 scored = _scored(model, held, *_load(api, held, frames))
             results |= {f"{name}_{key}": value for key, value in scored.items()}
-        with _stack(tmp, args.model, 2) as (api, procs):
+        with _stack(tmp, args.model, 2, args.pin) as (api, procs):
             answers, wall_s = _load(api, held, frames, kill=procs["w1"])
         results |= {f"2_workers_one_killed_{k}": v for k, v in _scored(model, held, answers, wall_s).items()}
     emit("workers", results)

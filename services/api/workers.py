@@ -72,11 +72,6 @@ class WorkerPool:
                 log.info("estimate worker %s joined", worker)
             self._lock.notify_all()
 
-    def workers(self) -> list[str]:
-        """The live workers' ids, sorted."""
-        with self._lock:
-            return sorted(self._in_flight)
-
     def _choose(self, stream: str | None, tried: set[str]) -> tuple[str, bool]:
         """A live worker not ``tried`` for an image set of ``stream`` (:data:`HERE` when there is none), and whether
         it had the stream's last image set. Counts the image set in flight there."""
