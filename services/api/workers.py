@@ -6,7 +6,7 @@ A worker (:class:`EstimateWorker`) holds, per mechanism, a queryable and a livel
 mechanism sees the workers come and go by their tokens and sends each image set to one of them
 (:class:`~shared.messages.EstimateRequest`): a stream's image sets always to the same worker while it lives (the
 highest of the stream's rendezvous hashes with the live workers), so that it follows the stream from where its
-last image set left off; a cold start to the worker with the fewest image sets in flight. An image set is
+last image set left off; a cold start to the worker with the fewest image sets in flight (in turn among equals). An image set is
 estimated once: it goes to another worker only when its worker left the bus without answering (a killed worker's
 share is taken over by the others: each of its streams starts afresh on its new worker). A worker that answers
 late is not asked again for that image set: the client gets 504. While no worker is on the bus (none started
@@ -58,6 +58,7 @@ class WorkerPool:
         self._lock = threading.Condition()
         self._in_flight: dict[str, int] = {}  # by live worker
         self._last: dict[str, tuple[str, float]] = {}  # by stream: the worker of its last image set (HERE), when
+        self._turn = 0  # cold starts so far: whose turn it is among the least busy
         self._alone = False  # whether the last image set was estimated here for want of a worker
         self._tokens = session.liveliness().declare_subscriber(keys.estimate_workers_all, self._on_token, history=True)
 
@@ -79,7 +80,14 @@ class WorkerPool:
         with self._lock:
             live = [w for w in self._in_flight if w not in tried]
             if stream is None:
-                return (min(live, key=lambda w: (self._in_flight[w], w)) if live else HERE), False
+                if not live:
+                    return HERE, False
+                fewest = min(self._in_flight[w] for w in live)
+                idle = sorted(w for w in live if self._in_flight[w] == fewest)
+                self._turn += 1
+                worker = idle[self._turn % len(idle)]  # the least busy, in turn among equals
+                self._in_flight[worker] += 1
+                return worker, False
             worker = max(live, key=lambda w: _rank(stream, w)) if live else HERE
             last = self._last.get(stream)
             continues = last is not None and last[0] == worker and now - last[1] <= self._idle_s
