@@ -135,7 +135,10 @@ class TrackSet(msgspec.Struct, frozen=True):
 class JointState(msgspec.Struct, frozen=True):
     """A joint estimate, shaped like ROS ``sensor_msgs/JointState`` (the HTTP response and ``obik/joints``).
     ``latency_ms``: from the image set's arrival (HTTP) or, for a live frame set, from its ``stamp`` to the
-    estimate's publication. ``stamp`` and ``seq``: the live frame set estimated (None for HTTP image sets)."""
+    estimate's publication. ``stamp`` and ``seq``: the live frame set estimated (None for HTTP image sets).
+    ``anchored``: a live estimate found from the model's reference frame alone (the stream's first, or a
+    re-anchoring while the mechanism stands still), not followed from the last frame set: free of the following's
+    drift."""
 
     model_version: str
     name: list[str]
@@ -148,6 +151,7 @@ class JointState(msgspec.Struct, frozen=True):
     bodies_found: dict[int, bool] = {}  # per model body: seen and, beyond the base, each joint value up to it given
     stamp: float | None = None  # seconds since the epoch, when the frame set was rendered (or captured)
     seq: int | None = None
+    anchored: bool = False
 
 
 class JointCommand(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -4,7 +4,9 @@ gateway's stream ``sim-live`` in its :class:`~services.api.gateway.ModelHolder`)
 published on ``obik/joints`` with the frame set's ``stamp`` and ``seq`` and the latency from that stamp.
 
 Only the newest frame set waits (a slot of one): those that arrive while one is estimated replace each other,
-so a slow estimator drops frames and never queues them.
+so a slow estimator drops frames and never queues them. A frame set is estimated from the model's reference
+frame alone (``anchored``) where :class:`~services.api.anchoring.Anchoring` says so: once the mechanism stands
+still after a motion, and while a joint stays null.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import msgspec
 import numpy as np
 import zenoh
 
+from services.api.anchoring import Anchoring
 from services.api.gateway import LIVE_STREAM, ModelHolder
 from services.estimation.image_sets import EstimationError, Last, Prepared, estimate_image_set
 from services.tracker.queries import gray
@@ -59,7 +62,10 @@ def estimate_frame_set(
 
     state, sightings = estimate_image_set(prepared, index, decode, last)
     latency_ms = (now() - frames.stamp) * 1000
-    return msgspec.structs.replace(state, stamp=frames.stamp, seq=frames.seq, latency_ms=latency_ms), sightings
+    out = msgspec.structs.replace(
+        state, stamp=frames.stamp, seq=frames.seq, latency_ms=latency_ms, anchored=last is None
+    )
+    return out, sightings
 
 
 class LiveFollower:
@@ -81,6 +87,7 @@ class LiveFollower:
         self._newest: zenoh.Sample | None = None  # a slot of one: a frame set arriving replaces the one waiting
         self._lock = threading.Lock()
         self._arrived = threading.Event()
+        self._anchoring = Anchoring()  # the worker's alone
         self._frames = session.declare_subscriber(keys.sim_live, self._on_sample)
         self._take = guarded(self._estimate, rejections)
         self._worker = spawn("api-live", self._run, stop)
@@ -106,8 +113,14 @@ class LiveFollower:
         if served is None:
             return  # no model yet: nothing to estimate with
         version, arrival = served.model.version, self.holder.arrival()
-        state, sightings = estimate_frame_set(served, frames, self.holder.last(version, LIVE_STREAM))
-        self.holder.remember(version, np.array(state.position, float), sightings, arrival, LIVE_STREAM)
+        last = self.holder.last(version, LIVE_STREAM)
+        anchor = last is None or self._anchoring.due(time.monotonic())
+        state, sightings = estimate_frame_set(served, frames, None if anchor else last)
+        positions = np.array(state.position, float)
+        bodies = {cid: served.model.kinematics.body[sel] for cid, sel in served.keypoints.items()}
+        before = {} if last is None else last.sightings
+        self._anchoring = self._anchoring.after(anchor, before, sightings, bodies, positions, time.monotonic())
+        self.holder.remember(version, positions, sightings, arrival, LIVE_STREAM)
         self._publish(state)
 
     def close(self) -> None:

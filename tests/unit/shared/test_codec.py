@@ -56,6 +56,7 @@ def _examples(rng):
             latency_ms=2.0,
             stamp=1.5e9,
             seq=7,
+            anchored=True,
         ),
         m.JointCommand: m.JointCommand(positions={"shoulder": 0.5, "lift": -0.02}),
         m.SimState: m.SimState(
