@@ -32,7 +32,7 @@ START = (np.pi / 4, np.pi / 4)
 GOAL = (-np.pi / 4, -np.pi / 4)
 KP, KD = 1.0, [1.0, 0.5]
 LIVE_FPS = 10
-STALE_S = 3.0  # 3 cameras at 640x480 on 2 busy cores: estimates come a second or more after their frame set
+STALE_S = 10.0  # 3 cameras at 640x480 on 2 busy cores: an anchored estimate comes seconds after its frame set
 
 
 def _stack(out: Path, env: dict[str, str]) -> stack.StackConfig:

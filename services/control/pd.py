@@ -14,6 +14,12 @@ would oscillate).
 The loop stops when every joint's error has stayed within ``tolerance`` for ``hold`` estimates in a row
 (converged), when ``timeout_s`` has passed, or when no fresh estimate came for ``stale_s`` (lost): an estimate
 older than ``stale_s`` when it arrives, or one that does not see every controlled joint, is never acted on.
+
+Where ``anchored`` is asked, the final approach (every joint within ``ANCHOR_REACH`` tolerances of the target)
+goes on anchored estimates alone (found from the model's reference frame alone, not followed from the last
+frame set: the following drifts over a far motion, and a followed estimate of a still mechanism can be half a
+degree off an anchored one): a followed estimate there is not acted on, an anchored one moves the target by its
+whole error, and the first anchored one within tolerance ends the loop (converged).
 """
 
 from __future__ import annotations
@@ -25,6 +31,8 @@ import numpy as np
 
 Verdict = Literal["converged", "timeout", "lost"]
 MAX_STEP_S = 0.5  # a longer gap between two estimates moves the target as if it were this long
+SETTLE_S = 0.5  # after the target moved, the mechanism stands where it was sent (a final approach's small step)
+ANCHOR_REACH = 5.0  # tolerances from the target where the final approach goes on anchored estimates alone
 
 
 @dataclass(frozen=True)
@@ -66,13 +74,15 @@ class Stopping:
     hold: int = 3  # estimates in a row within tolerance
     timeout_s: float = 60.0
     stale_s: float = 1.0
+    anchored: bool = False  # the final approach on anchored estimates alone (module docstring)
 
 
 @dataclass(frozen=True)
 class ServoState:
-    """The loop between estimates: the position target last sent (``command``), the last estimate acted on (its
-    stamp and error), how many estimates in a row were within tolerance, and when the loop started and last got
-    a fresh estimate (the caller's clock)."""
+    """The loop between estimates: the position target last sent (``command``), the last estimate looked at (its
+    stamp and error) and whether it was acted on, how many estimates in a row were within tolerance (whether an
+    anchored one was, in the final approach), and when the loop started and last got a fresh estimate (the
+    caller's clock)."""
 
     command: np.ndarray
     started: float
@@ -81,6 +91,9 @@ class ServoState:
     error: np.ndarray | None = None
     rate: np.ndarray | None = None  # de/dt, filtered
     within: int = 0
+    settled: bool = False  # an anchored estimate within tolerance (the final approach's end)
+    acted: bool = True
+    moved: float = -np.inf  # when the target last moved (the caller's clock)
 
     @classmethod
     def start(cls, command: np.ndarray, now: float) -> ServoState:
@@ -92,9 +105,16 @@ def pd_velocity(error: np.ndarray, rate: np.ndarray, gains: Gains) -> np.ndarray
     return np.clip(gains.kp * error + gains.kd * rate, -gains.max_speed, gains.max_speed)
 
 
-def usable(q: np.ndarray, stamp: float, now: float, stopping: Stopping) -> bool:
-    """Whether an estimate may be acted on: every joint seen and not older than ``stale_s`` at ``now``."""
-    return bool(np.isfinite(q).all()) and now - stamp <= stopping.stale_s
+def usable(
+    q: np.ndarray, stamp: float, now: float, stopping: Stopping, state: ServoState | None = None, anchored: bool = False
+) -> bool:
+    """Whether an estimate may be acted on: every joint seen and not older than ``stale_s`` at ``now``; an
+    anchored one (slow to come) also where its frame set was taken ``SETTLE_S`` after the target last moved
+    (``state``'s): it shows the mechanism where it stands."""
+    if not np.isfinite(q).all():
+        return False
+    standing = anchored and state is not None and stamp >= state.moved + SETTLE_S
+    return now - stamp <= stopping.stale_s or standing
 
 
 def step(
@@ -107,10 +127,13 @@ def step(
     lo: np.ndarray,
     hi: np.ndarray,
     stopping: Stopping,
+    anchored: bool = False,
 ) -> ServoState:
-    """The loop after a usable estimate ``q`` (J,) of stamp ``stamp``: the new position target
-    (``state.command``, within ``[lo, hi]``), the error and the count within tolerance. An estimate not newer
-    than the last one acted on changes nothing."""
+    """The loop after a usable estimate ``q`` (J,) of stamp ``stamp`` (``anchored`` or followed): the new
+    position target (``state.command``, within ``[lo, hi]``), the error and the count within tolerance. Where
+    ``stopping.anchored`` asks for it, within ``ANCHOR_REACH`` tolerances of the target (the final approach) a
+    followed estimate is not acted on (``acted`` False), an anchored one moves the target by its whole error or,
+    within tolerance, settles the loop. An estimate not newer than the last one looked at changes nothing."""
     if state.stamp is not None and stamp <= state.stamp:
         return state
     error = np.asarray(target, float) - np.asarray(q, float)
@@ -120,17 +143,28 @@ def step(
         gap = stamp - state.stamp
         dt = min(gap, MAX_STEP_S)
         rate = state.rate + dt / (gains.rate_filter_s + dt) * ((error - state.error) / gap - state.rate)
-    move = pd_velocity(error, rate, gains) * dt
+    inside = bool((np.abs(error) <= stopping.tolerance).all())
+    if stopping.anchored and (np.abs(error) <= ANCHOR_REACH * stopping.tolerance).all():  # the final approach
+        if not anchored:
+            return replace(state, stamp=stamp, error=error, rate=rate, fresh=now, acted=False)
+        if inside:
+            return replace(state, stamp=stamp, error=error, rate=rate, fresh=now, settled=True, acted=True)
+        move = error
+    else:
+        move = pd_velocity(error, rate, gains) * dt
     if gains.max_step is not None:
         move = np.clip(move, -gains.max_step, gains.max_step)
     command = np.clip(state.command + move, lo, hi)
-    within = state.within + 1 if (np.abs(error) <= stopping.tolerance).all() else 0
-    return replace(state, command=command, stamp=stamp, error=error, rate=rate, within=within, fresh=now)
+    within = state.within + 1 if inside else 0
+    moved = now if (command != state.command).any() else state.moved
+    return replace(
+        state, command=command, stamp=stamp, error=error, rate=rate, within=within, fresh=now, acted=True, moved=moved
+    )
 
 
 def verdict(state: ServoState, now: float, stopping: Stopping) -> Verdict | None:
     """Why the loop stops at ``now``, or None while it goes on."""
-    if state.within >= stopping.hold:
+    if state.settled if stopping.anchored else state.within >= stopping.hold:
         return "converged"
     if now - state.fresh > stopping.stale_s:
         return "lost"

@@ -45,6 +45,7 @@ class ServoConfig:
     tolerance_rad: float = np.radians(0.2)
     tolerance_m: float = 0.0005
     hold: int = 3
+    anchored: bool = True  # converged only on an anchored estimate within tolerance (the api's, once still)
     timeout_s: float = 60.0
     stale_s: float = 1.0
     max_step_rad: float = np.radians(2.0)  # per estimate (prismatic: max_step_m)
@@ -220,7 +221,7 @@ def servo(session: zenoh.Session, config: ServoConfig, jmap: JointMap | None = N
         steps = np.array([config.max_step_rad if t == "revolute" else config.max_step_m for t in types])
         gains = pd.Gains.of(len(names), config.kp, config.kd, config.max_speed, steps)
         tolerance = np.array([config.tolerance_rad if t == "revolute" else config.tolerance_m for t in types])
-        stopping = pd.Stopping(tolerance, config.hold, config.timeout_s, config.stale_s)
+        stopping = pd.Stopping(tolerance, config.hold, config.timeout_s, config.stale_s, config.anchored)
         lo, hi = np.array(state.ranges).T
         loop = pd.ServoState.start(np.array(state.targets), time.time())
         rows: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, float]] = []
@@ -238,12 +239,13 @@ def servo(session: zenoh.Session, config: ServoConfig, jmap: JointMap | None = N
                     )
                 q = jmap.to_command(np.array(estimate.position, float))
                 q[~jmap.mapped] = target[~jmap.mapped]
-                if pd.usable(q, estimate.stamp, now, stopping):
-                    loop = pd.step(loop, q, estimate.stamp, now, target, gains, lo, hi, stopping)
+                if pd.usable(q, estimate.stamp, now, stopping, loop, estimate.anchored):
+                    loop = pd.step(loop, q, estimate.stamp, now, target, gains, lo, hi, stopping, estimate.anchored)
                     taken = link.command(
                         {n: float(v) for n, v, m in zip(names, loop.command, jmap.mapped, strict=True) if m}
                     )
-                    rows.append((estimate.stamp, q, loop.command, np.array(taken.positions), taken.stamp))
+                    if loop.acted:  # in the final approach, a followed estimate is not
+                        rows.append((estimate.stamp, q, loop.command, np.array(taken.positions), taken.stamp))
             verdict = pd.verdict(loop, time.time(), stopping)
         if verdict != "converged":
             log.warning("servo stopped: %s; the mechanism is told to stand", verdict)

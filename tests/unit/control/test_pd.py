@@ -45,6 +45,31 @@ def test_noisy_estimates_and_a_delay_still_converge_within_tolerance(rng):
     assert pd.verdict(state, t[-1], pd.Stopping(np.radians([0.2, 0.2]))) == "converged"
 
 
+def test_the_final_approach_goes_on_anchored_estimates_alone():
+    """Near the target (5 tolerances) followed estimates are not acted on, however they jitter; an anchored one
+    moves the target by its whole error, and the first anchored one within tolerance ends the loop. Farther off,
+    followed estimates drive the PD law."""
+    gains = pd.Gains.of(2, 1.0, 0.5, max_speed=10.0)
+    stopping = pd.Stopping(np.radians([0.2, 0.2]), hold=3, timeout_s=1e9, anchored=True)
+    target, s = np.zeros(2), pd.ServoState.start(np.zeros(2), 0.0)
+    for k, off in enumerate([0.0, 0.0, 0.0, 0.0, 0.5, -0.3]):  # followed: drifted to the target, then jittering
+        s = pd.step(s, np.radians([off, 0.0]), 1.0 + k, 1.0 + k, target, gains, LO, HI, stopping)
+        assert not s.acted and pd.verdict(s, 1.0 + k, stopping) is None
+    np.testing.assert_array_equal(s.command, [0.0, 0.0])
+    s = pd.step(s, np.radians([0.7, -0.4]), 8.0, 8.0, target, gains, LO, HI, stopping, anchored=True)
+    assert s.acted and pd.verdict(s, 8.0, stopping) is None  # the anchored one shows the drift: corrected
+    np.testing.assert_allclose(s.command, np.radians([-0.7, 0.4]))
+    s = pd.step(s, np.radians([0.1, 0.1]), 9.0, 9.0, target, gains, LO, HI, stopping, anchored=True)
+    assert pd.verdict(s, 9.0, stopping) == "converged"
+    far = pd.step(s, np.radians([5.0, 0.0]), 10.0, 10.0, target, gains, LO, HI, stopping)
+    assert far.acted and np.abs(far.command - s.command).max() > 0
+    plain = pd.Stopping(np.radians([0.2, 0.2]), hold=3, timeout_s=1e9)  # not asked for: hold followed ones
+    s = pd.ServoState.start(np.zeros(2), 0.0)
+    for k in range(3):
+        s = pd.step(s, np.zeros(2), 1.0 + k, 1.0 + k, target, gains, LO, HI, plain)
+    assert pd.verdict(s, 3.0, plain) == "converged"
+
+
 def test_the_speed_limit_and_the_joint_range_bound_the_command():
     gains = pd.Gains.of(2, 1.0, 0.0, max_speed=0.5)
     stopping = pd.Stopping(np.full(2, 1e-3))
@@ -68,6 +93,13 @@ def test_stale_unseen_or_old_estimates_are_never_acted_on_and_a_lost_stream_stop
     assert not pd.usable(np.array([0.1, np.nan]), 10.0, 10.0, stopping)
     assert not pd.usable(np.array([0.1, 0.2]), 10.0, 11.5, stopping)
     assert pd.usable(np.array([0.1, 0.2]), 10.0, 10.5, stopping)
+    standing, gains = pd.ServoState.start(np.zeros(2), 0.0), pd.Gains.of(2, 1.0, 0.0, 1.0)
+    for t in (7.5, 8.0):  # the first estimate sets the rate, the second moves the target
+        standing = pd.step(standing, np.array([0.5, 0.0]), t, t, np.zeros(2), gains, LO, HI, stopping)
+    assert standing.moved == 8.0  # an anchored estimate is slow: one of a frame set shot after the target moved
+    assert pd.usable(np.array([0.1, 0.2]), 8.0 + pd.SETTLE_S, 11.5, stopping, standing, anchored=True)
+    assert not pd.usable(np.array([0.1, 0.2]), 8.0 + pd.SETTLE_S, 11.5, stopping, standing)
+    assert not pd.usable(np.array([0.1, 0.2]), 8.1, 11.5, stopping, standing, anchored=True)
     gains = pd.Gains.of(2, 1.0, 0.5, 1.0)
     s = pd.ServoState.start(np.zeros(2), 0.0)
     s = pd.step(s, np.zeros(2), 0.5, 0.5, np.ones(2), gains, LO, HI, stopping)
