@@ -130,6 +130,8 @@ def score(results: dict[str, list], home: np.ndarray) -> dict[str, object]:
         "joint_error_deg_median": float(np.nanmedian(err)),
         "joint_error_deg_p95": float(np.nanpercentile(err, 95)),
         "not_estimated_share": float(np.isnan(err).mean()),
+        "not_estimated_share_per_joint": np.round(np.isnan(err).mean(0), 3).tolist(),
+        "anchored_estimates": sum(s.anchored for _, s in states),
         "estimates": len(states),
     }
 
