@@ -4,8 +4,10 @@ joints 1-6 deg after 30 deg of the joints before them, at 640x480), and a body w
 stays lost (its joint null) until a search from the reference finds it again. A cold start costs several followed
 estimates, so it is done once the mechanism stands still (no body's followed keypoints moved over ``STILL_PX``
 between frame sets, ``STILL_SETS`` in a row) after moving (a body's keypoints moved over ``MOVED_PX`` since the last
-anchored frame set), and while a joint has been null for ``NULL_SETS`` frame sets, at most every ``RETRY_S``.
-Pure: no bus, times given.
+anchored frame set), and, while it stands still, again every ``RETRY_S`` while a joint has been null for
+``NULL_SETS`` frame sets. Not while it moves: over the UR5's multisine (``bench.live``), anchoring on nulls while
+moving took the nulls from 20 to 16% but the error p95 (all joints) from 1.8 to 31 deg: a wrong value is worse than
+a null, which says the joint is not seen. Pure: no bus, times given.
 """
 
 from __future__ import annotations
@@ -58,9 +60,9 @@ class Anchoring:
 
     def due(self, now: float) -> bool:
         """Whether the next frame set is to be estimated from the reference frame alone."""
-        if self.still >= STILL_SETS and self.moved:
-            return True
-        return self.nulls >= NULL_SETS and now - self.anchored_at >= RETRY_S
+        if self.still < STILL_SETS:
+            return False
+        return self.moved or (self.nulls >= NULL_SETS and now - self.anchored_at >= RETRY_S)
 
     def after(
         self,

@@ -56,14 +56,16 @@ def test_anchors_once_the_mechanism_stands_still_after_moving_since_the_last_anc
     assert _stream(moving + standing + small) == [0, 2 + 1 + STILL_SETS]
 
 
-def test_a_joint_null_for_a_while_anchors_at_most_every_retry_s():
+def test_a_joint_null_while_standing_still_anchors_at_most_every_retry_s_and_never_while_moving():
     s, nan = Anchoring(), np.array([0.0, np.nan])
-    times, anchored = np.arange(0.0, 3 * RETRY_S, 0.5), []
+    times, anchored = np.arange(0.0, 4 * RETRY_S, 0.5), []
     for k, t in enumerate(times):
-        due = k == 0 or s.due(float(t))
+        due = k == 0 or s.due(float(t))  # the follower's first frame set is anchored: nothing to follow
         anchored.append(due)
-        s = s.after(due, _arm(5.0 * k), _arm(5.0 * (k + 1)), BODIES, nan, float(t))  # moving: nulls call alone
+        x = 5.0 * min(k, 10)  # moving for 10 frame sets, then standing still
+        s = s.after(due, _arm(5.0 * max(k - 1, 0) if k <= 10 else 50.0), _arm(x), BODIES, nan, float(t))
     at = times[anchored]
-    assert at[0] == 0.0 and at[1] >= RETRY_S and (np.diff(at) >= RETRY_S).all() and len(at) >= 2
+    assert at[0] == 0.0 and (at[1:] > 5.0).all(), at  # none while it moved
+    assert (np.diff(at[1:]) >= RETRY_S).all() and len(at) >= 3, at  # standing: the first, then every RETRY_S
     assert 0.5 * NULL_SETS <= RETRY_S
-    assert not s.after(False, _arm(0.0), _arm(9.0), BODIES, np.zeros(2), 100.0).due(100.0)  # seen again
+    assert not s.after(False, _arm(50.0), _arm(50.0), BODIES, np.zeros(2), 100.0).due(100.0)  # seen again
