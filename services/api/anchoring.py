@@ -1,6 +1,6 @@
 """When the live follower estimates a frame set from the model's reference frame alone (a cold start, "anchored")
 instead of following it from the last one: the following drifts while the mechanism moves far (the UR5's wrist
-joints 1-6 deg after 30 deg of the joints before them, at 640x480), and a body whose keypoints it lost one by one
+joints 2-9 deg after 30 deg of the joints before them, at 640x480), and a body whose keypoints it lost one by one
 stays lost (its joint null) until a search from the reference finds it again. A cold start costs several followed
 estimates, so it is done once the mechanism stands still (no body's followed keypoints moved over ``STILL_PX``
 between frame sets, ``STILL_SETS`` in a row) after moving (a body's keypoints moved over ``MOVED_PX`` since the last
