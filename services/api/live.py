@@ -6,7 +6,9 @@ published on ``obik/joints`` with the frame set's ``stamp`` and ``seq`` and the 
 Only the newest frame set waits (a slot of one): those that arrive while one is estimated replace each other,
 so a slow estimator drops frames and never queues them. A frame set is estimated from the model's reference
 frame alone (``anchored``) where :class:`~services.api.anchoring.Anchoring` says so: once the mechanism stands
-still after a motion, and while a joint stays null.
+still after a motion, and while a joint stays null, where the followed joint values lie within the model's
+learned ranges. Where the anchored estimate leaves a joint null, the frame set is followed too and the estimate
+that gives more joint values goes out.
 """
 
 from __future__ import annotations
@@ -68,6 +70,21 @@ def estimate_frame_set(
     return out, sightings
 
 
+def _in_range(prepared: Prepared, positions: np.ndarray | None) -> bool:
+    """Whether joint values lie within the model's learned ranges (None: no values followed yet): a cold start's
+    search covers them (widened a little), and beyond them is not relied on (the planar arm's demo goal lies 10-20
+    deg beyond them, where its cold starts left a joint null), so there nothing is anchored."""
+    if positions is None:
+        return True
+    lo, hi = np.array([j["range"] for j in prepared.model.doc["joints"]], float).reshape(-1, 2).T
+    return bool(((lo <= positions) & (positions <= hi)).all())
+
+
+def _given(state: JointState) -> int:
+    """How many of an estimate's joint values are given (not null)."""
+    return int(np.isfinite(np.array(state.position, float)).sum())
+
+
 class LiveFollower:
     """Subscribes to ``obik/sim/live`` (``keys``' mechanism's; newest sample only) and estimates each frame set
     taken in a worker."""
@@ -114,8 +131,12 @@ class LiveFollower:
             return  # no model yet: nothing to estimate with
         version, arrival = served.model.version, self.holder.arrival()
         last = self.holder.last(version, LIVE_STREAM)
-        anchor = last is None or self._anchoring.due(time.monotonic())
+        anchor = last is None or (_in_range(served, last.positions) and self._anchoring.due(time.monotonic()))
         state, sightings = estimate_frame_set(served, frames, None if anchor else last)
+        if last is not None and anchor and _given(state) < len(state.position):  # the cold start left a joint null
+            followed = estimate_frame_set(served, frames, last)  # ... which the following may give (out of the
+            if _given(followed[0]) > _given(state):  # learned range, where a cold start does not place it)
+                state, sightings = followed
         positions = np.array(state.position, float)
         bodies = {cid: served.model.kinematics.body[sel] for cid, sel in served.keypoints.items()}
         before = {} if last is None else last.sightings

@@ -81,7 +81,9 @@ def run_servo_demo(args: argparse.Namespace) -> int:
         with open_session(BusSettings(connect=[cfg.endpoint], connect_timeout_ms=5000)) as session:
             names = ("joint_1", "joint_2")
             print("probing the joints, then to the start (pi/4, pi/4) ...", file=sys.stderr)
-            to_start = ServoConfig(dict(zip(names, START, strict=True)), kp=2.0, kd=0.0, timeout_s=60, stale_s=STALE_S)
+            to_start = ServoConfig(  # a placing move: the plain PD law, the start's accuracy is not measured
+                dict(zip(names, START, strict=True)), kp=2.0, kd=0.0, timeout_s=60, stale_s=STALE_S, anchored=False
+            )
             first = servo(session, to_start)
             if first.verdict != "converged":
                 raise CliError(f"the arm did not reach the start: {first.verdict}")

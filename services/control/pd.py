@@ -19,7 +19,9 @@ Where ``anchored`` is asked, the final approach (every joint within ``ANCHOR_REA
 goes on anchored estimates alone (found from the model's reference frame alone, not followed from the last
 frame set: the following drifts over a far motion, and a followed estimate of a still mechanism can be half a
 degree off an anchored one): a followed estimate there is not acted on, an anchored one moves the target by its
-whole error, and the first anchored one within tolerance ends the loop (converged).
+whole error, and the first anchored one within tolerance ends the loop (converged). Where no anchored estimate
+came for ``ANCHOR_WAIT_S`` of the final approach (a cold start that cannot place the mechanism, far out of the
+learned range), it goes on followed estimates as without ``anchored``.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ Verdict = Literal["converged", "timeout", "lost"]
 MAX_STEP_S = 0.5  # a longer gap between two estimates moves the target as if it were this long
 SETTLE_S = 0.5  # after the target moved, the mechanism stands where it was sent (a final approach's small step)
 ANCHOR_REACH = 5.0  # tolerances from the target where the final approach goes on anchored estimates alone
+ANCHOR_WAIT_S = 15.0  # ... while one came this recently (the UR5's take 5-7 s to come here)
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,7 @@ class ServoState:
     settled: bool = False  # an anchored estimate within tolerance (the final approach's end)
     acted: bool = True
     moved: float = -np.inf  # when the target last moved (the caller's clock)
+    waiting: float | None = None  # since when the final approach has waited for an anchored estimate
 
     @classmethod
     def start(cls, command: np.ndarray, now: float) -> ServoState:
@@ -144,11 +148,13 @@ def step(
         dt = min(gap, MAX_STEP_S)
         rate = state.rate + dt / (gains.rate_filter_s + dt) * ((error - state.error) / gap - state.rate)
     inside = bool((np.abs(error) <= stopping.tolerance).all())
-    if stopping.anchored and (np.abs(error) <= ANCHOR_REACH * stopping.tolerance).all():  # the final approach
+    final = stopping.anchored and (np.abs(error) <= ANCHOR_REACH * stopping.tolerance).all()
+    waiting = None if not final else now if anchored or state.waiting is None else state.waiting
+    if final and not given_up(state, now):
         if not anchored:
-            return replace(state, stamp=stamp, error=error, rate=rate, fresh=now, acted=False)
+            return replace(state, stamp=stamp, error=error, rate=rate, fresh=now, acted=False, waiting=waiting)
         if inside:
-            return replace(state, stamp=stamp, error=error, rate=rate, fresh=now, settled=True, acted=True)
+            return replace(state, stamp=stamp, error=error, rate=rate, fresh=now, settled=True, waiting=waiting)
         move = error
     else:
         move = pd_velocity(error, rate, gains) * dt
@@ -158,13 +164,27 @@ def step(
     within = state.within + 1 if inside else 0
     moved = now if (command != state.command).any() else state.moved
     return replace(
-        state, command=command, stamp=stamp, error=error, rate=rate, within=within, fresh=now, acted=True, moved=moved
+        state,
+        command=command,
+        stamp=stamp,
+        error=error,
+        rate=rate,
+        within=within,
+        fresh=now,
+        acted=True,
+        moved=moved,
+        waiting=waiting,
     )
+
+
+def given_up(state: ServoState, now: float) -> bool:
+    """Whether the final approach has waited ``ANCHOR_WAIT_S`` for an anchored estimate in vain."""
+    return state.waiting is not None and now - state.waiting > ANCHOR_WAIT_S
 
 
 def verdict(state: ServoState, now: float, stopping: Stopping) -> Verdict | None:
     """Why the loop stops at ``now``, or None while it goes on."""
-    if state.settled if stopping.anchored else state.within >= stopping.hold:
+    if state.settled or (state.within >= stopping.hold and (not stopping.anchored or given_up(state, now))):
         return "converged"
     if now - state.fresh > stopping.stale_s:
         return "lost"

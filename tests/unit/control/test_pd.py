@@ -70,6 +70,20 @@ def test_the_final_approach_goes_on_anchored_estimates_alone():
     assert pd.verdict(s, 3.0, plain) == "converged"
 
 
+def test_a_final_approach_without_anchored_estimates_goes_on_followed_ones_after_anchor_wait_s():
+    gains = pd.Gains.of(2, 1.0, 0.0, max_speed=10.0)
+    stopping = pd.Stopping(np.radians([0.2, 0.2]), hold=3, timeout_s=1e9, stale_s=1.0, anchored=True)
+    target, s, t = np.zeros(2), pd.ServoState.start(np.zeros(2), 0.0), 0.0
+    verdicts = []
+    while t < pd.ANCHOR_WAIT_S + 10:  # the arm stands 0.5 deg off; the estimates (followed) say so, never anchored
+        t += 0.5
+        s = pd.step(s, np.radians([0.5, 0.0]) + s.command, t, t, target, gains, LO, HI, stopping)
+        verdicts.append((t, s.acted, pd.verdict(s, t, stopping)))
+    assert all(not acted and v is None for tt, acted, v in verdicts if tt <= pd.ANCHOR_WAIT_S)
+    assert any(v == "converged" for _, _, v in verdicts)  # then the PD law on followed ones, and their hold
+    assert np.abs(s.command[0] + np.radians(0.5)) < np.radians(0.2)
+
+
 def test_the_speed_limit_and_the_joint_range_bound_the_command():
     gains = pd.Gains.of(2, 1.0, 0.0, max_speed=0.5)
     stopping = pd.Stopping(np.full(2, 1e-3))
