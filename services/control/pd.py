@@ -154,7 +154,9 @@ def step(
         if not anchored:
             return replace(state, stamp=stamp, error=error, rate=rate, fresh=now, acted=False, waiting=waiting)
         if inside:
-            return replace(state, stamp=stamp, error=error, rate=rate, fresh=now, settled=True, waiting=waiting)
+            return replace(
+                state, stamp=stamp, error=error, rate=rate, fresh=now, settled=True, acted=True, waiting=waiting
+            )
         move = error
     else:
         move = pd_velocity(error, rate, gains) * dt

@@ -60,7 +60,7 @@ def test_the_final_approach_goes_on_anchored_estimates_alone():
     assert s.acted and pd.verdict(s, 8.0, stopping) is None  # the anchored one shows the drift: corrected
     np.testing.assert_allclose(s.command, np.radians([-0.7, 0.4]))
     s = pd.step(s, np.radians([0.1, 0.1]), 9.0, 9.0, target, gains, LO, HI, stopping, anchored=True)
-    assert pd.verdict(s, 9.0, stopping) == "converged"
+    assert s.acted and pd.verdict(s, 9.0, stopping) == "converged"  # the settling estimate is one acted on
     far = pd.step(s, np.radians([5.0, 0.0]), 10.0, 10.0, target, gains, LO, HI, stopping)
     assert far.acted and np.abs(far.command - s.command).max() > 0
     plain = pd.Stopping(np.radians([0.2, 0.2]), hold=3, timeout_s=1e9)  # not asked for: hold followed ones
