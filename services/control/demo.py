@@ -32,7 +32,7 @@ START = (np.pi / 4, np.pi / 4)
 GOAL = (-np.pi / 4, -np.pi / 4)
 KP, KD = 1.0, [1.0, 0.5]
 LIVE_FPS = 10
-STALE_S = 3.0  # 3 cameras at 640x480 on 2 busy cores: estimates come a second or more after their frame set
+STALE_S = 10.0  # 3 cameras at 640x480 on 2 busy cores: an anchored estimate comes seconds after its frame set
 
 
 def _stack(out: Path, env: dict[str, str]) -> stack.StackConfig:
@@ -81,7 +81,9 @@ def run_servo_demo(args: argparse.Namespace) -> int:
         with open_session(BusSettings(connect=[cfg.endpoint], connect_timeout_ms=5000)) as session:
             names = ("joint_1", "joint_2")
             print("probing the joints, then to the start (pi/4, pi/4) ...", file=sys.stderr)
-            to_start = ServoConfig(dict(zip(names, START, strict=True)), kp=2.0, kd=0.0, timeout_s=60, stale_s=STALE_S)
+            to_start = ServoConfig(  # a placing move: the plain PD law, the start's accuracy is not measured
+                dict(zip(names, START, strict=True)), kp=2.0, kd=0.0, timeout_s=60, stale_s=STALE_S, anchored=False
+            )
             first = servo(session, to_start)
             if first.verdict != "converged":
                 raise CliError(f"the arm did not reach the start: {first.verdict}")
