@@ -150,7 +150,8 @@ def stack(tmp_path_factory):
     )
     try:
         s.compose("up", "-d", "--no-build")
-        s.healthy(*SERVICES, *ARM_SERVICES.values(), *ESTIMATORS)
+        # eleven containers starting at once: on 2 loaded cores the simulators' start took over 2 min here
+        s.healthy(*SERVICES, *ARM_SERVICES.values(), *ESTIMATORS, timeout_s=300)
         yield s
     finally:
         s.compose("down", "-v", "--remove-orphans", check=False)
