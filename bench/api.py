@@ -64,7 +64,7 @@ def main() -> None:
     emit("api", {"cameras": 3, "image": "640x480 png", **measured})
 
 
-def _ready(api: str) -> bool:
+def ready(api: str) -> bool:
     try:
         return httpx.get(api + "/readyz", timeout=2).status_code == 200
     except httpx.HTTPError:
@@ -72,14 +72,14 @@ def _ready(api: str) -> bool:
 
 
 def _measure(api: str, model, held: Dataset) -> dict:
-    if not wait_for(lambda: _ready(api), 60):
+    if not wait_for(lambda: ready(api), 60):
         raise RuntimeError(f"obik serve did not come up on {api}")
     url = api + "/v1/estimate"
     files = [image_set_files(held, k) for k in range(held.frames)]
     with httpx.Client(timeout=30) as client:
         answers = [client.post(url, files=f, headers=STREAM).json() for f in files]
     latency = [a["latency_ms"] for a in answers]
-    matched, errors = _joint_errors_deg(model, held, answers)
+    matched, errors = joint_errors_deg(model, held, answers)
 
     def client(i: int, clients: int = 4, rounds: int = 2) -> None:
         """One of the clients, each on its own connection (as a controller keeps one), posting every
@@ -110,7 +110,7 @@ def _measure(api: str, model, held: Dataset) -> dict:
     }
 
 
-def _joint_errors_deg(
+def joint_errors_deg(
     model, ds: Dataset, answers: list[dict], frames: Sequence[int] | None = None
 ) -> tuple[int, np.ndarray]:
     """How many of the model's joints stand for true ones of ``ds``, and the errors (T, M) in degrees (NaN where
@@ -146,7 +146,7 @@ def _cold_starts(api: str, model, cold: Dataset) -> dict:
         answers = [
             client.post(api + "/v1/estimate", files=image_set_files(cold, k)).json() for k in range(1, cold.frames)
         ]
-    _, errors = _joint_errors_deg(model, cold, answers, frames=range(1, cold.frames))
+    _, errors = joint_errors_deg(model, cold, answers, frames=range(1, cold.frames))
     return {
         "cold_start_image_sets": len(answers),
         "cold_start_all_bodies_found_share": float(np.mean([all(a["bodies_found"].values()) for a in answers])),

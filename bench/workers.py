@@ -29,7 +29,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from bench.api import _joint_errors_deg, _ready
+from bench.api import joint_errors_deg, ready
 from bench.report import emit
 from services.structure.store import ModelStore
 from shared.bus import BusSettings, alive_services, open_session
@@ -70,7 +70,7 @@ def _stack(
     spawn("api", "services.api", API_MODEL_DIR=str(tmp / "api"), API_PORT=str(port), API_ESTIMATE_WORKERS=mode)
     api = f"http://127.0.0.1:{port}"
     try:
-        if not wait_for(lambda: _ready(api), 60):
+        if not wait_for(lambda: ready(api), 60):
             raise RuntimeError(f"the api did not come up on {api}")
         with open_session(BusSettings(mode="client", connect=[endpoint])) as session:
             wanted = {f"estimator-{w}" for w in ids} | {"api"}
@@ -124,7 +124,7 @@ def _scored(model, held: Dataset, answers: list[list[dict | None]], wall_s: floa
     for run in answers:
         frames = [k for k, a in enumerate(run) if a is not None]
         if frames:
-            errors.append(_joint_errors_deg(model, held, [run[k] for k in frames], frames)[1].ravel())
+            errors.append(joint_errors_deg(model, held, [run[k] for k in frames], frames)[1].ravel())
     return {
         "estimates_per_s": len(ok) / wall_s,
         "latency_ms_p50": statistics.median(a["latency_ms"] for a in ok),

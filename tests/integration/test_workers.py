@@ -19,7 +19,7 @@ import pytest
 from shared.bus import BusSettings, open_session
 from tests.conftest import free_port, image_set_files, wait_for
 from tests.integration.api_process import ApiProcess
-from tests.unit.api.test_images import _moving_joint
+from tests.unit.api.test_images import moving_joint
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -49,7 +49,7 @@ def _present(session, names: set[str]) -> bool:
 
 def test_two_workers_share_the_streams_and_take_over_a_killed_ones(tmp_path, image_model):
     ds, model, doc, model_dir = image_model
-    i, truth, sign = _moving_joint(model, doc)
+    i, truth, sign = moving_joint(model, doc)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     for name in ("api", "w1", "w2"):
         shutil.copytree(model_dir, tmp_path / name)

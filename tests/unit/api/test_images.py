@@ -26,7 +26,7 @@ def served(image_model):
     return ds, model, doc
 
 
-def _moving_joint(model, doc):
+def moving_joint(model, doc):
     """The model's joint that stands for shoulder_lift (the one that moves), its truth and the sign between them."""
     truths = [t for t in ev.truth_from_ground_truth(doc) if t.name == "shoulder_lift"]
     ((i, truth),) = ev.match_by_geometry(model.doc["joints"], truths).items()
@@ -37,7 +37,7 @@ def _errors_deg(ds, model, doc, frames, fresh=False, found=None):
     """The joint errors (deg, inf where null) of the image sets of ``frames`` posted in order on one stream, or
     each without one (``fresh``: a cold start, nothing to follow); each answer's ``bodies_found`` appended to
     ``found``."""
-    i, truth, sign = _moving_joint(model, doc)
+    i, truth, sign = moving_joint(model, doc)
     c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
     headers = {} if fresh else {"X-Obik-Stream": "controller"}
     errors = []
@@ -57,7 +57,7 @@ def test_image_sets_give_the_joint_values(served):
     assert np.isfinite(errors).all(), errors
     assert np.median(errors) < 0.5 and np.percentile(errors, 95) < 2.0, errors
     # a subset of the cameras still answers
-    i, truth, sign = _moving_joint(model, doc)
+    i, truth, sign = moving_joint(model, doc)
     c = TestClient(create_app(ApiSettings(), ModelHolder(model)))
     r = c.post("/v1/estimate", files=image_set_files(ds, 2, ds.cameras[:2]))
     assert r.status_code == 200
@@ -69,7 +69,7 @@ def test_image_sets_far_apart_give_the_joint_values(served):
     to be followed from the last set; those lost are searched for again where the first estimate puts them, or,
     where it could not place the joint, over the joint's range."""
     ds, model, doc = served
-    _, truth, _ = _moving_joint(model, doc)
+    _, truth, _ = moving_joint(model, doc)
     frames = range(0, ds.frames, 8)
     steps = np.degrees(np.abs(np.diff(truth.values[list(frames)])))
     assert steps.max() > 12, steps  # the motion this test is about
@@ -81,7 +81,7 @@ def test_a_first_image_set_far_from_the_reference_gives_the_joint_values(served)
     """A client's first image set, with the arm far from the model's reference configuration: no earlier set to
     follow, and from the reference pixels too few keypoints are found to fix the joint."""
     ds, model, doc = served
-    _, truth, _ = _moving_joint(model, doc)
+    _, truth, _ = moving_joint(model, doc)
     far = np.flatnonzero(np.abs(truth.values) > np.deg2rad(20))
     assert len(far) >= 3, np.degrees(truth.values)  # the case this test is about
     found = []
@@ -94,7 +94,7 @@ def test_two_clients_on_two_streams_each_get_their_own_joint_values(served):
     """Two controllers posting interleaved, one through the motion forwards, one backwards: each on its own stream
     is followed from its own last image set, and is as accurate as alone."""
     ds, model, doc = served
-    i, truth, sign = _moving_joint(model, doc)
+    i, truth, sign = moving_joint(model, doc)
     holder = ModelHolder(model)
     c = TestClient(create_app(ApiSettings(), holder))
     frames = {"forward": list(range(1, ds.frames, 2)), "backward": list(range(ds.frames - 1, 0, -2))}
@@ -120,7 +120,7 @@ def test_the_images_bear_out_a_joint_value_only_where_it_is(served):
     arm's faintly textured faces, which get keypoints of their own, match least: 75 % of the frames), 8 deg off
     in none."""
     ds, model, doc = served
-    i, truth, sign = _moving_joint(model, doc)
+    i, truth, sign = moving_joint(model, doc)
     with ThreadPoolExecutor(1) as pool:
         prepared = Prepared.create(model, pool)
     right, off = [], []
