@@ -127,6 +127,7 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, config: LiftConfig) -> np.nd
 
 PLANE_MIN_PIXELS = 6
 PLANE_MIN_CUT = 0.001  # metres: pixels this near the plane always stay on it (the 1 mm depth quantisation)
+PLANE_MIN_DET = 1e-6  # the normal equations' determinant (pixel units) below which the pixels span no plane
 
 
 def _plane_depth(
@@ -141,7 +142,7 @@ def _plane_depth(
     """Depth (M,) at offsets ``fu``, ``fv`` from the windows' cell corner: the plane of the pixels of ``win``
     (M, S, S) (``valid``, at offsets ``span`` (S,) in both axes) within the band around the bilinear depth ``d``
     (M,), fitted by least squares, then again without the pixels off it by more than three robust sigmas; ``d``
-    where fewer than ``PLANE_MIN_PIXELS`` pixels are on it."""
+    where fewer than ``PLANE_MIN_PIXELS`` pixels are on it, or they lie on one line."""
     x = np.broadcast_to(span[None, None, :] - fu[:, None, None], win.shape).reshape(len(d), -1)
     y = np.broadcast_to(span[None, :, None] - fv[:, None, None], win.shape).reshape(len(d), -1)
     z = np.where(valid, win, 0.0).reshape(len(d), -1).astype(np.float64)
@@ -149,8 +150,9 @@ def _plane_depth(
     band = config.plane_band_abs + config.plane_band_rel * d
     w = (valid.reshape(len(d), -1) & (np.abs(z - d[:, None]) <= band[:, None])).astype(np.float64)
     for _ in range(2):
-        enough = w.sum(1) >= PLANE_MIN_PIXELS
         AtA = np.einsum("mki,mk,mkj->mij", A, w, A)
+        # pixels on one line (a rod a pixel wide before a near surface) span no plane: the bilinear depth then
+        enough = (w.sum(1) >= PLANE_MIN_PIXELS) & (np.linalg.det(AtA) > PLANE_MIN_DET)
         AtA[~enough] = np.eye(3)
         coef = np.linalg.solve(AtA, np.einsum("mki,mk,mk->mi", A, w, z)[..., None])[..., 0]
         r = np.abs(z - np.einsum("mki,mi->mk", A, coef))

@@ -164,3 +164,13 @@ def test_a_small_link_beside_its_parent_at_one_depth_gets_moving_query_pixels():
     moving = moving_query_mask(depth, config)
     assert (moving & hook).sum() >= 3 * (query_mask(depth, config) & hook).sum() > 0  # 90 and 24 pixels
     assert moving[36, 28:36].all() and not moving[36, 24:26].any() and not moving[40:42, 30].any()  # off its edges
+
+
+def test_depth_on_a_one_pixel_rod_before_a_near_surface_is_its_own():
+    """A rod one pixel wide 2 cm in front of a wall (no depth discontinuity by the edge test, but off the cell's
+    surface band): the pixels of the window on the rod's surface lie on one line, and a plane through them is not
+    defined (it raised numpy's "Singular matrix" and ended the tracker's run); the depth is the rod's."""
+    depth = np.full((40, 40), 1.02, np.float32)
+    depth[:, 20] = 1.0
+    d = sample_depth(depth, np.array([[20.0, 15.5], [20.0, 22.25]]), LiftConfig())
+    np.testing.assert_allclose(d, 1.0, atol=1e-6)
