@@ -3,9 +3,11 @@
 noise level -> pairwise statistics -> clustering into bodies -> body poses (Kabsch) -> stationary bodies and
 rigidly joined clusters merged -> joint models for every body pair -> chain -> the chain's model and joint values
 refined over all frames together -> keypoints reassigned to the bodies they move with, the model refined again
-(and learned again, up to THIN_ROUNDS times, without a body that reassignment took most keypoints of: a cluster
-of several links' points, or a small body ending the chain on a weakly excited joint; unless the chain learned
-without them reaches fewer bodies) -> joint values per frame from all keypoints."""
+-> (with ``second_look``) the tracks left in no body clustered again at a few times their noise, kept where more
+bodies then join the chain (:mod:`services.structure.second_look`) -> learned again, up to THIN_ROUNDS times, without a body that
+reassignment took most keypoints of (a cluster of several links' points), a small body ending the chain on a
+weakly excited joint, or a small body no joint joins, unless the chain learned without them reaches fewer bodies
+-> joint values per frame from all keypoints."""
 
 from __future__ import annotations
 
@@ -24,9 +26,10 @@ from services.structure.joints import Body, JointFit, analyse_pair, turn
 from services.structure.kinematics import KinematicModel
 from services.structure.noise import NoiseModel, from_jitter, from_static, from_static_frames
 from services.structure.refine import refine
-from services.structure.rigid import BodyPoses
+from services.structure.second_look import loose_clusters
 from services.structure.segment import pose_body, split
 from services.structure.statistics import rigidity
+from services.structure.world import fixed, stationary_body, world_body
 from shared.rig import Camera
 from shared.tracks import Tracks3D
 
@@ -57,6 +60,9 @@ class LearnConfig:
     apart_min_turn: float = 0.175  # radians, 10 deg
     # split a cluster whose keypoints move as two rigid parts joined by one joint (services.structure.segment)
     split_clusters: bool = True
+    # cluster the tracks left in no body again (services.structure.second_look); off: on the zoo's klt tracks it
+    # makes the gantry's seed 1 right and the UR5's seed 10 wrong (8 bodies)
+    second_look: bool = False
 
 
 @dataclass(frozen=True)
@@ -85,30 +91,6 @@ def _check(tracks: Tracks3D, config: LearnConfig) -> None:
         raise LearnError(f"reference frame {config.reference_frame} outside the {tracks.frames} frames")
     if tracks.visible[config.reference_frame].sum() < 2 * config.min_body:
         raise LearnError(f"fewer than {2 * config.min_body} tracks are visible in the reference frame")
-
-
-def _stationary(world: Body, body: Body, frames: int, config: LearnConfig) -> bool:
-    """A body is stationary when it does not move relative to the world: the joint analysis finds it rigid, or
-    its keypoints move, as a set, no more than twice their own scatter about its poses and it turns by less
-    than ``config.apart_min_turn`` (far, noisy bodies; a small body turning about an axis through it moves
-    its keypoints little, but it turns)."""
-    fit = analyse_pair(-1, 0, world, body, frames, config.fit_tolerance)
-    still = fit.residuals.get("rigid", np.inf) <= 2 * float(np.median(body.poses.residual))
-    return fit.type == "rigid" or (still and turn(world, body) < config.apart_min_turn)
-
-
-def _fixed(body: Body) -> Body:
-    """The body with identity poses in every frame (its keypoints' scatter kept as the residual)."""
-    T = len(body.poses.valid)
-    eye = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
-    p = body.poses
-    return Body(body.X, BodyPoses(eye, np.zeros((T, 3)), np.ones(T, bool), p.residual, p.inliers))
-
-
-def _world(T: int) -> Body:
-    eye = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
-    poses = BodyPoses(eye, np.zeros((T, 3)), np.ones(T, bool), np.zeros(T), np.ones((T, 1), bool))
-    return Body(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), poses)
 
 
 def learn(
@@ -147,6 +129,7 @@ def learn(
     log.info("clustering %s: %d bodies, %d tracks unassigned", clusters.method, clusters.clusters, clusters.unassigned)
     level = float(np.median(noise.sigma))
     built = _built(tracks, clusters.labels, config, noise, level)
+    built = _second_look(tracks, built, config, noise, level)
     notes = []
     for _ in range(THIN_ROUNDS):  # reassignment took most of a body's tracks (they move with others): learn again
         counts = np.bincount(built.kinematics.body[built.kinematics.body >= 0], minlength=len(built.bodies))
@@ -175,6 +158,20 @@ def learn(
     return Learned(
         config, noise, q, clusters, k.body, b.bodies, b.stationary, b.base, b.chain.fits, b.chain, b.values, k, notes
     )
+
+
+def _second_look(tracks: Tracks3D, built: _Built, config: LearnConfig, noise: NoiseModel, level: float) -> _Built:
+    """The model with the unassigned tracks' loose clusters (:mod:`second_look`) where it joins more bodies."""
+    c = config
+    args = (noise, c.reference_frame, c.min_body, c.threshold, c.gamma, c.min_pair_frames)
+    labels = loose_clusters(tracks, built.kinematics.body, *args) if c.second_look else built.kinematics.body
+    if labels.max() == built.kinematics.body.max():
+        return built
+    try:
+        again = _built(tracks, labels, config, noise, level)
+    except LearnError:
+        return built
+    return again if len(again.chain.joints) > len(built.chain.joints) else built
 
 
 @dataclass(frozen=True)
@@ -209,8 +206,10 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     bodies, members = [body for body, _ in pieces], [mem for _, mem in pieces]
     if not bodies:
         raise LearnError("no rigid body found: no cluster has 3 tracks seen in the reference frame")
-    world = _world(tracks.frames)
-    stationary = [_stationary(world, body, tracks.frames, config) for body in bodies]
+    world = world_body(tracks.frames)
+    stationary = [
+        stationary_body(world, body, tracks.frames, config.fit_tolerance, config.apart_min_turn) for body in bodies
+    ]
     if not any(stationary):
         raise LearnError("no stationary body: part of the scene must stay still in front of fixed cameras")
     if all(stationary):
@@ -262,7 +261,7 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     for b, mem in enumerate(members):
         labels[mem] = b
     base = int(np.argmax([len(b.X) if st else -1 for b, st in zip(bodies, stationary, strict=True)]))
-    bodies[base] = _fixed(bodies[base])  # the cameras are fixed: a stationary body's pose is known exactly
+    bodies[base] = fixed(bodies[base])  # the cameras are fixed: a stationary body's pose is known exactly
     chain = build_chain(
         base,
         list(range(len(bodies))),

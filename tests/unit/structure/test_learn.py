@@ -325,3 +325,31 @@ def test_a_small_body_no_joint_joins_is_dropped_saying_why():
     assert (learned.labels[-12:] < 0).all()
     (note,) = [d for d in learned.diagnostics if "no single joint joins" in d.message]
     assert note.kind == "dropped" and note.evidence["keypoints"] == 12
+
+
+def test_a_small_link_tracked_worse_in_motion_than_still_gets_its_own_body():
+    """A small end link (12 keypoints within 8 cm) whose tracks are 1 mm noisy standing still and 2 mm off moving,
+    as a small part turning fast is tracked (the zoo's gantry tool: 2.9 mm off in motion, its pairs' distances
+    varying twice what the still frames expect): its pairs fail the rigidity test, it forms no cluster, and the
+    link was reported as part of the one before. With the second look (clustered again at a few times the noise),
+    its tracks form the body, joined to the chain by its own revolute joint."""
+    joints = [Joint("revolute", (0, 1, 0), (0, 0, 0.15)), Joint("revolute", (0, 0, 1), (0, 0, 0.45), cycles=1.5)]
+    m = chain(joints, frames=80, dropout=0.0)
+    rng = np.random.default_rng(3)
+    small = np.flatnonzero(m.label == 2)[:12]
+    keep = np.concatenate([np.flatnonzero(m.label < 2), small])
+    centre = m.tracks.points[0, small].mean(0)
+    P = m.tracks.points[:, keep].astype(np.float64)
+    X = centre + 0.4 * (P[0, -12:] - centre)  # a link 8 cm across, moved by its link's poses
+    P[:, -12:] = np.einsum("kij,nj->kni", m.poses[2][:, :3, :3], X) + m.poses[2][:, None, :3, 3]
+    k = np.linspace(0, 1, len(P))[:, None, None]
+    phase, freq = rng.uniform(0, 2 * np.pi, (2, 1, 12, 3)), rng.uniform(2, 5, (1, 12, 3))
+    P[:, -12:] += 0.002 * np.sin(2 * np.pi * freq * k + phase[0])  # drift, not jitter: a tracker's error
+    still = np.repeat(P[:1], 20, 0) + rng.normal(0, 0.001, (20, len(keep), 3))
+    points = np.concatenate([still, P]).astype(np.float32)
+    tracks = Tracks3D.create(points, np.ones(points.shape[:2], bool))
+    L = learn(tracks, LearnConfig(second_look=True), static_frames=20)
+    assert len(L.bodies) == 3 and [j.type for j in L.chain.joints] == ["revolute", "revolute"]
+    _assert_bodies_match(L, m.label[keep])
+    j = L.chain.joints[1]
+    assert np.degrees(angle_between(j.axis, (0, 0, 1), undirected=True)) < 3
