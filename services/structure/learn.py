@@ -61,7 +61,7 @@ class LearnConfig:
     # split a cluster whose keypoints move as two rigid parts joined by one joint (services.structure.segment)
     split_clusters: bool = True
     # cluster the tracks left in no body again (services.structure.second_look); off: on the zoo's klt tracks it
-    # makes the gantry's seed 1 right and the UR5's seed 10 wrong (8 bodies)
+    # makes the gantry's seed 1 right and the UR5's seeds 4 and 10 wrong (8 bodies)
     second_look: bool = False
 
 
