@@ -3,8 +3,8 @@
 noise level -> pairwise statistics -> clustering into bodies -> body poses (Kabsch) -> stationary bodies and
 rigidly joined clusters merged -> joint models for every body pair -> chain -> the chain's model and joint values
 refined over all frames together -> keypoints reassigned to the bodies they move with, the model refined again
--> (with ``second_look``) the tracks left in no body clustered again at a few times their noise, kept where more
-bodies then join the chain (:mod:`services.structure.second_look`) -> learned again, up to THIN_ROUNDS times, without a body that
+-> bodies found among the tracks left in no body, clustered again at a few times their noise
+(:mod:`services.structure.second_look`) -> learned again, up to THIN_ROUNDS times, without a body that
 reassignment took most keypoints of (a cluster of several links' points), a small body ending the chain on a
 weakly excited joint, or a small body no joint joins, unless the chain learned without them reaches fewer bodies
 -> joint values per frame from all keypoints."""
@@ -26,7 +26,7 @@ from services.structure.joints import Body, JointFit, analyse_pair, turn
 from services.structure.kinematics import KinematicModel
 from services.structure.noise import NoiseModel, from_jitter, from_static, from_static_frames
 from services.structure.refine import refine
-from services.structure.second_look import loose_clusters
+from services.structure.second_look import loose_clusters, second_look
 from services.structure.segment import pose_body, split
 from services.structure.statistics import rigidity
 from services.structure.world import fixed, stationary_body, world_body
@@ -60,9 +60,8 @@ class LearnConfig:
     apart_min_turn: float = 0.175  # radians, 10 deg
     # split a cluster whose keypoints move as two rigid parts joined by one joint (services.structure.segment)
     split_clusters: bool = True
-    # cluster the tracks left in no body again (services.structure.second_look); off: on the zoo's klt tracks it
-    # makes the gantry's seed 1 right and the UR5's seeds 4 and 10 wrong (8 bodies)
-    second_look: bool = False
+    # find bodies among the tracks left in no body (services.structure.second_look)
+    second_look: bool = True
 
 
 @dataclass(frozen=True)
@@ -161,17 +160,19 @@ def learn(
 
 
 def _second_look(tracks: Tracks3D, built: _Built, config: LearnConfig, noise: NoiseModel, level: float) -> _Built:
-    """The model with the unassigned tracks' loose clusters (:mod:`second_look`) where it joins more bodies."""
+    """The model with the bodies found among the tracks left in no body (:mod:`second_look`), where it is better."""
     c = config
+    if not c.second_look:
+        return built
     args = (noise, c.reference_frame, c.min_body, c.threshold, c.gamma, c.min_pair_frames)
-    labels = loose_clusters(tracks, built.kinematics.body, *args) if c.second_look else built.kinematics.body
-    if labels.max() == built.kinematics.body.max():
-        return built
-    try:
-        again = _built(tracks, labels, config, noise, level)
-    except LearnError:
-        return built
-    return again if len(again.chain.joints) > len(built.chain.joints) else built
+
+    def build(labels: np.ndarray) -> _Built:
+        try:
+            return _built(tracks, labels, config, noise, level)
+        except LearnError:
+            return built
+
+    return second_look(built, build, lambda lab: loose_clusters(tracks, lab, *args), c.min_body, c.apart_min_tracks)
 
 
 @dataclass(frozen=True)

@@ -6,21 +6,78 @@ by up to 0.9 rad) is tracked in motion several times worse than it stands still 
 tool's tracks 2.9 mm median off the simulator's points, its pairs' distances varying 1-2 mm against the 0.6-1 mm
 the still frames expect; the trolley's and hoist's tracks 0.55-0.76 mm off). Most of its pairs then fail the test
 and the link forms no cluster; its tracks stay unassigned. The unassigned tracks are clustered again among
-themselves at ``LOOSE`` times their noise; the learner keeps what it finds only where the model with those
-clusters joins more bodies to the chain, and its usual checks (reassignment, stray and unsure bodies) then drop
-the clusters that are no link.
+themselves at ``LOOSE`` times their noise, and the model is learned again with them. A body made of them is kept
+only where that model joins it to the chain (no unconnected body), reassignment leaves it most of its keypoints
+(not a mix of points that move with other links) and it is no unsure end of the chain
+(:func:`services.structure.diagnostics.unsure_leaves`); the model is then learned with the kept ones alone, and
+taken where it joins more bodies than before and leaves none more unconnected. Without that filter, loose
+clusters of several links' stray points joined the UR5's chain (the zoo's seeds 4 and 10: 8 bodies for 7).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Protocol, TypeVar
+
 import numpy as np
 
 from services.structure import clustering as cl
+from services.structure import diagnostics as dg
+from services.structure.chain import Chain
+from services.structure.joints import Body
+from services.structure.kinematics import KinematicModel
 from services.structure.noise import NoiseModel
 from services.structure.statistics import rigidity
 from shared.tracks import Tracks3D
 
 LOOSE = 3.0  # times the noise at which the unassigned tracks are clustered again
+KEPT_SHARE = 0.5  # a new body keeps at least this share of its keypoints through reassignment
+
+
+class Model(Protocol):
+    """What the second look reads of a learned model."""
+
+    @property
+    def bodies(self) -> list[Body]: ...
+    @property
+    def chain(self) -> Chain: ...
+    @property
+    def kinematics(self) -> KinematicModel: ...
+
+
+M = TypeVar("M", bound=Model)
+
+
+def second_look(
+    built: M, build: Callable[[np.ndarray], M], loose: Callable[[np.ndarray], np.ndarray], min_body: int, small: int
+) -> M:
+    """``built``, or the model ``build`` (track labels -> model) learns with the bodies found among the tracks
+    ``built`` left unassigned (module docstring); ``loose`` (labels -> labels): :func:`loose_clusters`; bodies
+    of fewer than ``small`` keypoints at the chain's end must not be unsure."""
+    labels = built.kinematics.body
+    found = loose(labels)
+    if found.max() == labels.max():
+        return built
+    tried = build(found)
+    body = tried.kinematics.body
+    counts = np.bincount(body[body >= 0], minlength=len(tried.bodies))
+    new = found >= 0
+    new[labels >= 0] = False
+    children = {j.child for j in tried.chain.joints} - set(tried.chain.unconnected)
+    unsure = set(dg.unsure_leaves(tried.chain.joints, counts, small))
+    keep = [
+        b
+        for b in children - unsure
+        if counts[b] >= max(min_body, KEPT_SHARE * len(tried.bodies[b].X)) and new[body == b].mean() > 0.5
+    ]
+    if not keep:
+        return built
+    with_kept = labels.copy()
+    for i, b in enumerate(keep):
+        with_kept[(body == b) & new] = labels.max() + 1 + i
+    again = build(with_kept)
+    joined = len(again.chain.joints) > len(built.chain.joints)
+    return again if joined and len(again.chain.unconnected) <= len(built.chain.unconnected) else built
 
 
 def loose_clusters(

@@ -132,7 +132,7 @@ def test_a_body_emptied_by_reassignment_is_dropped_and_the_chain_learned_again(m
         return got
 
     monkeypatch.setattr(learn_module, "reassign", emptying)
-    L = learn(m.tracks)
+    L = learn(m.tracks, LearnConfig(second_look=False))  # the second look would find the emptied body again
     assert len(calls) == 2 and len(L.bodies) == 2 and len(L.chain.joints) == 1
     on_last = m.label == 2
     assert (L.labels[on_last] == -1).mean() > 0.9  # the emptied body's tracks fit neither remaining body
@@ -164,7 +164,7 @@ def test_a_thin_body_that_holds_the_chain_together_is_kept(monkeypatch):
         return got
 
     monkeypatch.setattr(learn_module, "reassign", thinning)
-    L = learn(m.tracks)
+    L = learn(m.tracks, LearnConfig(second_look=False))  # the rounds alone: the second look clusters what was taken off
     assert len(calls) == 2  # learned again once, and that model not taken
     assert len(L.bodies) == 4 and len(L.chain.joints) == 3 and not L.chain.unconnected
     assert not [d for d in L.diagnostics if d.kind == "dropped"]
@@ -331,8 +331,8 @@ def test_a_small_link_tracked_worse_in_motion_than_still_gets_its_own_body():
     """A small end link (12 keypoints within 8 cm) whose tracks are 1 mm noisy standing still and 2 mm off moving,
     as a small part turning fast is tracked (the zoo's gantry tool: 2.9 mm off in motion, its pairs' distances
     varying twice what the still frames expect): its pairs fail the rigidity test, it forms no cluster, and the
-    link was reported as part of the one before. With the second look (clustered again at a few times the noise),
-    its tracks form the body, joined to the chain by its own revolute joint."""
+    link was reported as part of the one before. Clustered again at a few times the noise (the second look), its
+    tracks form the body, joined to the chain by its own revolute joint."""
     joints = [Joint("revolute", (0, 1, 0), (0, 0, 0.15)), Joint("revolute", (0, 0, 1), (0, 0, 0.45), cycles=1.5)]
     m = chain(joints, frames=80, dropout=0.0)
     rng = np.random.default_rng(3)
@@ -348,7 +348,7 @@ def test_a_small_link_tracked_worse_in_motion_than_still_gets_its_own_body():
     still = np.repeat(P[:1], 20, 0) + rng.normal(0, 0.001, (20, len(keep), 3))
     points = np.concatenate([still, P]).astype(np.float32)
     tracks = Tracks3D.create(points, np.ones(points.shape[:2], bool))
-    L = learn(tracks, LearnConfig(second_look=True), static_frames=20)
+    L = learn(tracks, static_frames=20)
     assert len(L.bodies) == 3 and [j.type for j in L.chain.joints] == ["revolute", "revolute"]
     _assert_bodies_match(L, m.label[keep])
     j = L.chain.joints[1]
