@@ -2,7 +2,7 @@
 
 The rigidity test compares a pair's distance changes with the noise of the still frames, and a still frame holds
 no tracking error: a small link that moves fast (the zoo's gantry tool, a 2.4 cm bar about 6 px across, turning
-by up to 0.9 rad) is tracked in motion several times worse than it stands still (on the gantry, seed 1: the
+by about a radian) is tracked in motion several times worse than it stands still (on the gantry, seed 1: the
 tool's tracks 2.9 mm median off the simulator's points, its pairs' distances varying 1-2 mm against the 0.6-1 mm
 the still frames expect; the trolley's and hoist's tracks 0.55-0.76 mm off). Most of its pairs then fail the test
 and the link forms no cluster; its tracks stay unassigned. The unassigned tracks are clustered again among
@@ -10,7 +10,8 @@ themselves at ``LOOSE`` times their noise, and the model is learned again with t
 only where that model joins it to the chain (no unconnected body), reassignment leaves it most of its keypoints
 (not a mix of points that move with other links) and it is no unsure end of the chain
 (:func:`services.structure.diagnostics.unsure_leaves`); the model is then learned with the kept ones alone, and
-taken where it joins more bodies than before and leaves none more unconnected. Without that filter, loose
+taken where it joins more bodies than before and leaves none more unconnected or thin (the zoo's gantry, seed 4:
+a kept body that relearning left thin, and the learner's rounds then ended on a body without keypoints). Without that filter, loose
 clusters of several links' stray points joined the UR5's chain (the zoo's seeds 4 and 10: 8 bodies for 7).
 """
 
@@ -59,17 +60,12 @@ def second_look(
     if found.max() == labels.max():
         return built
     tried = build(found)
-    body = tried.kinematics.body
-    counts = np.bincount(body[body >= 0], minlength=len(tried.bodies))
+    body, counts = tried.kinematics.body, _counts(tried)
     new = found >= 0
     new[labels >= 0] = False
     children = {j.child for j in tried.chain.joints} - set(tried.chain.unconnected)
     unsure = set(dg.unsure_leaves(tried.chain.joints, counts, small))
-    keep = [
-        b
-        for b in children - unsure
-        if counts[b] >= max(min_body, KEPT_SHARE * len(tried.bodies[b].X)) and new[body == b].mean() > 0.5
-    ]
+    keep = [b for b in children - unsure - set(_thin(tried, min_body)) if new[body == b].mean() > 0.5]
     if not keep:
         return built
     with_kept = labels.copy()
@@ -77,7 +73,20 @@ def second_look(
         with_kept[(body == b) & new] = labels.max() + 1 + i
     again = build(with_kept)
     joined = len(again.chain.joints) > len(built.chain.joints)
-    return again if joined and len(again.chain.unconnected) <= len(built.chain.unconnected) else built
+    no_worse = len(again.chain.unconnected) <= len(built.chain.unconnected)
+    return again if joined and no_worse and len(_thin(again, min_body)) <= len(_thin(built, min_body)) else built
+
+
+def _counts(model: Model) -> np.ndarray:
+    """Keypoints (B,) of each body after reassignment."""
+    body = model.kinematics.body
+    return np.bincount(body[body >= 0], minlength=len(model.bodies))
+
+
+def _thin(model: Model, min_body: int) -> list[int]:
+    """The bodies that reassignment left fewer than ``min_body`` keypoints, or under ``KEPT_SHARE`` of theirs."""
+    counts = _counts(model)
+    return [b for b, body in enumerate(model.bodies) if counts[b] < max(min_body, KEPT_SHARE * len(body.X))]
 
 
 def loose_clusters(
