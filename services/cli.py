@@ -218,7 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--max-speed", type=float, default=0.4, help="rad/s (or m/s)")
     srv.add_argument("--tolerance-deg", type=float, default=0.2, help="converged within this, 3 estimates in a row")
     srv.add_argument("--timeout", type=float, default=60.0, help="seconds")
-    srv.add_argument("--stale", type=float, default=1.0, help="seconds: an older estimate is never acted on")
+    srv.add_argument(
+        "--stale",
+        type=float,
+        default=10.0,
+        help="seconds: an older estimate is never acted on, none for this long: lost",
+    )
     srv.add_argument("--plot", type=Path, help="write a plot of estimate, truth and target against time")
     srv.set_defaults(func=_later("services.control.cli", "run_servo"))
 

@@ -23,9 +23,10 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 STATIC, MOVING = 40, 150
 PRISMATIC = [("bridge_x", "world", "bridge"), ("trolley_y", "bridge", "trolley"), ("hoist_z", "trolley", "hoist")]
+TOOL = ("hoist", "tool")  # the 2.4 cm tool turning on the hoist: found by learning's second look
 
 
-def test_the_gantrys_prismatic_chain_is_learned_from_images(tmp_path):
+def test_the_gantrys_chain_is_learned_from_images(tmp_path):
     root = record(learning_simulation(zoo_mjcf("gantry"), 1, MOVING, STATIC, 640, 480), tmp_path / "learn")
     dataset, ref = Dataset.open(root), STATIC - 1
     tracks = track_dataset(dataset, TrackConfig(ref_frame=ref))
@@ -41,9 +42,10 @@ def test_the_gantrys_prismatic_chain_is_learned_from_images(tmp_path):
     }
     for _, parent, child in PRISMATIC:  # one body per link, joined by a prismatic joint, in the true chain
         assert found.get((parent, child)) == "prismatic", (parent, child, found)
+    assert found.get(TOOL) == "revolute", found
     # and nothing else: the still frame and rails are one base (tracks dragged along a rail by the bridge's feet
     # once made more), every body is in the chain
-    assert len(learned.bodies) == len(PRISMATIC) + 1 and not learned.chain.unconnected, found
+    assert len(learned.bodies) == len(PRISMATIC) + 2 and not learned.chain.unconnected, found
 
     doc = json.loads((root / "ground_truth.json").read_text())
     truths = [t for t in ev.truth_from_ground_truth(doc, frames=range(ref, len(doc["qpos"]))) if t.type == "prismatic"]
