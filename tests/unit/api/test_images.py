@@ -111,6 +111,19 @@ def test_two_clients_on_two_streams_each_get_their_own_joint_values(served):
         # each stream's next image set starts where its own last one left off
         last = holder.last(model.version, name)
         assert abs(sign * last.positions[i] - truth.values[frames[name][-1]]) < np.deg2rad(0.5), name
+    # each alone, with a gateway of its own: the same answers, so the same accuracy (the issue: within 10%)
+    for name, ks in frames.items():
+        alone = TestClient(create_app(ApiSettings(), ModelHolder(model)))
+        values = [
+            alone.post("/v1/estimate", files=image_set_files(ds, k), headers={"X-Obik-Stream": name}).json()[
+                "position"
+            ][i]
+            for k in ks
+        ]
+        e = np.degrees(
+            [np.inf if v is None else abs(sign * v - truth.values[k]) for v, k in zip(values, ks, strict=True)]
+        )
+        np.testing.assert_allclose(np.degrees(errors[name]), e, atol=1e-6, err_msg=name)
 
 
 def test_the_images_bear_out_a_joint_value_only_where_it_is(served):
