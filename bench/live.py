@@ -13,6 +13,8 @@ import os
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -22,6 +24,7 @@ import numpy as np
 from bench.report import emit
 from services import stack
 from services.sim.scene import build_scene
+from services.structure.model_codec import Model
 from services.structure.store import ModelStore
 from shared import codec, topics
 from shared.bus import BusSettings, open_session
@@ -41,32 +44,43 @@ def main() -> None:
     args = ap.parse_args()
     model = ModelStore(args.model).load()
     cameras = cameras_from_dicts(model.doc["cameras"])
+    extra = {"SIM_LIVE_TRAJECTORY": "multisine", "SIM_LIVE_FRAMES": "600"}
+    with live_stack(model, args.fps, args.mjcf, extra) as cfg:
+        results = measure(cfg, args.seconds)
+    home = build_scene(args.mjcf, None, texture=False, rng=np.random.default_rng(0)).home
+    emit("live", {"cameras": len(cameras), "size": f"{cameras[0].width}x{cameras[0].height}", **score(results, home)})
+
+
+@contextmanager
+def live_stack(
+    model: Model, fps: float, mjcf: Path | None, extra: dict[str, str] | None = None
+) -> Iterator[stack.StackConfig]:
+    """The local stack with the simulator live at ``fps`` (``mjcf``'s mechanism, the built-in arm for None) seen
+    by ``model``'s cameras, and the api following it with ``model``; ``extra`` settings besides."""
+    cameras = cameras_from_dicts(model.doc["cameras"])
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         save_rig(tmp / "rig.yaml", cameras)
         ModelStore(tmp / "api-model").save(model)
         env = {
             "SIM_LIVE": "true",
-            "SIM_FPS": str(args.fps),
+            "SIM_FPS": str(fps),
             "SIM_RIG": str(tmp / "rig.yaml"),
             "SIM_WIDTH": str(cameras[0].width),
             "SIM_HEIGHT": str(cameras[0].height),
-            "SIM_LIVE_TRAJECTORY": "multisine",
-            "SIM_LIVE_FRAMES": "600",
             "API_MODEL_DIR": str(tmp / "api-model"),
             "API_PORT": str(free_local_port()),
             "STRUCTURE_MODEL_DIR": str(tmp / "structure"),
             "TRACKER_WORK_DIR": str(tmp / "runs"),
-            **({"SIM_MJCF": str(args.mjcf.resolve())} if args.mjcf else {}),
+            **({"SIM_MJCF": str(mjcf.resolve())} if mjcf else {}),
+            **(extra or {}),
         }
         cfg = stack.StackConfig(run_dir=tmp / "stack", port=free_local_port(), timeout_s=90)
         stack.up(cfg, env)
         try:
-            results = measure(cfg, args.seconds)
+            yield cfg
         finally:
             stack.down(cfg)
-    home = build_scene(args.mjcf, None, texture=False, rng=np.random.default_rng(0)).home
-    emit("live", {"cameras": len(cameras), "size": f"{cameras[0].width}x{cameras[0].height}", **score(results, home)})
 
 
 def measure(cfg: stack.StackConfig, seconds: float) -> dict[str, list]:
@@ -114,6 +128,9 @@ def score(results: dict[str, list], home: np.ndarray) -> dict[str, object]:
     errors = []
     for i in range(est.shape[1]):
         ok = np.isfinite(est[:, i])
+        if ok.sum() < 2:  # never estimated in this run: no truth to match it to
+            errors.append(np.full(len(est), np.nan))
+            continue
         corr = [
             abs(np.corrcoef(est[ok, i], true[ok, j])[0, 1]) if np.ptp(true[ok, j]) > 0 else 0
             for j in range(true.shape[1])

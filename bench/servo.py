@@ -17,22 +17,20 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
+from bench.live import live_stack
 from bench.report import emit
-from services import stack
 from services.control.joint_map import JointMap
 from services.control.servo import EstimateFeed, Record, ServoConfig, SimLink, probe, servo
 from services.sim.scene import Scene, build_scene
 from services.structure.store import ModelStore
 from shared.bus import BusSettings, open_session
-from shared.net import free_local_port
-from shared.rig import cameras_from_dicts, save_rig
+from shared.rig import cameras_from_dicts
 
 MARGIN = 0.05  # of each learned range, left out on each side
 PATH_SAMPLES = 10  # configurations checked for contacts on the way from one target to the next
@@ -58,29 +56,9 @@ def main() -> None:
     cameras = cameras_from_dicts(model.doc["cameras"])
     ranges = np.array([j["range"] for j in model.doc["joints"]], float)
     scene = build_scene(args.mjcf, None, texture=False, rng=np.random.default_rng(0))
-    with tempfile.TemporaryDirectory() as tmp_name:
-        tmp = Path(tmp_name)
-        save_rig(tmp / "rig.yaml", cameras)
-        ModelStore(tmp / "api-model").save(model)
-        env = {
-            "SIM_LIVE": "true",
-            "SIM_FPS": str(args.fps),
-            "SIM_RIG": str(tmp / "rig.yaml"),
-            "SIM_WIDTH": str(cameras[0].width),
-            "SIM_HEIGHT": str(cameras[0].height),
-            "API_MODEL_DIR": str(tmp / "api-model"),
-            "API_PORT": str(free_local_port()),
-            "STRUCTURE_MODEL_DIR": str(tmp / "structure"),
-            "TRACKER_WORK_DIR": str(tmp / "runs"),
-            **({"SIM_MJCF": str(args.mjcf.resolve())} if args.mjcf else {}),
-        }
-        cfg = stack.StackConfig(run_dir=tmp / "stack", port=free_local_port(), timeout_s=90)
-        stack.up(cfg, env)
-        try:
-            with open_session(BusSettings(connect=[cfg.endpoint], connect_timeout_ms=5000)) as session:
-                runs, targets = run(session, model.joint_names, ranges, scene, args)
-        finally:
-            stack.down(cfg)
+    with live_stack(model, args.fps, args.mjcf) as cfg:
+        with open_session(BusSettings(connect=[cfg.endpoint], connect_timeout_ms=5000)) as session:
+            runs, targets = run(session, model.joint_names, ranges, scene, args)
     plot(runs, scene.home, model.joint_names, args.plot)
     print(f"plot: {args.plot}", file=sys.stderr)
     results = score(runs, targets, scene.home)
