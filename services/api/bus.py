@@ -19,6 +19,7 @@ import zenoh.ext
 
 from services.api.gateway import ModelHolder
 from services.api.registry import BusRegistry
+from services.api.settings import ApiSettings
 from services.api.workers import WorkerPool
 from services.structure.model_codec import Model, ModelError, from_message
 from services.structure.store import ModelStore
@@ -41,6 +42,15 @@ def load_persisted(store: ModelStore, holder: ModelHolder) -> None:
         log.warning("the current model cannot be read (%s); serving the kept version %s", why, model.version)
     holder.swap(model)
     log.info("serving the persisted model %s from %s", model.version, store.root)
+
+
+def persisted(settings: ApiSettings, mechanism: str) -> tuple[ModelHolder, ModelStore]:
+    """``mechanism``'s model holder (streams bounded by the settings) and its model store, serving the store's
+    model if it has one: how the api and the estimate workers start."""
+    holder = ModelHolder(max_streams=settings.max_streams, stream_idle_s=settings.stream_idle_s)
+    store = ModelStore(settings.mechanism_dir(mechanism), keep=settings.max_versions)
+    load_persisted(store, holder)
+    return holder, store
 
 
 class ModelFeed:

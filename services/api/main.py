@@ -21,7 +21,7 @@ import uvicorn
 import zenoh
 
 from services.api.app import create_app
-from services.api.bus import GatewayBus, load_persisted
+from services.api.bus import GatewayBus, persisted
 from services.api.estimates import Files, HereEstimates
 from services.api.gateway import ModelHolder
 from services.api.live import LiveFollower
@@ -116,9 +116,7 @@ class Served:
 
     @classmethod
     def load(cls, settings: ApiSettings, name: str) -> Served:
-        holder = ModelHolder(max_streams=settings.max_streams, stream_idle_s=settings.stream_idle_s)
-        store = ModelStore(settings.mechanism_dir(name), keep=settings.max_versions)
-        load_persisted(store, holder)
+        holder, store = persisted(settings, name)
         here = HereEstimates(holder, settings.max_file_bytes)
         return cls(name, settings.keys(name), holder, store, BusSlot(here))
 

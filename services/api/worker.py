@@ -12,11 +12,9 @@ from functools import reduce
 
 import zenoh
 
-from services.api.bus import ModelFeed, load_persisted
-from services.api.gateway import ModelHolder
+from services.api.bus import ModelFeed, persisted
 from services.api.settings import ApiSettings
 from services.api.workers import EstimateWorker
-from services.structure.store import ModelStore
 from shared.bus import BusSettings
 from shared.service import Both, Closeable, Rejections, Stop, configure_logging, read_settings, run_service
 
@@ -25,12 +23,7 @@ def main() -> int:
     if (settings := read_settings("estimate worker", ApiSettings)) is None:
         return 2
     configure_logging(settings.log_level)
-    served = []
-    for name in settings.mechanisms:
-        holder = ModelHolder(max_streams=settings.max_streams, stream_idle_s=settings.stream_idle_s)
-        store = ModelStore(settings.mechanism_dir(name), keep=settings.max_versions)
-        load_persisted(store, holder)
-        served.append((settings.keys(name), holder, store))
+    served = [(settings.keys(name), *persisted(settings, name)) for name in settings.mechanisms]
 
     def start(session: zenoh.Session, stop: Stop) -> Closeable:
         rejections = Rejections()
