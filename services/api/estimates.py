@@ -10,7 +10,7 @@ from typing import Protocol
 import numpy as np
 
 from services.api.errors import GatewayError, TooLarge, WrongType
-from services.api.gateway import ModelHolder, StreamsFull, estimate_images
+from services.api.gateway import ModelHolder, estimate_images
 from services.estimation.image_sets import Prepared
 from shared.messages import JointState
 
@@ -52,17 +52,14 @@ def estimate_here(
     arrival: int,
     continues: bool = True,
 ) -> JointState:
-    """Estimate in this process, following ``stream`` from where ``holder`` remembers its last image set left off
-    (unless not ``continues``: the stream starts afresh), and remember where this one leaves off."""
+    """Estimate in this process, following ``stream`` (admitted to ``holder`` already) from where ``holder``
+    remembers its last image set left off (unless not ``continues``: the stream starts afresh), and remember where
+    this one leaves off."""
+    if stream is not None and not continues:
+        holder.forget(stream)
     try:
-        if stream is not None:
-            holder.admit(stream)
-            if not continues:
-                holder.forget(stream)
         last = None if stream is None else holder.last(served.model.version, stream)
         state, sightings = estimate_images(served, files, max_file_bytes, last, started)
-    except StreamsFull as exc:
-        raise Refused(429, str(exc)) from exc
     except GatewayError as exc:
         raise Refused.of(exc) from exc
     if stream is not None:

@@ -26,7 +26,7 @@ import numpy as np
 import zenoh
 
 from services.api.estimates import Files, Refused, estimate_here
-from services.api.gateway import ModelHolder
+from services.api.gateway import ModelHolder, StreamsFull
 from services.estimation.image_sets import Prepared
 from shared import codec, topics
 from shared.codec import CodecError
@@ -204,6 +204,11 @@ class EstimateWorker:
                 raise Refused(503, f"estimate worker {self.worker_id} serves {now}, not {request.model_version}")
             served = self.holder.served()
             assert served is not None
+        if request.stream is not None:
+            try:
+                self.holder.admit(request.stream)
+            except StreamsFull as exc:
+                raise Refused(429, str(exc)) from exc
         files = {f.field: (f.data.tobytes(), f.content_type) for f in request.files}
         return estimate_here(
             self.holder, served, files, self._max_file_bytes, request.stream, started, arrival, request.continues
