@@ -43,8 +43,9 @@ def _moments(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, .
 
 
 @numba.njit(cache=True, nogil=True)
-def _residuals(X: np.ndarray, Y: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """``|R_k x_i + t_k - y_ki|`` (T, n)."""
+def residuals(X: np.ndarray, Y: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``|R_k x_i + t_k - y_ki|`` (T, n) of keypoints ``X`` (n, 3) observed at ``Y`` (T, n, 3) under poses ``R``
+    (T, 3, 3), ``t`` (T, 3), all finite."""
     T, n = Y.shape[0], Y.shape[1]
     out = np.empty((T, n))
     for k in range(T):
@@ -81,13 +82,13 @@ def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float
     moments = _moments(X, Yf, w)
     R, t = kabsch_from_moments(*moments[:4])
     for _ in range(iterations):
-        r = _residuals(X, Yf, R, t)
+        r = residuals(X, Yf, R, t)
         scale = MAD_TO_SIGMA * row_median(r, visible)
         cut = np.maximum(3 * np.nan_to_num(scale, nan=noise), 3 * noise)
         w = (visible & (r <= cut[:, None])).astype(np.float64)
         moments = _moments(X, Yf, w)
         R, t = kabsch_from_moments(*moments[:4])
-    r = _residuals(X, Yf, R, t)
+    r = residuals(X, Yf, R, t)
     inl = w > 0
     count = inl.sum(1)
     ws, sx, _, _, sxx = moments

@@ -19,7 +19,7 @@ from collections.abc import Callable
 import numpy as np
 
 from services.structure.joints import Body
-from services.structure.rigid import body_coordinates, robust_poses
+from services.structure.rigid import body_coordinates, residuals, robust_poses
 from shared.masked import row_median
 from shared.tracks import Tracks3D
 
@@ -72,7 +72,7 @@ def misfit(tracks: Tracks3D, members: np.ndarray, body: Body) -> np.ndarray:
     ok = tracks.visible[:, members] & body.poses.valid[:, None] & np.isfinite(Y).all(-1)
     X = body_coordinates(Y, ok, body.poses)
     R, t = np.nan_to_num(body.poses.R), np.nan_to_num(body.poses.t)
-    r = np.linalg.norm(np.einsum("kij,nj->kni", R, np.nan_to_num(X)) + t[:, None] - np.nan_to_num(Y), axis=-1)
+    r = residuals(np.nan_to_num(X), np.nan_to_num(Y), R, t)
     med = row_median(r.T, ok.T)
     return np.where(np.isfinite(med), med, np.inf)
 
