@@ -146,7 +146,7 @@ def _partner_fits(
     A = np.nan_to_num(X[ref][js])
     B = np.nan_to_num(X[k[:, None], js])
     R, t, sel = _trimmed_fit(A, B, sel, c.trim_abs)
-    r = np.linalg.norm(np.einsum("lij,lmj->lmi", R, A) + t[:, None] - B, axis=-1)
+    r = np.linalg.norm(A @ np.swapaxes(R, 1, 2) + t[:, None] - B, axis=-1)
     rms = np.sqrt((r**2 * sel).sum(1) / np.maximum(sel.sum(1), 1))
     good = (sel.sum(1) >= c.min_partners) & (rms < c.max_residual) & (_spread(A, sel) >= MIN_SPREAD)
     return R, t, good, js, sel, rms
@@ -234,7 +234,7 @@ def _trimmed_fit(
     (:data:`TRIMS` rounds); R (L, 3, 3), t (L, 3) and the partners kept."""
     R, t = kabsch(A, B, sel)
     for _ in range(TRIMS):
-        r = np.linalg.norm(np.einsum("lij,lmj->lmi", R, A) + t[:, None] - B, axis=-1)
+        r = np.linalg.norm(A @ np.swapaxes(R, 1, 2) + t[:, None] - B, axis=-1)
         med = np.nan_to_num(row_median(r, sel))[:, None]  # 0 where none are left
         sel = sel & (r <= np.maximum(trim_abs, TRIM_MEDIANS * med))
         R, t = kabsch(A, B, sel)
@@ -246,7 +246,7 @@ def _spread(A: np.ndarray, sel: np.ndarray) -> np.ndarray:
     w = sel[..., None].astype(float)
     n = np.maximum(w.sum(1), 1)
     centred = (A - (A * w).sum(1)[:, None] / n[:, None]) * w
-    cov = np.einsum("lmi,lmj->lij", centred, centred) / n[:, None]
+    cov = np.swapaxes(centred, 1, 2) @ centred / n[:, None]
     return np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, 1], 0.0))
 
 

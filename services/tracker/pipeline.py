@@ -3,7 +3,9 @@ with depth (:mod:`services.tracker.complete`), lifted to 3D; then the fusion of 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -98,13 +100,24 @@ def track_dataset(
     config: TrackConfig,
     frames: range | None = None,
     progress: Callable[[int, int], None] | None = None,
+    workers: int | None = None,
 ) -> Tracks3D:
-    """The fused 3D tracks of every camera of ``dataset`` over ``frames`` (default: all)."""
+    """The fused 3D tracks of every camera of ``dataset`` over ``frames`` (default: all). Cameras are tracked in
+    ``workers`` threads at once (default: one per core, up to one per camera; one for the ``cotracker3`` backend,
+    whose torch already uses every core): the backends, OpenCV and the numba kernels leave the GIL, and each
+    camera's tracks are what it gives alone. Each thread holds its camera's frames."""
     frames = frames or range(dataset.frames)
-    parts = []
-    for i, cam in enumerate(dataset.cameras):
+    cameras = dataset.cameras
+    if workers is None:
+        workers = 1 if config.backend == "cotracker3" else min(len(cameras), os.cpu_count() or 1)
+
+    def one(cam: Camera) -> Tracks3D:
         rgb, depth = dataset.load_camera(cam.id, frames)
-        parts.append(track_camera(rgb, depth, cam, make_tracker(config, dataset, cam, frames), config))
-        if progress:
-            progress(i + 1, len(dataset.cameras))
-    return fuse(parts)
+        return track_camera(rgb, depth, cam, make_tracker(config, dataset, cam, frames), config)
+
+    with ThreadPoolExecutor(max(workers, 1)) as pool:
+        jobs = [pool.submit(one, cam) for cam in cameras]
+        for done, _ in enumerate(as_completed(jobs), 1):
+            if progress:
+                progress(done, len(cameras))
+        return fuse([job.result() for job in jobs])
