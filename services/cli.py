@@ -125,7 +125,10 @@ def build_parser() -> argparse.ArgumentParser:
     rec = sim.add_parser("record", help="render a dataset with ground truth")
     rec.add_argument("--out", required=True, type=Path, help="dataset directory to write")
     rec.add_argument("--mjcf", type=Path, help="a user MJCF (default: the built-in UR5-class arm)")
-    rec.add_argument("--rig", type=Path, help="camera rig YAML (default: the MJCF's cameras or 3 cameras)")
+    rec.add_argument("--rig", type=Path, help="camera rig YAML (default: 3 cameras fitted to the mechanism)")
+    rec.add_argument(
+        "--mjcf-cameras", action="store_true", help="the MJCF's own fixed world cameras instead of a fitted rig"
+    )
     rec.add_argument("--trajectory", default="multisine", help="static | single:<joint> | sequential | multisine")
     rec.add_argument("--frames", type=_positive_int, default=120)
     rec.add_argument("--seed", type=int, default=0)

@@ -41,19 +41,14 @@ STATIC_FRAMES = 40
 
 def held_out_simulation(mjcf: Path | None, rig: Path, frames: int, seed: int, look_seed: int) -> Simulation:
     """The simulation of a held-out sequence for a model learned from a simulator run of seed ``look_seed``: the
-    trajectory of ``seed`` over ``frames`` frames, seen by the cameras of ``rig`` (the model's; where the MJCF has
-    fixed cameras of its own, the run used those, and so does this, at the rig's image size), rendered in the scene
-    as the learning run rendered it: the generated textures of an MJCF's untextured geoms are drawn from a run's
+    trajectory of ``seed`` over ``frames`` frames, seen by the cameras of ``rig`` (the model's), rendered in the
+    scene as the learning run rendered it: the generated textures of an MJCF's untextured geoms are drawn from a run's
     seed, and a model finds its keypoints again by their look. Raises the simulator's ``ValueError``s."""
-    import numpy as np
-
-    from services.sim.scene import build_scene, mjcf_cameras
     from services.sim.simulator import SimConfig, Simulation
     from shared.rig import load_rig
 
     first = load_rig(rig)[0]
-    own = mjcf_cameras(build_scene(mjcf, None, texture=False, rng=np.random.default_rng(0)).model, 1, 1)
-    config = SimConfig(mjcf=mjcf, rig=None if own else rig, frames=frames, width=first.width, height=first.height)
+    config = SimConfig(mjcf=mjcf, rig=rig, frames=frames, width=first.width, height=first.height)
     motion = Simulation.prepare(replace(config, seed=seed))
     if mjcf is None:  # the built-in scene is textured in its MJCF
         return motion

@@ -18,6 +18,7 @@ def record(args: argparse.Namespace) -> int:
     config = SimConfig(
         mjcf=args.mjcf,
         rig=args.rig,
+        mjcf_cameras=args.mjcf_cameras,
         trajectory=args.trajectory,
         frames=args.frames,
         seed=args.seed,
@@ -30,6 +31,11 @@ def record(args: argparse.Namespace) -> int:
     )
     try:
         sim = Simulation.prepare(config)
+        if sim.unused_cameras:
+            sys.stderr.write(
+                f"the MJCF's cameras ({', '.join(sim.unused_cameras)}) are not used: the rig is fitted to the "
+                "mechanism (--mjcf-cameras uses them)\n"
+            )
         if sim.scene.held:
             sys.stderr.write(
                 f"held at their initial pose: {', '.join(sim.scene.held)}: obik moves hinge and slide joints\n"

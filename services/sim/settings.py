@@ -16,6 +16,7 @@ class SimSettings(MechanismSettings):
     log_level: str = "INFO"
     mjcf: Path | None = None  # default: the built-in UR5-class arm
     rig: Path | None = None
+    mjcf_cameras: bool = False  # the MJCF's own fixed world cameras instead of a rig fitted to the mechanism
     width: int = Field(default=640, gt=0)
     height: int = Field(default=480, gt=0)
     depth_noise: str = "default"
@@ -34,5 +35,11 @@ class SimSettings(MechanismSettings):
         """The simulation of these settings' scene, rig, image size and depth noise, with ``run``'s fields
         (trajectory, frames, seed)."""
         return SimConfig(
-            mjcf=self.mjcf, rig=self.rig, width=self.width, height=self.height, depth_noise=self.depth_noise, **run
+            mjcf=self.mjcf,
+            rig=self.rig,
+            mjcf_cameras=self.mjcf_cameras,
+            width=self.width,
+            height=self.height,
+            depth_noise=self.depth_noise,
+            **run,
         )

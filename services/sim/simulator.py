@@ -14,7 +14,7 @@ from services.sim import excitation, noise, rigs, trajectories
 from services.sim.render import RigRenderer, Views
 from services.sim.scene import Scene, SceneError, build_scene, mjcf_cameras
 from shared.dataset import depth_to_mm
-from shared.rig import Camera, load_rig
+from shared.rig import Camera, RigError, load_rig
 
 FPS = 30.0
 ENVELOPE_SEEDS = 4  # multisines whose excursions the default rig holds, beside a sequential sweep
@@ -34,11 +34,13 @@ def texture_rng(mjcf: Path | None) -> np.random.Generator:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """What to simulate. ``mjcf`` None: the built-in arm; ``rig`` None: the MJCF's cameras, else the default
-    rig. ``texture``: give untextured geoms of a user MJCF generated materials."""
+    """What to simulate. ``mjcf`` None: the built-in arm; ``rig`` None: a rig fitted to the mechanism, or with
+    ``mjcf_cameras`` the MJCF's own fixed world cameras (the cameras of a model written for rendering rarely see
+    a mechanism from enough sides). ``texture``: give untextured geoms of a user MJCF generated materials."""
 
     mjcf: Path | None = None
     rig: Path | None = None
+    mjcf_cameras: bool = False
     trajectory: str = "multisine"
     frames: int = 120
     seed: int = 0
@@ -89,19 +91,21 @@ class Simulation:
         qpos: np.ndarray,
         config: SimConfig,
         motions: Sequence[excitation.JointMotion] = (),
+        unused_cameras: Sequence[str] = (),
     ) -> None:
         self.scene = scene
         self.cameras = cameras
         self.qpos = qpos
         self.config = config
         self.motions = tuple(motions)  # how far each joint moved over qpos, in rad or m and in pixels
+        self.unused_cameras = tuple(unused_cameras)  # the MJCF's fixed cameras that a fitted rig replaced
 
     @classmethod
     def prepare(cls, config: SimConfig) -> Simulation:
         """Build the scene, choose the rig and the per-joint amplitudes, and generate the trajectory; raises a
         ``ValueError`` subclass (SceneError, RigError, TrajectoryError) that names the problem.
 
-        Without ``config.rig`` and MJCF cameras, the rig and the amplitudes are fitted to each other
+        Without ``config.rig`` or ``config.mjcf_cameras``, the rig and the amplitudes are fitted to each other
         (:func:`plan_default_rig`); otherwise the amplitudes are chosen for the given cameras. Both depend on the
         scene and the image size only, so every recording of a scene shares its rig and amplitudes."""
         if config.frames <= 0:
@@ -111,8 +115,17 @@ class Simulation:
         if not scene.joints:
             raise SceneError("the MJCF has no hinge or slide joints: nothing can move")
         spec = trajectories.TrajectorySpec.parse(config.trajectory, [j.name for j in scene.joints])
-        cameras = load_rig(config.rig) if config.rig else mjcf_cameras(scene.model, config.width, config.height)
-        own_cameras = bool(cameras) and config.rig is None
+        own = mjcf_cameras(scene.model, config.width, config.height)
+        own_cameras = config.mjcf_cameras and config.rig is None
+        if own_cameras and not own:
+            moving = [scene.model.camera(i).name or f"cam{i}" for i in range(scene.model.ncam)]
+            raise RigError(
+                "the MJCF has no fixed world camera"
+                + (f" ({', '.join(moving)}: moving with a body or following one)" if moving else "")
+                + ": record without its cameras for a rig fitted to the mechanism, or give a rig"
+            )
+        cameras = load_rig(config.rig) if config.rig else own if own_cameras else []
+        unused = [] if config.rig or own_cameras else [c.id for c in own]
         if cameras:
             amplitudes = excitation.choose_amplitudes(scene, cameras)
         else:
@@ -129,7 +142,7 @@ class Simulation:
         )
         if rigs.add_lights(rendered.spec):
             rendered = Scene(rendered.spec)
-        return cls(rendered, cameras, qpos, config, motions)
+        return cls(rendered, cameras, qpos, config, motions, unused)
 
     def frames(self, qpos: np.ndarray | None = None, seed_offset: int = 0) -> Iterator[Frame]:
         """Render the frames of ``qpos`` (default: the trajectory) with the configured sensor noise. Runs in the
