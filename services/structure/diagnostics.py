@@ -10,6 +10,8 @@
 - ``dropped``: clusters that could not be posed (too few keypoints seen in the reference frame, or on a line),
   bodies whose keypoints mostly moved with other bodies once the chain was known (``THIN``), and small bodies at
   the end of the chain on a weakly excited joint (``UNSURE``: :func:`unsure_leaves`).
+- ``world_base``: no body stood still, so the chain hangs from the world of the calibrated cameras, a base without
+  keypoints (:func:`services.structure.world.with_base`).
 Body ids are the learner's (:class:`services.structure.learn.Learned`'s); the model renumbers them.
 """
 
@@ -34,7 +36,7 @@ UNSURE = (
 
 @dataclass(frozen=True)
 class Diagnostic:
-    kind: str  # no_single_joint | weakly_excited | merged | dropped
+    kind: str  # no_single_joint | weakly_excited | merged | dropped | world_base
     bodies: tuple[int, ...]  # learner body ids (for ``merged``: the merged body; ``dropped``: none)
     message: str
     evidence: dict[str, float | int | None] = field(default_factory=dict)  # millimetres where a length
@@ -170,3 +172,15 @@ def merged(body: int, fit: JointFit, sizes: tuple[int, int]) -> Diagnostic:
 def dropped(keypoints: int, why: str) -> Diagnostic:
     """A ``dropped`` diagnostic: ``keypoints`` tracks of a cluster or body left out of the model, and why."""
     return Diagnostic("dropped", (), f"{keypoints} keypoints left out: {why}", {"keypoints": keypoints})
+
+
+def world_base(moving: int) -> Diagnostic:
+    """A ``world_base`` diagnostic: all ``moving`` bodies move, none of the still scene was tracked."""
+    return Diagnostic(
+        "world_base",
+        (),
+        f"no keypoint of the still scene was tracked (all {moving} bodies move): the chain hangs from the world "
+        "of the calibrated cameras, a base without keypoints, and estimates cannot check that the cameras stayed "
+        "put; texture part of the still scene in view (the floor, a stand) for a base the cameras see",
+        {"moving_bodies": moving},
+    )

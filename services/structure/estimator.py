@@ -262,6 +262,7 @@ def estimate_frames(
     bodies = [model.base, *model.children]
     counts = np.stack([(seen & (model.body == b)).sum(1) for b in bodies], 1)
     visible = counts >= 3
+    visible[:, 0] |= not (model.body == model.base).any()  # the world as the base: its pose is known, never seen
     beyond = model.beyond
     observable = np.stack([visible[:, np.isin(bodies, bb)].any(1) for bb in beyond], 1) if J else np.zeros((F, 0), bool)
     start = np.zeros((F, J)) if q0 is None else np.nan_to_num(np.broadcast_to(np.asarray(q0, np.float64), (F, J)))

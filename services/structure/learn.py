@@ -29,7 +29,7 @@ from services.structure.refine import refine
 from services.structure.second_look import loose_clusters, second_look
 from services.structure.segment import pose_body, split
 from services.structure.statistics import rigidity
-from services.structure.world import fixed, stationary_body, world_body
+from services.structure.world import fixed, with_base
 from shared.rig import Camera
 from shared.tracks import Tracks3D
 
@@ -132,7 +132,8 @@ def learn(
     notes = []
     for _ in range(THIN_ROUNDS):  # reassignment took most of a body's tracks (they move with others): learn again
         counts = np.bincount(built.kinematics.body[built.kinematics.body >= 0], minlength=len(built.bodies))
-        thin = [b for b, body in enumerate(built.bodies) if counts[b] < max(config.min_body, KEPT_SHARE * len(body.X))]
+        least = [max(config.min_body, KEPT_SHARE * len(body.X)) for body in built.bodies]
+        thin = [b for b in range(len(built.bodies)) if counts[b] < least[b] and b != built.base]
         small = config.apart_min_tracks
         unsure = [b for b in dg.unsure_leaves(built.chain.joints, counts, small) if b not in thin]
         stray = [b for b in dg.stray(built.chain.unconnected, counts, small) if b not in thin + unsure]
@@ -207,12 +208,10 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     bodies, members = [body for body, _ in pieces], [mem for _, mem in pieces]
     if not bodies:
         raise LearnError("no rigid body found: no cluster has 3 tracks seen in the reference frame")
-    world = world_body(tracks.frames)
-    stationary = [
-        stationary_body(world, body, tracks.frames, config.fit_tolerance, config.apart_min_turn) for body in bodies
-    ]
-    if not any(stationary):
-        raise LearnError("no stationary body: part of the scene must stay still in front of fixed cameras")
+    bodies, members, stationary, based = with_base(
+        bodies, members, tracks.frames, config.fit_tolerance, config.apart_min_turn
+    )
+    notes += based
     if all(stationary):
         raise LearnError("no relative motion observed: every body stays still")
     # merge the stationary bodies into one base, and clusters that turn out rigidly joined (the best fits first),
@@ -270,7 +269,7 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     )
     X = np.full((tracks.count, 3), np.nan)
     for b, mem in enumerate(members):
-        X[mem] = bodies[b].X
+        X[mem] = bodies[b].X[: len(mem)]  # the world as the base: no keypoints
     kin = KinematicModel(
         X=X,
         body=np.where(np.isfinite(X).all(1), labels, -1),

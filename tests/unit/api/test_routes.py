@@ -12,6 +12,7 @@ from services.api.gateway import ModelHolder, StreamsFull
 from services.api.settings import ApiSettings
 from services.structure.learn import learn
 from services.structure.model import build_model
+from shared.tracks import Tracks3D
 from tests.conftest import keypoint_rows
 from tests.unit.structure.synthetic import Joint, chain
 
@@ -279,3 +280,19 @@ def test_an_image_set_without_a_stream_is_a_cold_start(mechanism, monkeypatch):
     assert r.status_code == 422 and "live simulator" in r.json()["detail"]  # the live follower's own stream
     header = c.get("/openapi.json").json()["paths"]["/v1/estimate"]["post"]["parameters"][0]
     assert header["name"] == "x-obik-stream" and "cold start" in header["description"]
+
+
+def test_a_model_whose_base_is_the_world_estimates_from_keypoints():
+    """Learned with nothing of the still scene tracked: the base has no keypoints, its pose is still known."""
+    m = chain([Joint("revolute", (0, 0, 1), (0, 0, 0.15)), Joint("revolute", (0, 1, 0), (0, 0, 0.45), cycles=1.5)])
+    moving = np.flatnonzero(m.label != 0)
+    tracks = Tracks3D.create(m.tracks.points[:, moving], m.tracks.visible[:, moving])
+    learned = learn(tracks)
+    model = build_model(learned, tracks, [])
+    assert model.doc["bodies"][0]["keypoints"] == 0
+    k = 41
+    body = client(model).post("/v1/estimate/keypoints", json={"points": keypoint_rows(tracks.points[k])}).json()
+    for i in range(2):
+        sign = 1.0 if np.nansum(learned.joint_values[:, i] * m.values[:, i]) >= 0 else -1.0
+        assert abs(sign * body["position"][i] - m.values[k, i]) < math.radians(0.3)
+    assert body["bodies_missing"] == [] and body["bodies_found"] == {str(b["id"]): True for b in model.doc["bodies"]}

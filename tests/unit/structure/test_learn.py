@@ -353,3 +353,28 @@ def test_a_small_link_tracked_worse_in_motion_than_still_gets_its_own_body():
     _assert_bodies_match(L, m.label[keep])
     j = L.chain.joints[1]
     assert np.degrees(angle_between(j.axis, (0, 0, 1), undirected=True)) < 3
+
+
+def test_a_mechanism_with_no_still_keypoint_hangs_from_the_world_and_says_so():
+    """Nothing of the still scene tracked (an untextured floor; dm_control's acrobot hangs in the air): the world,
+    which the calibrated cameras fix, is the base. The chain, its axes and values are as with a tracked base; the
+    model's base has no keypoints, the model says why, and it estimates."""
+    joints = [Joint("revolute", (0, 0, 1), (0, 0, 0.15)), Joint("prismatic", (1, 0, 0), cycles=1.5, amplitude=0.1)]
+    m = chain(joints, frames=80)
+    moving = np.flatnonzero(m.label != 0)
+    tracks = Tracks3D.create(m.tracks.points[:, moving], m.tracks.visible[:, moving])
+    learned = learn(tracks)
+
+    assert [j.type for j in learned.chain.joints] == ["revolute", "prismatic"]
+    assert learned.chain.order[0] == learned.base and not (learned.labels == learned.base).any()
+    for j, truth in zip(learned.chain.joints, joints, strict=True):
+        assert np.degrees(angle_between(j.axis, truth.axis, undirected=True)) < 0.5
+    assert np.degrees(_values_error(learned.joint_values[:, 0], m.values[:, 0])) < 0.5
+    assert _values_error(learned.joint_values[:, 1], m.values[:, 1]) < 0.002
+    doc = build_model(learned, tracks, []).doc
+    assert doc["bodies"][0] == {"id": 0, "stationary": True, "keypoints": 0}
+    assert [d["kind"] for d in doc["diagnostics"]].count("world_base") == 1
+    est = estimate(learned.kinematics, tracks.points[40], tracks.visible[40])  # one frame alone, from zero
+    assert np.abs(est.positions - learned.joint_values[40]).max() < 0.002
+    # with the base's keypoints, no such diagnostic
+    assert "world_base" not in [d.kind for d in learn(m.tracks).diagnostics]
