@@ -37,6 +37,7 @@ LEARN_SEED = 1
 HELD_OUT_SEED = 2
 HELD_OUT_FRAMES = 60
 STATIC_FRAMES = 40
+QUIET = ("merged",)  # diagnostics the summary leaves to model.json: clusters joined as one rigid body
 
 
 def held_out_simulation(mjcf: Path | None, rig: Path, frames: int, seed: int, look_seed: int) -> Simulation:
@@ -123,6 +124,7 @@ def _report(model_dir: Path, held_out: Path) -> str:
         f"model {model.version}: {len(model.doc['bodies'])} bodies ({c['method']}, gamma {c['gamma']}, {c['unassigned']} tracks unassigned)",
         f"bodies: {bodies}",
         f"chain: {' -> '.join(map(str, model.doc['chain']))}",
+        *(f"note: {d['message']}" for d in model.doc.get("diagnostics", []) if d["kind"] not in QUIET),
         "",
         f"joints, and their errors on {dataset.frames} held-out frames (another seed):",
         _table(

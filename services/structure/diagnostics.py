@@ -175,12 +175,13 @@ def dropped(keypoints: int, why: str) -> Diagnostic:
 
 
 def world_base(moving: int) -> Diagnostic:
-    """A ``world_base`` diagnostic: all ``moving`` bodies move, none of the still scene was tracked."""
+    """A ``world_base`` diagnostic: none of ``moving`` posed clusters stands still."""
     return Diagnostic(
         "world_base",
         (),
-        f"no keypoint of the still scene was tracked (all {moving} bodies move): the chain hangs from the world "
-        "of the calibrated cameras, a base without keypoints, and estimates cannot check that the cameras stayed "
-        "put; texture part of the still scene in view (the floor, a stand) for a base the cameras see",
+        f"no cluster of the still scene was found (none of the {moving} posed clusters stands still): the chain "
+        "hangs from the world of the calibrated cameras, a base with no keypoints of its own beyond those "
+        "reassignment finds still, so estimates may not check that the cameras stayed put; texture part of the "
+        "still scene in view (the floor, a stand)",
         {"moving_bodies": moving},
     )
