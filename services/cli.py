@@ -137,6 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--depth-noise", choices=("none", "default"), default="default")
     rec.add_argument("--rgb-noise", type=float, default=0.0, help="std of Gaussian RGB noise, 8-bit levels")
     rec.add_argument("--shadows", action="store_true")
+    rec.add_argument(
+        "--reflections", action="store_true", help="render reflective materials as mirrors (phantom moving keypoints)"
+    )
     rec.add_argument("--no-texture", action="store_true", help="do not texture untextured geoms of a user MJCF")
     rec.set_defaults(func=_later("services.sim.cli", "record"))
 

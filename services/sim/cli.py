@@ -27,6 +27,7 @@ def record(args: argparse.Namespace) -> int:
         depth_noise=args.depth_noise,
         rgb_noise=args.rgb_noise,
         shadows=args.shadows,
+        reflections=args.reflections,
         texture=not args.no_texture,
     )
     try:

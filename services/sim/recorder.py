@@ -13,7 +13,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from services.sim.ground_truth import ground_truth_doc
-from services.sim.render import RigRenderer, Views
+from services.sim.render import Views
 from services.sim.simulator import FPS, Simulation
 from shared.dataset import frame_name, write_depth, write_rgb
 from shared.rig import save_rig
@@ -58,7 +58,7 @@ def record(sim: Simulation, out: Path, progress: Callable[[int, int], None] | No
             for job in writing.popleft():
                 job.result()
 
-    renderer = RigRenderer(sim.scene, sim.cameras, shadows=sim.config.shadows)
+    renderer = sim.renderer()
     try:
         with ThreadPoolExecutor(max_workers=2) as writer, ThreadPoolExecutor(max_workers=1) as sensor:
             for k, q in enumerate(sim.qpos):

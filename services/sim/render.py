@@ -27,9 +27,13 @@ class Views:
 
 
 class RigRenderer:
-    """Renders the named rig cameras of ``scene``; all cameras must share one image size."""
+    """Renders the named rig cameras of ``scene``; all cameras must share one image size. Without ``shadows``
+    and ``reflections``: a reflective floor (dm_control's and Menagerie's scenes have one) mirrors the moving
+    links, and its keypoints move with them on the floor's depth, phantom bodies to learn."""
 
-    def __init__(self, scene: Scene, cameras: Sequence[Camera], *, shadows: bool = False) -> None:
+    def __init__(
+        self, scene: Scene, cameras: Sequence[Camera], *, shadows: bool = False, reflections: bool = False
+    ) -> None:
         sizes = {(c.width, c.height) for c in cameras}
         if len(sizes) != 1:
             raise ValueError(f"all cameras must share one image size, got {sorted(sizes)}")
@@ -39,6 +43,7 @@ class RigRenderer:
         self._cam_index = [scene.model.camera(c.id).id for c in cameras]
         self._renderer = mujoco.Renderer(scene.model, self.height, self.width)
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = reflections
         self._far = 0.99 * scene.model.vis.map.zfar * scene.model.stat.extent
 
     def close(self) -> None:

@@ -49,6 +49,7 @@ class SimConfig:
     depth_noise: str = "default"
     rgb_noise: float = 0.0
     shadows: bool = False
+    reflections: bool = False  # the MJCF's reflective materials mirror the scene (off: phantom moving keypoints)
     texture: bool = True
 
 
@@ -159,7 +160,7 @@ class Simulation:
 
     def renderer(self) -> RigRenderer:
         """A renderer of the rig (close it); it belongs to the calling thread."""
-        return RigRenderer(self.scene, self.cameras, shadows=self.config.shadows)
+        return RigRenderer(self.scene, self.cameras, shadows=self.config.shadows, reflections=self.config.reflections)
 
     def render(self, renderer: RigRenderer, index: int, rng: np.random.Generator) -> Frame:
         """Frame ``index``: the scene as it stands, rendered with the configured sensor noise."""
