@@ -144,27 +144,31 @@ def estimate_keypoints(model: Model, points: np.ndarray, seen: np.ndarray) -> Jo
 
 def lift(camera: Camera, seen: Sighting, depth: np.ndarray) -> np.ndarray:
     """World points (N, 3) of the points ``seen`` found, with ``depth`` (H, W) metres (NaN where not found or
-    without valid depth)."""
-    d = sample_depth(depth, seen.uv, LiftConfig())
-    ok = seen.visible & np.isfinite(d)
+    without valid depth); the depth is sampled at the found points alone."""
+    at = np.flatnonzero(seen.visible)
+    d = sample_depth(depth, seen.uv[at], LiftConfig())
+    ok = np.isfinite(d)
     points = np.full((len(seen.uv), 3), np.nan)
-    points[ok] = pixel_to_world(camera.K, camera.T_world_cam, seen.uv[ok], d[ok])
+    points[at[ok]] = pixel_to_world(camera.K, camera.T_world_cam, seen.uv[at[ok]], d[ok])
     return points
 
 
 @dataclass(frozen=True)
 class Look:
     """One camera's model keypoints ``sel`` in one image pair: where they were searched for from (``start``),
-    where they were found, and the depth that lifts them."""
+    where they were found, the depth that lifts them and the world points it lifts them to (:func:`lift`,
+    lifted once, in the camera's task)."""
 
     camera: Camera
     sel: np.ndarray
     start: np.ndarray  # (len(sel), 2) pixels
     seen: Sighting
     depth: np.ndarray  # (H, W) metres, NaN invalid
+    points: np.ndarray  # (len(sel), 3) world metres, NaN where not found or without valid depth
 
-    def points(self) -> np.ndarray:
-        return lift(self.camera, self.seen, self.depth)
+    @classmethod
+    def lifted(cls, camera: Camera, sel: np.ndarray, start: np.ndarray, seen: Sighting, depth: np.ndarray) -> Look:
+        return cls(camera, sel, start, seen, depth, lift(camera, seen, depth))
 
 
 def first_look(
@@ -175,7 +179,7 @@ def first_look(
     seen = prepared.tracker.relocate(
         prepared.references[camera.id], image, start, None if last is None else last.sightings.get(camera.id)
     )
-    return Look(camera, sel, start, seen, depth_from_mm(depth_mm))
+    return Look.lifted(camera, sel, start, seen, depth_from_mm(depth_mm))
 
 
 def second_look(prepared: Prepared, look: Look, positions: np.ndarray) -> Look | None:
@@ -189,7 +193,7 @@ def second_look(prepared: Prepared, look: Look, positions: np.ndarray) -> Look |
         return None
     warps = predicted_warps(prepared.model, look.camera, look.sel, positions, prepared.normals[look.camera.id])
     seen = prepared.tracker.recover(prepared.references[look.camera.id], look.seen, start, warps, todo)
-    return Look(look.camera, look.sel, start, seen, look.depth)
+    return Look.lifted(look.camera, look.sel, start, seen, look.depth)
 
 
 def jumped(model: Model, looks: list[Look], last: Last) -> np.ndarray:
@@ -211,7 +215,7 @@ def estimate_looks(model: Model, looks: list[Look], q0: np.ndarray | None) -> Es
     """Joint values from the keypoints all cameras' ``looks`` found, starting at ``q0``."""
     points = np.full((len(model.kinematics.X), 3), np.nan)
     for look in looks:
-        points[look.sel] = look.points()
+        points[look.sel] = look.points
     return estimate(model.kinematics, points, np.isfinite(points).all(1), q0)
 
 
@@ -259,7 +263,7 @@ def estimate_image_set(
             refs[x.camera.id].queries,
             for_matching(x.seen.gray),
             prepared.normals[x.camera.id],
-            x.points(),
+            x.points,
         )
         for x in looks
         if cold or lost.any()
@@ -274,7 +278,7 @@ def estimate_image_set(
             looks = [look if x is None else x for look, x in zip(looks, again, strict=True)]
             est = estimate_looks(model, looks, q)
     if cold:  # a value the images do not bear out is not given
-        views = [replace(v, points=look.points()) for v, look in zip(views, looks, strict=True)]
+        views = [replace(v, points=look.points) for v, look in zip(views, looks, strict=True)]
         est = replace(est, positions=np.where(unsupported(model, views, est.positions, patch), np.nan, est.positions))
     sightings = {look.camera.id: look.seen for look in looks}
     return joint_state(model, est, t), sightings
