@@ -24,9 +24,10 @@ from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, G
 from starlette.concurrency import run_in_threadpool
 
 from services.api.errors import GatewayError
-from services.api.estimates import Refused
+from services.api.estimates import Files, Refused
 from services.api.gateway import LIVE_STREAM, KeypointObservation, ModelHolder, StreamsFull
 from services.api.mechanisms import PREFIX, Mechanisms, Runs, mechanism_dep
+from services.api.multipart import FormError, form_files
 from services.api.schemas import EstimateResponse, KeypointsRequest, LearnBody
 from services.api.settings import ApiSettings
 from services.estimation.image_sets import estimate_keypoints
@@ -213,16 +214,11 @@ def _answer(state: JointState, measures: Metrics, bus: Runs | None) -> dict[str,
     return out
 
 
-async def _files(request: Request) -> dict[str, tuple[bytes, str | None]]:
-    form = await request.form(max_files=64, max_fields=64)
-    files: dict[str, tuple[bytes, str | None]] = {}
-    for field, value in form.multi_items():
-        if isinstance(value, str):
-            raise HTTPException(422, f"field {field!r} must be a file")
-        if field in files:
-            raise HTTPException(422, f"field {field!r} is given twice: send one file per field")
-        files[field] = (await value.read(), value.content_type)
-    return files
+async def _files(request: Request) -> Files:
+    try:
+        return await form_files(request.headers.get("content-type", ""), request.stream())
+    except FormError as exc:
+        raise HTTPException(422, str(exc)) from exc
 
 
 @v1.post(IMAGES, response_model=EstimateResponse)

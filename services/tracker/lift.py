@@ -166,7 +166,7 @@ def _plane_depth(win: np.ndarray, valid: np.ndarray, r: int, fu: float, fv: floa
             A[m, 0], A[m, 1], A[m, 2] = 1.0, j - r - fu, i - r - fv
             z[m] = win[i, j] if valid[i, j] else 0.0
             wt[m] = 1.0 if valid[i, j] and abs(z[m] - d) <= band else 0.0
-    coef = np.zeros(3)
+    coef: np.ndarray = np.zeros(3)
     enough = False
     for _ in range(2):
         AtA = np.zeros((3, 3))
