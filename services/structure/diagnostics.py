@@ -12,7 +12,8 @@
   the end of the chain on a weakly excited joint (``UNSURE``: :func:`unsure_leaves`).
 - ``world_base``: no body stood still, so the chain hangs from the world of the calibrated cameras, a base without
   keypoints (:func:`services.structure.world.with_base`).
-Body ids are the learner's (:class:`services.structure.learn.Learned`'s); the model renumbers them.
+Body ids are the learner's (:class:`services.structure.learn.Learned`'s); the model renumbers them, in the
+messages too (they name bodies as ``{0}``, ``{1}``: ``bodies`` in order).
 """
 
 from __future__ import annotations
@@ -38,15 +39,19 @@ UNSURE = (
 class Diagnostic:
     kind: str  # no_single_joint | weakly_excited | merged | dropped | world_base
     bodies: tuple[int, ...]  # learner body ids (for ``merged``: the merged body; ``dropped``: none)
-    message: str
+    message: str  # names bodies as {0}, {1}, ...: ``bodies`` in order
     evidence: dict[str, float | int | None] = field(default_factory=dict)  # millimetres where a length
+
+    def text(self, body_id: dict[int, int] | None = None) -> str:
+        """The message, its bodies numbered by ``body_id`` (learner id -> model id; default: the learner's)."""
+        return self.message.format(*((body_id or {}).get(b, b) for b in self.bodies))
 
     def doc(self, body_id: dict[int, int]) -> dict:
         """The JSON form, bodies renumbered by ``body_id`` (learner id -> model id)."""
         return {
             "kind": self.kind,
             "bodies": [body_id.get(b, b) for b in self.bodies],
-            "message": self.message,
+            "message": self.text(body_id),
             "evidence": self.evidence
             | ({"parent": body_id.get(p, p)} if isinstance(p := self.evidence.get("parent"), int) else {}),
         }
@@ -81,7 +86,7 @@ def unexplained(unconnected: list[int], fits: dict[tuple[int, int], JointFit]) -
     for b in unconnected:
         tried = [f for (_, child), f in fits.items() if child == b and np.isfinite(f.residual)]
         if not tried:
-            out.append(Diagnostic("no_single_joint", (b,), f"body {b} is seen in too few frames with any chain body"))
+            out.append(Diagnostic("no_single_joint", (b,), "body {0} is seen in too few frames with any chain body"))
             continue
         best = min(tried, key=lambda f: f.cost)
         model = "revolute" if best.residuals["revolute"] <= best.residuals["prismatic"] else "prismatic"
@@ -89,7 +94,7 @@ def unexplained(unconnected: list[int], fits: dict[tuple[int, int], JointFit]) -
             Diagnostic(
                 "no_single_joint",
                 (b, best.parent),
-                f"body {b} moves against body {best.parent} with {best.rot_dof} rotational and "
+                f"body {{0}} moves against body {{1}} with {best.rot_dof} rotational and "
                 f"{best.trans_dof} translational degrees of freedom; no single joint fits: the best, {model}, "
                 f"leaves {_shown(_mm(best.residuals[model]))} mm of {_shown(_mm(best.residuals['rigid']))} mm "
                 f"(noise {_shown(_mm(best.noise))} mm): two links moving as one body, or a link not found between them",
@@ -146,7 +151,7 @@ def weakly_excited(joints: list[JointFit]) -> list[Diagnostic]:
                 Diagnostic(
                     "weakly_excited",
                     (fit.child, fit.parent),
-                    f"the {fit.type} joint of body {fit.child} on body {fit.parent} moves it by "
+                    f"the {fit.type} joint of body {{0}} on body {{1}} moves it by "
                     f"{_shown(_mm(motion))} mm (RMS), less than {WEAK:g} times the {_shown(_mm(limit))} mm that "
                     "tells motion from noise: excite it more for a surer axis",
                     _evidence(fit),
@@ -162,7 +167,7 @@ def merged(body: int, fit: JointFit, sizes: tuple[int, int]) -> Diagnostic:
     return Diagnostic(
         "merged",
         (body,),
-        f"two moving clusters ({sizes[0]} and {sizes[1]} keypoints) were joined as body {body}: they moved "
+        f"two moving clusters ({sizes[0]} and {sizes[1]} keypoints) were joined as body {{0}}: they moved "
         f"{_shown(_mm(fit.residuals.get('rigid', np.nan)))} mm (RMS) against each other, within the "
         f"{_shown(_mm(limit))} mm rigid limit",
         _evidence(fit),

@@ -55,3 +55,10 @@ def test_a_small_end_body_turning_about_its_parents_own_axis_is_unsure(point, ax
     joints = [_fit(0, 1, 100.0, 1.0, 3.0), _fit(1, 2, 80.0, 1.0, 3.0, point=point, axis=axis)]
     joints[1] = dataclasses.replace(joints[1], point=np.array(point) + joints[0].point)
     assert dg.unsure_leaves(joints, np.array([500, 200, 15]), 30) == ([2] if unsure else [])
+
+
+def test_messages_name_bodies_as_the_model_numbers_them():
+    """The learner's body ids are not the model's (the base becomes 0): a message names the model's."""
+    d = dg.Diagnostic("no_single_joint", (3, 1), "body {0} moves against body {1}: no single joint fits")
+    assert d.doc({3: 2, 1: 0})["message"] == "body 2 moves against body 0: no single joint fits"
+    assert d.doc({3: 2, 1: 0})["bodies"] == [2, 0] and d.text() == "body 3 moves against body 1: no single joint fits"

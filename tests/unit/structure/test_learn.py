@@ -185,6 +185,8 @@ def test_a_body_no_single_joint_reaches_is_reported_with_its_evidence():
     e = reported["evidence"]
     assert reported["bodies"] == [doc["unconnected_bodies"][0], doc["chain"][0]] and e["parent"] == doc["chain"][0]
     assert e["rotation_dof"] >= 2 and "no single joint fits" in reported["message"]
+    child, parent = reported["bodies"]  # the message names the bodies as the model numbers them
+    assert reported["message"].startswith(f"body {child} moves against body {parent} with ")
     best = min(e["revolute_residual_mm"], e["prismatic_residual_mm"])
     assert best > e["limit_mm"] and best > 0.3 * e["rigid_residual_mm"]  # no joint model explains the motion
 
