@@ -282,9 +282,14 @@ def estimate_frames(
     with np.errstate(all="ignore"):
         r = np.where(use, r, np.nan)
         inlier = r <= 3 * scale
-        rms = np.sqrt(np.nanmean(np.where(inlier, r, np.nan) ** 2, axis=1))
-        rms = np.where(inlier.any(1), rms, np.sqrt(np.nanmean(r**2, axis=1))) * 1000
+        rms = np.where(inlier.any(1), _rms(np.where(inlier, r, np.nan)), _rms(r)) * 1000
     return Estimates(q, np.asarray(rms, np.float64), bodies, visible)
+
+
+def _rms(r: np.ndarray) -> np.ndarray:
+    """Per row (F,) the RMS of the finite entries of ``r`` (F, n), NaN where none (numpy's nanmean warns)."""
+    ok = np.isfinite(r)
+    return np.sqrt((np.where(ok, r, 0.0) ** 2).sum(1) / ok.sum(1))
 
 
 def estimate(

@@ -2,6 +2,7 @@
 robustness to wrong keypoints, and joints that cannot be observed."""
 
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
@@ -204,3 +205,14 @@ def test_a_model_without_joints_estimates_no_values():
     est = estimate_frames(base_only, m.tracks.points, m.tracks.visible)
     assert est.positions.shape == (10, 0)
     assert len(estimate(base_only, m.tracks.points[3], m.tracks.visible[3]).positions) == 0
+
+
+def test_a_model_without_joints_estimates_nothing_and_warns_nothing():
+    """A learn that joined no body to the base (a floating base) still serves: no values, no numpy warnings."""
+    X = np.random.default_rng(0).uniform(-0.1, 0.1, (12, 3))
+    model = KinematicModel(X=X, body=np.zeros(12, int), base=0, joint_types=[], parents=[], children=[],
+                           axes=np.zeros((0, 3)), points=np.zeros((0, 3)))  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = estimate_frames(model, np.full((3, 12, 3), np.nan), np.zeros((3, 12), bool))
+    assert got.positions.shape == (3, 0) and np.isnan(got.residual_mm).all()
