@@ -17,13 +17,17 @@ Body ids are the learner's (:class:`services.structure.learn.Learned`'s); the mo
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from services.structure.joints import JointFit
 
-WEAK = 3.0  # a joint's child moving less than this many times the rigid limit is weakly excited
+WEAK = 3.0  # a joint's child moving less than this many times the rigid limit is weakly excited, ...
+# ... unless a revolute joint turns it by TURNED radians RMS and it moves against every other body at least APART
+# times as much as against its parent: a small link turned far is excited, however few millimetres it moves
+TURNED, APART = 0.2, 1.5
 COAXIAL_RAD, COAXIAL_M = np.radians(5.0), 0.01  # two revolute axes this near in direction and line are one
 THIN = "a body whose keypoints mostly moved with other bodies once the chain was known"
 STRAY = "a small body that no single joint joins to the chain: a mix of links' points, or points tracked astray"
@@ -104,10 +108,13 @@ def _weak(fit: JointFit) -> bool:
     return fit.residuals.get("rigid", np.inf) < WEAK * fit.limit
 
 
-def unsure_leaves(joints: list[JointFit], counts: np.ndarray, small: int) -> list[int]:
+def unsure_leaves(
+    joints: list[JointFit], counts: np.ndarray, small: int, fits: Mapping[tuple[int, int], JointFit]
+) -> list[int]:
     """The children of chain ``joints`` with fewer than ``small`` keypoints (``counts`` by body), no child of
-    their own and a joint that is unsure: weakly excited, or leaving more than the noise allows (taken only for
-    explaining most of the motion). Learning drops them. The demo's UR5, seed 2, had 12 points of the shoulder
+    their own and a joint that is unsure: weakly excited (unless turned far, :func:`_turned`; ``fits``: the
+    chain's fits, (parent, child) -> fit), or leaving more than the noise allows (taken only for explaining most
+    of the motion). Learning drops them. The demo's UR5, seed 2, had 12 points of the shoulder
     and upper arm hung on the upper arm by a joint that moved them 7 mm RMS; with the queries of issue 19, its
     seed 2 had 15 points of three links hung on the world by a joint leaving 5.8 mm against a 3.3 mm limit. A
     revolute joint on the axis of its parent's own revolute joint is unsure too: its child's points lie about that
@@ -115,8 +122,27 @@ def unsure_leaves(joints: list[JointFit], counts: np.ndarray, small: int) -> lis
     upper arm about the shoulder-lift axis, 2.8 deg and 5 mm from it)."""
     parents = {j.parent for j in joints}
     above = {j.child: j for j in joints}
-    unsure = [j for j in joints if _weak(j) or j.residual > j.limit or _coaxial(j, above.get(j.parent))]
+    unsure = [
+        j
+        for j in joints
+        if (_weak(j) and not _turned(j, fits)) or j.residual > j.limit or _coaxial(j, above.get(j.parent))
+    ]
     return [j.child for j in unsure if j.child not in parents and counts[j.child] < small]
+
+
+def _turned(fit: JointFit, fits: Mapping[tuple[int, int], JointFit]) -> bool:
+    """A revolute joint turning its child by at least ``TURNED`` radians RMS (from the reference frame), the child
+    moving against every other body it was fitted to by at least ``APART`` times its motion against its parent
+    (no part of another body). The zoo's gantry, seed 2: its tool, a 2.4 cm bar tracked 2.9 mm off in motion,
+    turned by 0.28 rad RMS, moved 6.2 mm RMS on its joint against a 3.8 mm rigid limit, 2 times as much against
+    the trolley; a weak end body of the zoo's UR5 (seed 1, 5 points of the shoulder and 6 of the upper arm),
+    turned by 0.24 rad, moved 1.15 times as much against another body as against its parent."""
+    values = fit.values[np.isfinite(fit.values)]
+    if fit.type != "revolute" or not len(values) or np.sqrt(np.mean(values**2)) < TURNED:
+        return False
+    motion = fit.residuals.get("rigid", np.inf)
+    others = [f.residuals.get("rigid", np.inf) for (p, c), f in fits.items() if c == fit.child and p != fit.parent]
+    return all(o >= APART * motion for o in others)
 
 
 def _coaxial(fit: JointFit, parent: JointFit | None) -> bool:

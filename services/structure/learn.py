@@ -20,14 +20,15 @@ import numpy as np
 from services.structure import clustering as cl
 from services.structure import diagnostics as dg
 from services.structure.assign import reassign
-from services.structure.chain import Chain, build_chain, union_rigid
+from services.structure.chain import Chain, build_chain
 from services.structure.estimator import estimate_frames
-from services.structure.joints import Body, JointFit, analyse_pair, turn
+from services.structure.joints import Body, JointFit, analyse_pair
 from services.structure.kinematics import KinematicModel
+from services.structure.merge import merge_rigid
 from services.structure.noise import NoiseModel, from_jitter, from_static, from_static_frames
 from services.structure.refine import refine
 from services.structure.second_look import loose_clusters, second_look
-from services.structure.segment import pose_body, split
+from services.structure.segment import split
 from services.structure.statistics import rigidity
 from services.structure.world import fixed, with_base
 from shared.rig import Camera
@@ -135,14 +136,15 @@ def learn(
         least = [max(config.min_body, KEPT_SHARE * len(body.X)) for body in built.bodies]
         thin = [b for b in range(len(built.bodies)) if counts[b] < least[b] and b != built.base]
         small = config.apart_min_tracks
-        unsure = [b for b in dg.unsure_leaves(built.chain.joints, counts, small) if b not in thin]
+        unsure = [b for b in dg.unsure_leaves(built.chain.joints, counts, small, built.chain.fits) if b not in thin]
         stray = [b for b in dg.stray(built.chain.unconnected, counts, small) if b not in thin + unsure]
         if not thin + unsure + stray:
             break
         labels = np.where(np.isin(built.kinematics.body, thin + unsure + stray), -1, built.kinematics.body)
         kept = np.unique(labels[labels >= 0])
-        try:
-            again = _built(tracks, np.where(labels >= 0, np.searchsorted(kept, labels), -1), config, noise, level)
+        try:  # the bodies kept are posed whole: split again, a body can leave a part that reassignment empties
+            relabelled = np.where(labels >= 0, np.searchsorted(kept, labels), -1)
+            again = _built(tracks, relabelled, config, noise, level, len(kept))
         except LearnError:  # without them nothing moves, or nothing is posed: they are what was seen
             break
         if len(again.chain.unconnected) > len(built.chain.unconnected):  # the body held the chain together
@@ -167,9 +169,11 @@ def _second_look(tracks: Tracks3D, built: _Built, config: LearnConfig, noise: No
         return built
     args = (noise, c.reference_frame, c.min_body, c.threshold, c.gamma, c.min_pair_frames)
 
+    learned = int(built.kinematics.body.max()) + 1  # the bodies learned so far, posed whole (no split)
+
     def build(labels: np.ndarray) -> _Built:
         try:
-            return _built(tracks, labels, config, noise, level)
+            return _built(tracks, labels, config, noise, level, learned)
         except LearnError:
             return built
 
@@ -187,9 +191,13 @@ class _Built:
     diagnostics: list[dg.Diagnostic]
 
 
-def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: NoiseModel, level: float) -> _Built:
-    """From track ``labels`` (N,) (-1 unassigned) to the model: bodies posed, stationary and rigidly joined ones
-    merged, joints fitted, the chain, its refinement, the keypoints reassigned, refined again, joint values."""
+def _built(
+    tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: NoiseModel, level: float, whole: int = 0
+) -> _Built:
+    """From track ``labels`` (N,) (-1 unassigned) to the model: bodies posed (clusters below ``whole`` whole:
+    bodies of a model learned before; the others split where they move as two parts), stationary and rigidly
+    joined ones merged, joints fitted, the chain, its refinement, the keypoints reassigned, refined again, joint
+    values."""
     ref = config.reference_frame
 
     def no_joint(a: Body, b: Body) -> bool:
@@ -199,7 +207,8 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     notes: list[dg.Diagnostic] = []
     pieces: list[tuple[Body, np.ndarray]] = []
     for b in range(labels.max() + 1):
-        found = split(tracks, np.flatnonzero(labels == b), ref, level, config.min_body, no_joint, config.split_clusters)
+        divide = config.split_clusters and b >= whole
+        found = split(tracks, np.flatnonzero(labels == b), ref, level, config.min_body, no_joint, divide)
         if not found:
             notes.append(
                 dg.dropped(int((labels == b).sum()), "a cluster not posed (on a line, or unseen at reference)")
@@ -214,49 +223,8 @@ def _built(tracks: Tracks3D, labels: np.ndarray, config: LearnConfig, noise: Noi
     notes += based
     if all(stationary):
         raise LearnError("no relative motion observed: every body stays still")
-    # merge the stationary bodies into one base, and clusters that turn out rigidly joined (the best fits first),
-    # but never two large clusters that turn against each other
-    pairs = [
-        (a, b) for a in range(len(bodies)) for b in range(len(bodies)) if a < b and stationary[a] and stationary[b]
-    ]
-    rigid, apart, fits = [], [], {}
-    for a in range(len(bodies)):
-        for b in range(a + 1, len(bodies)):
-            if stationary[a] or stationary[b]:
-                continue
-            fit = analyse_pair(a, b, bodies[a], bodies[b], tracks.frames, config.fit_tolerance)
-            if fit.type == "rigid":
-                rigid.append((fit.residual / max(fit.noise, 1e-9), a, b))
-                fits[a, b] = fit
-            elif (
-                min(len(members[a]), len(members[b])) >= config.apart_min_tracks
-                and turn(bodies[a], bodies[b]) >= config.apart_min_turn
-            ):
-                apart.append((a, b))
-    pairs += [(a, b) for _, a, b in sorted(rigid)]
-    group = union_rigid(len(bodies), pairs, apart)
-    if group.max() + 1 < len(bodies):  # pose again only the groups that merged
-        merged_bodies: list[Body] = []
-        merged_members: list[np.ndarray] = []
-        merged_stationary: list[bool] = []
-        for g in range(group.max() + 1):
-            parts = np.flatnonzero(group == g)
-            if len(parts) == 1:
-                got: tuple[Body, np.ndarray] | None = (bodies[parts[0]], members[parts[0]])
-            else:
-                got = pose_body(tracks, np.sort(np.concatenate([members[b] for b in parts])), ref, level)
-            if got is None:
-                notes.append(dg.dropped(sum(len(members[b]) for b in parts), "merged clusters not posed together"))
-            else:
-                notes += [
-                    dg.merged(len(merged_bodies), f, (len(members[a]), len(members[b])))
-                    for (a, b), f in fits.items()
-                    if group[a] == group[b] == g
-                ]
-                merged_bodies.append(got[0])
-                merged_members.append(got[1])
-                merged_stationary.append(any(stationary[b] for b in parts))
-        bodies, members, stationary = merged_bodies, merged_members, merged_stationary
+    bodies, members, stationary, merges = merge_rigid(tracks, bodies, members, stationary, config, level)
+    notes += merges
     labels = np.full(tracks.count, -1)
     for b, mem in enumerate(members):
         labels[mem] = b

@@ -64,7 +64,7 @@ def second_look(
     new = found >= 0
     new[labels >= 0] = False
     children = {j.child for j in tried.chain.joints} - set(tried.chain.unconnected)
-    unsure = set(dg.unsure_leaves(tried.chain.joints, counts, small))
+    unsure = set(dg.unsure_leaves(tried.chain.joints, counts, small, tried.chain.fits))
     keep = [b for b in children - unsure - set(_thin(tried, min_body)) if new[body == b].mean() > 0.5]
     if not keep:
         return built

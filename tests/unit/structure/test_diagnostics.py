@@ -34,12 +34,12 @@ def _fit(
 def test_an_end_body_is_unsure_when_small_and_its_joint_weak_or_misfit(rigid_mm, joint_mm, keypoints, unsure):
     joints = [_fit(0, 1, 100.0, 1.0, 3.0), _fit(1, 2, rigid_mm, joint_mm, 3.0)]
     counts = np.array([500, 200, keypoints])
-    assert dg.unsure_leaves(joints, counts, 30) == ([2] if unsure else [])
+    assert dg.unsure_leaves(joints, counts, 30, {}) == ([2] if unsure else [])
 
 
 def test_a_body_with_a_child_is_never_unsure():
     joints = [_fit(0, 1, 8.0, 5.8, 3.0), _fit(1, 2, 80.0, 1.0, 3.0)]
-    assert dg.unsure_leaves(joints, np.array([500, 10, 200]), 30) == []
+    assert dg.unsure_leaves(joints, np.array([500, 10, 200]), 30, {}) == []
 
 
 @pytest.mark.parametrize(
@@ -54,4 +54,22 @@ def test_a_small_end_body_turning_about_its_parents_own_axis_is_unsure(point, ax
     """A well excited, well fitted end joint on the axis of its parent's joint: its points lie about that joint."""
     joints = [_fit(0, 1, 100.0, 1.0, 3.0), _fit(1, 2, 80.0, 1.0, 3.0, point=point, axis=axis)]
     joints[1] = dataclasses.replace(joints[1], point=np.array(point) + joints[0].point)
-    assert dg.unsure_leaves(joints, np.array([500, 200, 15]), 30) == ([2] if unsure else [])
+    assert dg.unsure_leaves(joints, np.array([500, 200, 15]), 30, {}) == ([2] if unsure else [])
+
+
+@pytest.mark.parametrize(
+    ("turned", "elsewhere_mm", "unsure"),
+    [
+        (0.28, 12.0, False),  # turned far, moving twice as much against the base: a small link turned far
+        (0.28, 7.0, True),  # moving about as much against the base: possibly a part of it
+        (0.1, 12.0, True),  # turned little: weakly excited
+    ],
+)
+def test_a_weakly_moved_end_body_turned_far_is_sure(turned, elsewhere_mm, unsure):
+    """The zoo's gantry tool (seed 2): a 2.4 cm bar, 17 keypoints, turned by 0.28 rad RMS, moving 6.2 mm RMS on
+    its joint against a 3.8 mm rigid limit and twice that against the next body."""
+    t = np.linspace(0, 4 * np.pi, 40)
+    leaf = dataclasses.replace(_fit(1, 2, 6.2, 1.0, 3.8), values=turned * np.sqrt(2) * np.sin(t))
+    joints = [_fit(0, 1, 100.0, 1.0, 3.0), leaf]
+    fits = {(1, 2): leaf, (0, 2): _fit(0, 2, elsewhere_mm, 5.0, 3.8)}
+    assert dg.unsure_leaves(joints, np.array([500, 200, 17]), 30, fits) == ([2] if unsure else [])

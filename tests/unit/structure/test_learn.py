@@ -139,6 +139,35 @@ def test_a_body_emptied_by_reassignment_is_dropped_and_the_chain_learned_again(m
     assert np.degrees(angle_between(L.chain.joints[0].axis, (0, 0, 1), undirected=True)) < 0.5
 
 
+def test_learning_again_poses_the_bodies_kept_as_learned(monkeypatch):
+    """The bodies a model learned are posed whole when learning again without a dropped one: split again, a body
+    can leave a part that reassignment empties, and the model ends with an empty body (the zoo's gantry, seed 4:
+    a bridge body of 134 bridge and 12 rail points split again into two bodies, one of them left without a
+    keypoint, and the second look's model was refused for it)."""
+    import services.structure.learn as learn_module
+
+    joints = [Joint("revolute", (0, 0, 1), (0, 0, 0.15)), Joint("revolute", (0, 1, 0), (0, 0, 0.45), cycles=1.5)]
+    m = chain(joints, frames=80)
+    real_reassign, real_split, divided = learn_module.reassign, learn_module.split, []
+
+    def emptying(model, *args, **kwargs):  # the first reassignment takes every keypoint off the last body
+        got = real_reassign(model, *args, **kwargs)
+        if False not in divided:
+            got = dataclasses.replace(got, body=np.where(got.body == model.children[-1], -1, got.body))
+        return got
+
+    def splitting(*args):  # each cluster's split: whether it may divide
+        divided.append(args[-1])
+        return real_split(*args)
+
+    monkeypatch.setattr(learn_module, "reassign", emptying)
+    monkeypatch.setattr(learn_module, "split", splitting)
+    L = learn(m.tracks, LearnConfig(second_look=False))
+    assert divided == [True] * 3 + [False] * 2  # the first clusters split where they hold two parts; then not
+    assert len(L.bodies) == 2 and len(L.chain.joints) == 1
+    assert all(len(np.unique(m.label[L.labels == b])) == 1 for b in range(2))  # each body one link's points
+
+
 def test_a_thin_body_that_holds_the_chain_together_is_kept(monkeypatch):
     """Reassignment after a poorly fitted first chain can leave a middle link with few keypoints (the zoo's
     arm7, seed 2: link 3 kept 12 of 119). Learned again without it, the links beyond it move against the one
@@ -195,7 +224,7 @@ def test_a_relearn_that_leaves_nothing_moving_keeps_the_first_model(monkeypatch)
     import services.structure.learn as learn_module
 
     m = chain([Joint("revolute", (0, 0, 1), (0, 0, 0.15))], frames=60)
-    monkeypatch.setattr(learn_module.dg, "unsure_leaves", lambda joints, counts, least: [j.child for j in joints])
+    monkeypatch.setattr(learn_module.dg, "unsure_leaves", lambda joints, counts, least, fits: [j.child for j in joints])
     L = learn(m.tracks)
     assert len(L.bodies) == 2 and len(L.chain.joints) == 1
     _assert_bodies_match(L, m.label)
@@ -327,12 +356,15 @@ def test_a_small_body_no_joint_joins_is_dropped_saying_why():
     assert note.kind == "dropped" and note.evidence["keypoints"] == 12
 
 
-def test_a_small_link_tracked_worse_in_motion_than_still_gets_its_own_body():
+@pytest.mark.parametrize("on_axis", [False, True])
+def test_a_small_link_tracked_worse_in_motion_than_still_gets_its_own_body(on_axis):
     """A small end link (12 keypoints within 8 cm) whose tracks are 1 mm noisy standing still and 2 mm off moving,
     as a small part turning fast is tracked (the zoo's gantry tool: 2.9 mm off in motion, its pairs' distances
     varying twice what the still frames expect): its pairs fail the rigidity test, it forms no cluster, and the
     link was reported as part of the one before. Clustered again at a few times the noise (the second look), its
-    tracks form the body, joined to the chain by its own revolute joint."""
+    tracks form the body, joined to the chain by its own revolute joint. Centred on its joint's axis (the gantry's
+    tool, a bar turning about its middle), it moves 10 mm RMS for its 0.4 rad: under 3 times its 4 mm rigid
+    limit, yet turned far, and it is kept."""
     joints = [Joint("revolute", (0, 1, 0), (0, 0, 0.15)), Joint("revolute", (0, 0, 1), (0, 0, 0.45), cycles=1.5)]
     m = chain(joints, frames=80, dropout=0.0)
     rng = np.random.default_rng(3)
@@ -340,7 +372,8 @@ def test_a_small_link_tracked_worse_in_motion_than_still_gets_its_own_body():
     keep = np.concatenate([np.flatnonzero(m.label < 2), small])
     centre = m.tracks.points[0, small].mean(0)
     P = m.tracks.points[:, keep].astype(np.float64)
-    X = centre + 0.4 * (P[0, -12:] - centre)  # a link 8 cm across, moved by its link's poses
+    middle = np.array([0.0, 0.0, centre[2]]) if on_axis else centre
+    X = middle + 0.4 * (P[0, -12:] - centre)  # a link 8 cm across, moved by its link's poses
     P[:, -12:] = np.einsum("kij,nj->kni", m.poses[2][:, :3, :3], X) + m.poses[2][:, None, :3, 3]
     k = np.linspace(0, 1, len(P))[:, None, None]
     phase, freq = rng.uniform(0, 2 * np.pi, (2, 1, 12, 3)), rng.uniform(2, 5, (1, 12, 3))
