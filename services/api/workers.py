@@ -119,11 +119,13 @@ class WorkerPool:
                 log.info("estimate workers are back: image sets go to them again")
             request = EstimateRequest(served.model.version, stream, continues, uploads)
             try:
-                replies = list(
-                    self._session.get(
+                replies = [  # not zenoh's own "Timeout" (no replier): the worker did not answer in time
+                    r
+                    for r in self._session.get(
                         self._keys.estimate_worker(worker), payload=codec.encode(request), timeout=self._timeout_s
                     )
-                )
+                    if r.ok is not None or r.replier_id is not None
+                ]
             finally:
                 self._done(worker)
             if replies:

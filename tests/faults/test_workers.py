@@ -3,6 +3,7 @@ how it says so, and how the gateway's pool picks workers (a stream stays on its 
 cold start goes to the least busy, a worker gone hands its streams on afresh, a silent worker is a 504, none at
 all means estimating in the gateway)."""
 
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import msgspec
@@ -71,11 +72,11 @@ def test_a_worker_refuses_what_it_cannot_estimate_naming_the_problem(router, one
 
 class FakeWorker:
     """A worker on the bus that answers every image set with the same joint values and notes what it was asked
-    (stream, continues); ``silent``: drops every query unanswered."""
+    (stream, continues); ``silent``: drops every query unanswered; ``slow``: answers it that many seconds late."""
 
     def __init__(self, session: zenoh.Session, worker_id: str, silent: bool = False) -> None:
         self.asked: list[tuple[str | None, bool]] = []
-        self.silent = silent
+        self.silent, self.slow = silent, 0.0
         key = KEYS.estimate_worker(worker_id)
         self._queryable = session.declare_queryable(key, self._on_query)
         self._token = session.liveliness().declare_token(key)
@@ -84,6 +85,7 @@ class FakeWorker:
     def _on_query(self, query: zenoh.Query) -> None:
         request = codec.decode(query.payload.to_bytes(), EstimateRequest)
         self.asked.append((request.stream, request.continues))
+        time.sleep(self.slow)
         if not self.silent:
             query.reply(self._key, codec.encode(_state(request.model_version)))
 
@@ -127,6 +129,10 @@ def test_the_pool_keeps_a_stream_on_its_worker_and_hands_it_on_afresh(router, on
             with pytest.raises(Refused) as refused:
                 ask("s")
             assert refused.value.status == 504 and "did not answer" in refused.value.message
+            other.silent, other.slow = False, 3.0  # holds the query past the pool's 2 s: zenoh's own timeout
+            with pytest.raises(Refused) as refused:
+                ask("s")
+            assert refused.value.status == 504 and "did not answer" in refused.value.message, refused.value.message
         finally:
             pool.close()
 
