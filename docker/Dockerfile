@@ -32,13 +32,6 @@ RUN pip install --no-cache-dir --disable-pip-version-check --no-deps --no-build-
 FROM base AS runtime
 RUN useradd --create-home --uid 1000 obik && mkdir -p /data/models /data/datasets /data/bus && chown -R obik:obik /data
 COPY --from=build /opt/obik /opt/obik
-# numba's kernel of the estimate path compiled once, here: a worker's first estimate would otherwise compile it
-# (12.7 s for the depth sampling), past the gateway's wait for a worker's answer. numba reads a cache only from a
-# directory it may write, and checks the source's mtime, which a copy between stages changes.
-ENV NUMBA_CACHE_DIR=/opt/obik/numba-cache
-RUN python -c "import numpy as np; from services.tracker.lift import LiftConfig, sample_depth; \
-    sample_depth(np.ones((8, 8), np.float32), np.full((1, 2), 3.0), LiftConfig())" \
-    && chown -R obik:obik "$NUMBA_CACHE_DIR"
 USER obik
 WORKDIR /data
 CMD ["obik", "--help"]

@@ -18,11 +18,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
-import numba
 import numpy as np
 
 from shared.geometry import pixel_to_world
-from shared.masked import MAD_TO_SIGMA
+from shared.masked import MAD_TO_SIGMA, row_median
 from shared.rig import Camera
 from shared.tracks import Tracks3D
 
@@ -86,16 +85,44 @@ def _erode(mask: np.ndarray, size: int) -> np.ndarray:
 def sample_depth(depth: np.ndarray, uv: np.ndarray, config: LiftConfig) -> np.ndarray:
     """Depth (N,) metres at sub-pixel ``uv`` (N, 2), from the plane of the surface around it (module docstring);
     NaN where a pixel of the 2x2 cell is not in :func:`smooth_depth_mask`, which is evaluated in the windows
-    around the cells alone, not over the image. One numba loop over the points (a third of the vectorised
-    numpy's time for a gateway camera's 200 points, the same depths, and the GIL released for the cameras'
-    threads)."""
-    c = config
-    return _sample_depth(
-        np.ascontiguousarray(depth, np.float32),
-        np.ascontiguousarray(uv, np.float64).reshape(-1, 2),
-        c.edge_window // 2,
-        (c.d_min, c.d_max, c.edge_abs, c.edge_rel, c.plane_band_abs, c.plane_band_rel),
+    around the cells alone, not over the image."""
+    h, w = depth.shape
+    out = np.full(len(uv), np.nan, np.float32)
+    finite = np.isfinite(uv).all(1)
+    u = np.where(finite, uv[:, 0], -1.0)
+    v = np.where(finite, uv[:, 1], -1.0)
+    inside = finite & (u >= 0) & (v >= 0) & (u < w - 1) & (v < h - 1)
+    u0, v0 = np.floor(u[inside]).astype(int), np.floor(v[inside]).astype(int)
+    fu, fv = u[inside] - u0, v[inside] - v0
+    r = config.edge_window // 2
+    span = np.arange(-r, r + 2)  # the windows of both cell rows (columns) together
+    rows = np.clip(v0[:, None] + span, 0, h - 1)  # clipping repeats an edge pixel already in the window
+    cols = np.clip(u0[:, None] + span, 0, w - 1)
+    win = depth[rows[:, :, None], cols[:, None, :]]  # (M, 2r + 2, 2r + 2)
+    valid = np.isfinite(win) & (win >= config.d_min) & (win <= config.d_max)
+    hi = np.where(valid, win, 0.0)
+    lo = np.where(valid, win, 1e6)
+    e = config.edge_window
+    corners = np.empty((len(u0), 2, 2))
+    ok = np.ones(len(u0), bool)
+    for dy in (0, 1):
+        for dx in (0, 1):
+            d = win[:, r + dy, r + dx]
+            jump = hi[:, dy : dy + e, dx : dx + e].max((1, 2)) - lo[:, dy : dy + e, dx : dx + e].min((1, 2))
+            ok &= valid[:, r + dy, r + dx] & (jump <= config.edge_abs + config.edge_rel * np.nan_to_num(d))
+            corners[:, dy, dx] = d
+    d = (
+        corners[:, 0, 0] * (1 - fu) * (1 - fv)
+        + corners[:, 0, 1] * fu * (1 - fv)
+        + corners[:, 1, 0] * (1 - fu) * fv
+        + corners[:, 1, 1] * fu * fv
     )
+    ok &= np.isfinite(d)
+    d = np.where(ok, d, np.nan)
+    if ok.any():
+        d[ok] = _plane_depth(win[ok], valid[ok], span, fu[ok], fv[ok], d[ok], config)
+    out[np.flatnonzero(inside)] = d
+    return out
 
 
 PLANE_MIN_PIXELS = 6
@@ -103,97 +130,35 @@ PLANE_MIN_CUT = 0.001  # metres: pixels this near the plane always stay on it (t
 PLANE_MIN_DET = 1e-6  # the normal equations' determinant (pixel units) below which the pixels span no plane
 
 
-@numba.njit(cache=True, nogil=True)
-def _sample_depth(
-    depth: np.ndarray, uv: np.ndarray, r: int, c: tuple[float, float, float, float, float, float]
+def _plane_depth(
+    win: np.ndarray,
+    valid: np.ndarray,
+    span: np.ndarray,
+    fu: np.ndarray,
+    fv: np.ndarray,
+    d: np.ndarray,
+    config: LiftConfig,
 ) -> np.ndarray:
-    """:func:`sample_depth`, one point after another: the ``(2r + 2)``-wide window around each point's cell
-    (``r``: half the edge window), checked at the cell's corners, then the plane of its surface
-    (:func:`_plane_depth`). ``c``: the config's depth range, edge and plane band thresholds."""
-    d_min, d_max, edge_abs, edge_rel = np.float32(c[0]), np.float32(c[1]), np.float32(c[2]), np.float32(c[3])
-    band_abs, band_rel = c[4], c[5]  # the checks in float32, as the depth is; the plane in float64
-    h, w = depth.shape
-    e, S = 2 * r + 1, 2 * r + 2
-    out = np.full(len(uv), np.nan, np.float32)
-    win = np.empty((S, S), np.float32)
-    valid = np.empty((S, S), np.bool_)
-    for k in range(len(uv)):
-        u, v = uv[k, 0], uv[k, 1]
-        if not (np.isfinite(u) and np.isfinite(v) and u >= 0 and v >= 0 and u < w - 1 and v < h - 1):
-            continue
-        u0, v0 = int(np.floor(u)), int(np.floor(v))
-        fu, fv = u - u0, v - v0
-        for i in range(S):  # clipping repeats an edge pixel already in the window
-            row = min(max(v0 - r + i, 0), h - 1)
-            for j in range(S):
-                x = depth[row, min(max(u0 - r + j, 0), w - 1)]
-                win[i, j] = x
-                valid[i, j] = np.isfinite(x) and d_min <= x <= d_max
-        ok = True
-        for dy in range(2):
-            for dx in range(2):
-                hi, lo = np.float32(0.0), np.float32(1e6)  # an invalid pixel counts as 0 and as 1e6
-                for i in range(dy, dy + e):
-                    for j in range(dx, dx + e):
-                        if valid[i, j]:
-                            hi, lo = max(hi, win[i, j]), min(lo, win[i, j])
-                corner = win[r + dy, r + dx]
-                ok = ok and valid[r + dy, r + dx] and hi - lo <= edge_abs + edge_rel * corner
-        if not ok:
-            continue
-        d = (
-            win[r, r] * (1 - fu) * (1 - fv)
-            + win[r, r + 1] * fu * (1 - fv)
-            + win[r + 1, r] * (1 - fu) * fv
-            + win[r + 1, r + 1] * fu * fv
-        )
-        out[k] = _plane_depth(win, valid, r, fu, fv, d, band_abs + band_rel * d)
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
-def _plane_depth(win: np.ndarray, valid: np.ndarray, r: int, fu: float, fv: float, d: float, band: float) -> float:
-    """Depth at offsets ``fu``, ``fv`` from the window's cell corner: the plane of the pixels of ``win`` (S, S)
-    (``valid``, at offsets -r..r+1 in both axes) within ``band`` of the bilinear depth ``d``, fitted by least
-    squares, then again without the pixels off it by more than three robust sigmas; ``d`` where fewer than
-    ``PLANE_MIN_PIXELS`` pixels are on it, or they lie on one line."""
-    S = win.shape[0]
-    n = S * S
-    A, z, wt, res = np.empty((n, 3)), np.empty(n), np.empty(n), np.empty(n)
-    for i in range(S):
-        for j in range(S):
-            m = i * S + j
-            A[m, 0], A[m, 1], A[m, 2] = 1.0, j - r - fu, i - r - fv
-            z[m] = win[i, j] if valid[i, j] else 0.0
-            wt[m] = 1.0 if valid[i, j] and abs(z[m] - d) <= band else 0.0
-    coef: np.ndarray = np.zeros(3)
-    enough = False
+    """Depth (M,) at offsets ``fu``, ``fv`` from the windows' cell corner: the plane of the pixels of ``win``
+    (M, S, S) (``valid``, at offsets ``span`` (S,) in both axes) within the band around the bilinear depth ``d``
+    (M,), fitted by least squares, then again without the pixels off it by more than three robust sigmas; ``d``
+    where fewer than ``PLANE_MIN_PIXELS`` pixels are on it, or they lie on one line."""
+    x = np.broadcast_to(span[None, None, :] - fu[:, None, None], win.shape).reshape(len(d), -1)
+    y = np.broadcast_to(span[None, :, None] - fv[:, None, None], win.shape).reshape(len(d), -1)
+    z = np.where(valid, win, 0.0).reshape(len(d), -1).astype(np.float64)
+    A = np.stack([np.ones_like(x), x, y], -1)  # (M, S*S, 3): the plane's value at the position is its first term
+    band = config.plane_band_abs + config.plane_band_rel * d
+    w = (valid.reshape(len(d), -1) & (np.abs(z - d[:, None]) <= band[:, None])).astype(np.float64)
     for _ in range(2):
-        AtA = np.zeros((3, 3))
-        Atz = np.zeros(3)
-        for m in range(n):
-            for a in range(3):
-                Atz[a] += A[m, a] * wt[m] * z[m]
-                for b in range(3):
-                    AtA[a, b] += A[m, a] * wt[m] * A[m, b]
+        AtA = np.einsum("mki,mk,mkj->mij", A, w, A)
         # pixels on one line (a rod a pixel wide before a near surface) span no plane: the bilinear depth then
-        enough = wt.sum() >= PLANE_MIN_PIXELS and np.linalg.det(AtA) > PLANE_MIN_DET
-        if not enough:
-            AtA = np.eye(3)
-        coef = np.linalg.solve(AtA, Atz)
-        on = 0
-        for m in range(n):
-            res[m] = abs(z[m] - (A[m, 0] * coef[0] + A[m, 1] * coef[1] + A[m, 2] * coef[2]))
-            on += wt[m] > 0
-        mad = 0.0  # for a window without pixels on the plane
-        if on:
-            kept = np.sort(res[wt > 0])
-            mad = 0.5 * (kept[(on - 1) // 2] + kept[on // 2])
-        cut = max(3 * MAD_TO_SIGMA * mad, PLANE_MIN_CUT)
-        for m in range(n):
-            if res[m] > cut:
-                wt[m] = 0.0
-    return coef[0] if enough else d
+        enough = (w.sum(1) >= PLANE_MIN_PIXELS) & (np.linalg.det(AtA) > PLANE_MIN_DET)
+        AtA[~enough] = np.eye(3)
+        coef = np.linalg.solve(AtA, np.einsum("mki,mk,mk->mi", A, w, z)[..., None])[..., 0]
+        r = np.abs(z - np.einsum("mki,mi->mk", A, coef))
+        mad = np.nan_to_num(row_median(r, w > 0))  # 0 for a window without pixels on the plane
+        w = w * (r <= np.maximum(3 * MAD_TO_SIGMA * mad, PLANE_MIN_CUT)[:, None])
+    return np.where(enough, coef[:, 0], d)
 
 
 def reject_jumps(points: np.ndarray, visible: np.ndarray, ref_frame: int, config: LiftConfig) -> np.ndarray:
