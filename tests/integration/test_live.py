@@ -175,8 +175,10 @@ def test_servo_on_live_estimates_reaches_the_target(live, learned):
     ranges = np.array([j["range"] for j in ModelStore(tmp / "model").load().doc["joints"]])
     start = dict(zip(["joint_1", "joint_2"], 0.8 * ranges[:, 1], strict=True))
     goal = dict(zip(["joint_1", "joint_2"], 0.8 * ranges[:, 0], strict=True))
-    # estimates may be seconds apart: the follower re-anchors (a cold start) once the arm stands still
-    first = servo(live, ServoConfig(target=start, kp=2.0, kd=0.0, tolerance_rad=0.02, stale_s=10.0))
+    # estimates may be seconds apart: the follower re-anchors (a cold start) once the arm stands still; and in a
+    # fresh checkout the api's first estimates compile numba's kernels (seconds each; twice a clean clone's run
+    # lost its estimates for over 10 s here, the same tree's second run passed)
+    first = servo(live, ServoConfig(target=start, kp=2.0, kd=0.0, tolerance_rad=0.02, stale_s=30.0))
     assert first.verdict == "converged"
     run = servo(live, ServoConfig(target=goal, kp=1.0, kd=[1.0, 0.5], timeout_s=60.0, stale_s=10.0), first.joint_map)
     assert run.verdict == "converged", run.verdict
