@@ -36,6 +36,8 @@ from services.sim.recorder import record
 from services.sim.scene import zoo_mjcf, zoo_names
 from services.sim.simulator import SimConfig, Simulation
 from services.structure import evaluate as ev
+from services.structure.cli import depth_views
+from services.structure.depth_check import checked
 from services.structure.learn import LearnConfig, learn
 from services.structure.model import build_model
 from services.tracker.pipeline import TrackConfig, track_dataset
@@ -83,8 +85,10 @@ def one_run(name: str, seed: int, args: argparse.Namespace, work: Path) -> dict[
     cameras = list(dataset.cameras)
     tracks = track_dataset(dataset, TrackConfig(ref_frame=ref))
     learned = learn(tracks, LearnConfig(), cameras=cameras, static_frames=ref)
+    motion = tracks.select_frames(range(ref, tracks.frames))
+    learned = checked(learned, motion, depth_views(dataset, range(ref, tracks.frames), motion.frames))
     reference = {c.id: (dataset.rgb(c.id, ref), depth_to_mm(np.nan_to_num(dataset.depth(c.id, ref)))) for c in cameras}
-    model = build_model(learned, tracks.select_frames(range(ref, tracks.frames)), cameras, reference)
+    model = build_model(learned, motion, cameras, reference)
     labels = model.kinematics.body  # the model's body of each track, -1 unassigned
     true_link, link_names = track_links(root, tracks, ref)
     joints = true_joints(doc)
@@ -104,6 +108,7 @@ def one_run(name: str, seed: int, args: argparse.Namespace, work: Path) -> dict[
     return {
         "exactly_right": not found,
         "problems": found,
+        "unseen_surfaces": sum(d["kind"] == "unseen_surface" for d in model.doc["diagnostics"]),
         "bodies": len(model.doc["bodies"]),
         "links": len(link_names),
         "tracks": tracks.count,

@@ -137,11 +137,21 @@ def mechanism_row(runs: list[dict[str, Any]]) -> dict[str, Any]:
         row[f"{kind}_held_out_not_estimated_share"] = float(np.mean(np.isnan(held))) if held else None
     row["wall_s_per_run"] = float(np.median([r["wall_s"] for r in runs]))
     row["failures"] = [
-        f"seed {r['seed']}: " + (r["error"] if r.get("error") else "; ".join(r["problems"]))
+        f"seed {r['seed']}: " + (r["error"] if r.get("error") else "; ".join(r["problems"])) + _said(r)
         for r in runs
         if not r.get("exactly_right")
     ]
+    row["wrong_runs_with_unseen_surface"] = sum(
+        1 for r in runs if not r.get("exactly_right") and r.get("unseen_surfaces")
+    )
+    row["right_runs_with_unseen_surface"] = sum(1 for r in runs if r.get("exactly_right") and r.get("unseen_surfaces"))
     return row
+
+
+def _said(run: dict[str, Any]) -> str:
+    """What the learn said of a wrong run's missing links: the surfaces its depth check found unexplained."""
+    n = run.get("unseen_surfaces", 0)
+    return f" (said: {n} unseen surface{'s' if n > 1 else ''})" if n else ""
 
 
 def _cell(x: float | None, digits: int = 2) -> str:

@@ -6,6 +6,7 @@ millimetres, 0 = invalid), and for simulated data ``DIR/scene.xml`` and ``DIR/gr
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -124,6 +125,15 @@ class Dataset:
     def depth(self, camera_id: str, k: int) -> np.ndarray:
         """(H, W) float32 metres, NaN where invalid."""
         return depth_from_mm(read_depth_mm(self.root / camera_id / "depth" / frame_name(k)))
+
+    def depth_mm(self, frames: Sequence[int]) -> np.ndarray:
+        """(C, K, H, W) uint16 millimetres (0 where invalid) of every camera, in ``cameras`` order, in ``frames``."""
+        return np.stack(
+            [
+                np.stack([read_depth_mm(self.root / c.id / "depth" / frame_name(k)) for k in frames])
+                for c in self.cameras
+            ]
+        )
 
     def load_camera(self, camera_id: str, frames: range) -> tuple[np.ndarray, np.ndarray]:
         """RGB (T, H, W, 3) uint8 and depth (T, H, W) float32 metres of one camera."""

@@ -116,7 +116,9 @@ class TrackSet(msgspec.Struct, frozen=True):
     segment. ``points``: (T, N, 3) float32 world metres (NaN where not observed); ``visible``: (T, N) bool;
     ``camera``: (N,) int16 index into ``cameras``; ``descriptors``: (N, 32) uint8; ``uv``: (T, N, 2) float32
     pixels; ``reference_rgb`` (C, H, W, 3) uint8 and ``reference_depth_mm`` (C, H, W) uint16: every camera's
-    first motion frame, the model's reference frame."""
+    first motion frame, the model's reference frame. ``check_depth_mm`` (C, K, H, W) uint16: every camera's depth
+    at the ``check_frames`` (K,) motion frames (0: the reference), what the learned bodies are checked against
+    (:func:`shared.tracks.depth_check_frames`); None: not checked."""
 
     run_id: Name
     static_frames: int
@@ -130,6 +132,8 @@ class TrackSet(msgspec.Struct, frozen=True):
     reference_depth_mm: np.ndarray
     force: bool = False  # the run's LearnRequest.force
     truth: SimJoints | None = None  # simulated runs whose every frame came with it
+    check_frames: list[int] = []
+    check_depth_mm: np.ndarray | None = None
 
 
 class JointState(msgspec.Struct, frozen=True):

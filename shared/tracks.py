@@ -12,6 +12,16 @@ from pathlib import Path
 
 import numpy as np
 
+DEPTH_CHECK_FRAMES = 12
+
+
+def depth_check_frames(frames: int, count: int = DEPTH_CHECK_FRAMES) -> np.ndarray:
+    """Which of ``frames`` learning frames (0: the reference) the learned bodies are checked against the depth
+    images in (:mod:`services.structure.depth_check`): ``count`` spread evenly after the reference."""
+    if frames < 2:
+        return np.zeros(0, int)
+    return np.unique(np.linspace(1, frames - 1, count).round().astype(int))
+
 
 class TracksError(ValueError):
     """A tracks file or array set that does not follow the contract; the message names the problem."""

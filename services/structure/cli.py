@@ -13,6 +13,7 @@ import numpy as np
 from services.errors import CliError
 from services.estimation.sequence import estimate_sequence, observe_dataset
 from services.structure import export as ex
+from services.structure.depth_check import DepthViews, checked
 from services.structure.evaluate import truth_arrays, truth_from_ground_truth
 from services.structure.learn import LearnConfig
 from services.structure.learn import learn as learn_tracks
@@ -24,7 +25,7 @@ from shared.codec import json_number
 from shared.dataset import Dataset, depth_to_mm
 from shared.progress import Progress
 from shared.rig import Camera, cameras_from_dicts
-from shared.tracks import Tracks3D, load_tracks
+from shared.tracks import Tracks3D, depth_check_frames, load_tracks
 
 
 def _tracks_of(
@@ -55,6 +56,11 @@ def learn(args: argparse.Namespace) -> int:
         learned = learn_tracks(tracks, config, static, cameras)
         reference = None
         if dataset is not None:
+            learned = checked(
+                learned,
+                tracks,
+                depth_views(dataset, dataset.frame_range(args.frames), tracks.frames, config.reference_frame),
+            )
             k = dataset.frame_range(args.frames).start + config.reference_frame
             reference = {
                 c.id: (dataset.rgb(c.id, k), depth_to_mm(np.nan_to_num(dataset.depth(c.id, k)))) for c in cameras
@@ -68,6 +74,18 @@ def learn(args: argparse.Namespace) -> int:
     print(json.dumps(_summary(model.doc), indent=2))
     _write_report(store, model, figures)
     return 0
+
+
+def depth_views(dataset: Dataset, frames: range, count: int, reference: int = 0) -> DepthViews:
+    """What the depth check needs of the first ``count`` of the learning ``frames`` of ``dataset``, the
+    ``reference``-th the reference."""
+    checked_frames = depth_check_frames(count)
+    return DepthViews.from_mm(
+        dataset.cameras,
+        dataset.depth_mm([frames[reference]])[:, 0],
+        checked_frames,
+        dataset.depth_mm([frames[int(k)] for k in checked_frames]),
+    )
 
 
 def _ground_truth(dataset: Dataset, frames: range, reference_frame: int) -> dict[str, np.ndarray]:

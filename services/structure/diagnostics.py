@@ -12,6 +12,9 @@
   the end of the chain on a weakly excited joint (``UNSURE``: :func:`unsure_leaves`).
 - ``world_base``: no body stood still, so the chain hangs from the world of the calibrated cameras, a base without
   keypoints (:func:`services.structure.world.with_base`).
+- ``unseen_surface``: a surface the depth images show moving as no learned body does (a link the keypoints
+  missed, or one merged into the body that best explains it: :mod:`services.structure.depth_check`), where it is
+  seen, how large it is and how many tracks start on it.
 Body ids are the learner's (:class:`services.structure.learn.Learned`'s); the model renumbers them, in the
 messages too (they name bodies as ``{0}``, ``{1}``: ``bodies`` in order).
 """
@@ -41,10 +44,10 @@ UNSURE = (
 
 @dataclass(frozen=True)
 class Diagnostic:
-    kind: str  # no_single_joint | weakly_excited | merged | dropped | world_base
+    kind: str  # no_single_joint | weakly_excited | merged | dropped | world_base | unseen_surface
     bodies: tuple[int, ...]  # learner body ids (for ``merged``: the merged body; ``dropped``: none)
     message: str  # names bodies as {0}, {1}, ...: ``bodies`` in order
-    evidence: dict[str, float | int | None] = field(default_factory=dict)  # millimetres where a length
+    evidence: dict[str, float | int | str | None] = field(default_factory=dict)  # millimetres where a length
 
     def text(self, body_id: dict[int, int] | None = None) -> str:
         """The message, its bodies numbered by ``body_id`` (learner id -> model id; default: the learner's)."""

@@ -15,6 +15,7 @@ from collections.abc import Mapping
 import numpy as np
 import zenoh
 
+from services.structure.depth_check import DepthViews, checked
 from services.structure.evaluate import truth_arrays, truths_of_run
 from services.structure.learn import LearnConfig, learn
 from services.structure.model import build_model, figures_arrays
@@ -94,6 +95,9 @@ class StructureService:
             learned = learn(tracks, config, cameras=cameras, static_frames=msg.static_frames)
             reference = {c.id: (msg.reference_rgb[i], msg.reference_depth_mm[i]) for i, c in enumerate(cameras)}
             motion = tracks.select_frames(range(msg.static_frames, tracks.frames))
+            if msg.check_depth_mm is not None:
+                views = DepthViews.from_mm(cameras, msg.reference_depth_mm, msg.check_frames, msg.check_depth_mm)
+                learned = checked(learned, motion, views)
             model = build_model(learned, motion, cameras, reference)
             figures = figures_arrays(learned)
             if msg.truth is not None:

@@ -26,6 +26,7 @@ from shared.messages import CameraInfo, FrameSet, RunStatus, SimJoints, TrackSet
 from shared.rig import Camera, save_rig
 from shared.runs import StatusReporter
 from shared.service import Rejections, Stop, guarded, spawn
+from shared.tracks import depth_check_frames
 
 log = logging.getLogger(__name__)
 POLL_S = 0.02
@@ -183,6 +184,7 @@ class TrackerService:
                 checkpoint=self.settings.checkpoint,
             )
             tracks = track_dataset(dataset, config)
+            checked = depth_check_frames(rec.frames - k)
             msg = TrackSet(
                 run_id=rec.run_id,
                 static_frames=k,
@@ -196,6 +198,8 @@ class TrackerService:
                 reference_depth_mm=np.stack([depth_to_mm(dataset.depth(c.id, k)) for c in rec.cameras]),
                 force=rec.force,
                 truth=run_truth(rec.truth, k),
+                check_frames=[int(f) for f in checked],
+                check_depth_mm=dataset.depth_mm([k + int(f) for f in checked]),
             )
             self._tracks.put(codec.encode(msg))
             self.status(rec.run_id, "done", "tracker", f"{tracks.count} tracks over {tracks.frames} frames")

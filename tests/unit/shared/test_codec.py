@@ -46,6 +46,8 @@ def _examples(rng):
             reference_rgb=rng.integers(0, 255, (1, 3, 4, 3), dtype=np.uint8),
             reference_depth_mm=rng.integers(0, 5000, (1, 3, 4), dtype=np.uint16),
             truth=_truth(rng, 5),
+            check_frames=[1, 2],
+            check_depth_mm=rng.integers(0, 5000, (1, 2, 3, 4), dtype=np.uint16),
         ),
         m.JointState: m.JointState(
             model_version="v1",
