@@ -83,7 +83,7 @@ def depth_views(dataset: Dataset, frames: range, count: int, reference: int = 0)
     return DepthViews.from_mm(
         dataset.cameras,
         dataset.depth_mm([frames[reference]])[:, 0],
-        checked_frames,
+        checked_frames.tolist(),
         dataset.depth_mm([frames[int(k)] for k in checked_frames]),
     )
 

@@ -153,35 +153,32 @@ def unexplained(
             better = share < best[todo]
             best[todo[better]], best_body[todo[better]] = share[better], b
             todo = todo[fails]
-        regions += _regions(
-            cam, c, views.reference[c], v[todo], u[todo], X[todo], best[todo], best_body[todo], uv, camera, labels
-        )
+        mine = np.zeros(0, int) if uv is None or camera is None else np.flatnonzero(camera == c)
+        starts = np.zeros((0, 2)) if uv is None else uv[mine]
+        mine_labels = np.zeros(len(mine), int) if labels is None else labels[mine]
+        found = (v[todo], u[todo], X[todo], best[todo], best_body[todo])
+        regions += _regions(cam, views.reference[c], found, starts, mine_labels)
     return sorted(regions, key=lambda r: -r.area_mm2)
 
 
 def _regions(
     cam: Camera,
-    c: int,
     reference: np.ndarray,
-    v: np.ndarray,
-    u: np.ndarray,
-    X: np.ndarray,
-    share: np.ndarray,
-    body: np.ndarray,
-    uv: np.ndarray | None,
-    camera: np.ndarray | None,
-    labels: np.ndarray | None,
+    found: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    starts: np.ndarray,
+    labels: np.ndarray,
 ) -> list[Region]:
-    """The connected sets of unexplained points ``(v, u)`` big enough to be regions."""
+    """The connected sets of the unexplained points ``found`` (pixel rows, columns, world points, shares seen
+    through, best bodies) big enough to be regions; ``starts`` (n, 2): the reference pixels of the camera's tracks,
+    ``labels`` (n,) their bodies."""
+    v, u, X, share, body = found
     mask = np.zeros(reference.shape, np.uint8)
     mask[v, u] = 1
     n, label = cv2.connectedComponents(cv2.dilate(mask, np.ones((STRIDE + 1, STRIDE + 1), np.uint8)), connectivity=8)
     of = label[v, u]
-    mine = np.zeros(0, int) if uv is None or camera is None else np.flatnonzero(camera == c)
-    if len(mine):
-        pu = np.clip(np.rint(uv[mine, 0]).astype(int), 0, reference.shape[1] - 1)
-        pv = np.clip(np.rint(uv[mine, 1]).astype(int), 0, reference.shape[0] - 1)
-        track_region = label[pv, pu]
+    pu = np.clip(np.rint(starts[:, 0]).astype(int), 0, reference.shape[1] - 1)
+    pv = np.clip(np.rint(starts[:, 1]).astype(int), 0, reference.shape[0] - 1)
+    track_region = label[pv, pu]
     out = []
     for i in range(1, n):
         sel = of == i
@@ -189,19 +186,19 @@ def _regions(
         area = float(np.sum((z / cam.K[0, 0]) * (z / cam.K[1, 1]))) * STRIDE**2 * 1e6
         if sel.sum() < MIN_POINTS or area < MIN_AREA_MM2:
             continue
-        on = mine[track_region == i] if len(mine) else mine
-        unassigned = int((labels[on] < 0).sum()) if labels is not None else 0
+        on = track_region == i
+        cx, cy, cz = X[sel].mean(0)
         out.append(
             Region(
                 camera=cam.id,
                 points=int(sel.sum()),
                 area_mm2=round(area, 1),
                 uv=(float(u[sel].mean()), float(v[sel].mean())),
-                centre=tuple(float(x) for x in X[sel].mean(0)),
+                centre=(float(cx), float(cy), float(cz)),
                 body=int(np.bincount(body[sel] + 1).argmax()) - 1,
                 seen_through=float(share[sel].mean()),
-                tracks=len(on),
-                unassigned=unassigned,
+                tracks=int(on.sum()),
+                unassigned=int((labels[on] < 0).sum()),
             )
         )
     return out

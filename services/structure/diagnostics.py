@@ -73,7 +73,7 @@ def _shown(x: float | None) -> str:
     return "?" if x is None else f"{x:.2f}"
 
 
-def _evidence(fit: JointFit) -> dict[str, float | int | None]:
+def _evidence(fit: JointFit) -> dict[str, float | int | str | None]:
     return {
         "parent": fit.parent,
         "rigid_residual_mm": _mm(fit.residuals.get("rigid", np.nan)),
