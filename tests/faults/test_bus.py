@@ -186,6 +186,55 @@ def test_a_broken_track_set_is_skipped_and_the_next_one_learned(router, tmp_path
         service.close()
 
 
+class _Said(list):
+    """A run status reporter that keeps what it is told, then tells it on."""
+
+    def __init__(self, reporter) -> None:
+        super().__init__()
+        self.reporter = reporter
+
+    def __call__(self, run, state, who, message=""):
+        self.append((run, state, message))
+        self.reporter(run, state, who, message)
+
+    def close(self) -> None:
+        self.reporter.close()
+
+
+def test_depth_check_images_that_fit_no_camera_fail_the_run_by_name_and_keep_the_model(
+    router, tmp_path, two_joint_model
+):
+    _, session = router
+    t = two_joint_model[0].tracks
+    good = TrackSet(
+        "run",
+        0,
+        [],
+        t.points,
+        t.visible,
+        t.camera.astype(np.int16),
+        t.descriptors,
+        t.uv,
+        np.zeros((0, 1, 1, 3), np.uint8),
+        np.zeros((0, 1, 1), np.uint16),
+    )
+    stop = Stop()
+    service = StructureService(session, StructureSettings(model_dir=tmp_path / "model"), stop)
+    said = _Said(service.status)
+    service.status = said  # type: ignore[assignment]
+    try:
+        first = service.learn(good)
+        bad = msgspec.structs.replace(
+            good, run_id="bad", check_frames=[1], check_depth_mm=np.zeros((1, 1, 2, 2), np.uint16)
+        )
+        assert first is not None and service.learn(bad) is None
+        assert service.current.version == first.version and service.store.load().version == first.version
+        assert said[-1][:2] == ("bad", "failed") and "depth check images" in said[-1][2], said[-1]
+    finally:
+        stop.set()
+        service.close()
+
+
 @pytest.mark.parametrize("dataset", ["/etc", "../outside", "a/../../b", ""])
 def test_the_sim_reads_datasets_only_from_its_root(router, tmp_path, dataset):
     endpoint, session = router
