@@ -152,11 +152,9 @@ def test_bad_models_are_never_persisted_and_never_stop_the_gateway(router, tmp_p
         bus.close()
 
 
-def test_a_broken_track_set_is_skipped_and_the_next_one_learned(router, tmp_path, two_joint_model):
-    endpoint, session = router
-    m, _ = two_joint_model
-    t = m.tracks
-    good = TrackSet(
+def _track_set(t) -> TrackSet:
+    """The track set of tracks ``t`` (no cameras, no reference images)."""
+    return TrackSet(
         "run",
         0,
         [],
@@ -168,6 +166,12 @@ def test_a_broken_track_set_is_skipped_and_the_next_one_learned(router, tmp_path
         np.zeros((0, 1, 1, 3), np.uint8),
         np.zeros((0, 1, 1), np.uint16),
     )
+
+
+def test_a_broken_track_set_is_skipped_and_the_next_one_learned(router, tmp_path, two_joint_model):
+    endpoint, session = router
+    m, _ = two_joint_model
+    good = _track_set(m.tracks)
     payload = codec.encode(good)
     broken = payload.replace(b'"offset"', b'"offzet"', 1)  # an array without its offset (a KeyError before)
     stop = Stop()
@@ -205,19 +209,7 @@ def test_depth_check_images_that_fit_no_camera_fail_the_run_by_name_and_keep_the
     router, tmp_path, two_joint_model
 ):
     _, session = router
-    t = two_joint_model[0].tracks
-    good = TrackSet(
-        "run",
-        0,
-        [],
-        t.points,
-        t.visible,
-        t.camera.astype(np.int16),
-        t.descriptors,
-        t.uv,
-        np.zeros((0, 1, 1, 3), np.uint8),
-        np.zeros((0, 1, 1), np.uint16),
-    )
+    good = _track_set(two_joint_model[0].tracks)
     stop = Stop()
     service = StructureService(session, StructureSettings(model_dir=tmp_path / "model"), stop)
     said = _Said(service.status)
