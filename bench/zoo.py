@@ -128,7 +128,7 @@ def one_run(name: str, seed: int, args: argparse.Namespace, work: Path) -> dict[
 
 def run_mechanism(name: str, args: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
     runs = []
-    for seed in range(1, args.seeds + 1):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         t = time.perf_counter()
         try:
             run = one_run(name, seed, args, tmp / f"{name}-{seed}")
@@ -144,7 +144,8 @@ def run_mechanism(name: str, args: argparse.Namespace, tmp: Path) -> list[dict[s
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", choices=mechanisms(), default=mechanisms(), metavar="NAME")
-    ap.add_argument("--seeds", type=int, default=5, help="seeds 1..N")
+    ap.add_argument("--seeds", type=int, default=5, help="how many seeds: S..S+N-1")
+    ap.add_argument("--first-seed", type=int, default=1, metavar="S", help="the first seed (default 1)")
     ap.add_argument("--frames", type=int, default=150, help="excitation frames of a learning run")
     ap.add_argument("--static", type=int, default=40, help="still frames before the excitation")
     ap.add_argument("--held-out-frames", type=int, default=60)
@@ -163,7 +164,9 @@ def main(argv: list[str] | None = None) -> None:
                 for h in r.get("held_out", {}).values():
                     del h["errors"]
             results[name] = {**rows, "runs_detail": runs}
-    config = {k: getattr(args, k) for k in ("seeds", "frames", "static", "held_out_frames", "width", "height")}
+    config = {
+        k: getattr(args, k) for k in ("seeds", "first_seed", "frames", "static", "held_out_frames", "width", "height")
+    }
     print(json.dumps({"benchmark": "zoo", "config": config, "mechanisms": results}, indent=2, default=float))
     sys.stderr.write("\nzoo\n" + markdown_table({n: r for n, r in results.items()}) + "\n")
 
