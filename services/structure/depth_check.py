@@ -235,6 +235,7 @@ def unseen(region: Region) -> dg.Diagnostic:
         {
             "camera": region.camera,
             "area_mm2": region.area_mm2,
+            "pixels": region.points * STRIDE**2,
             "pixel_u": round(region.uv[0], 1),
             "pixel_v": round(region.uv[1], 1),
             "x_m": round(region.centre[0], 4),

@@ -2,7 +2,8 @@
 and its figures, so that a person checking a model can look rather than read.
 
 - ``keypoints_<camera>.png``: each camera's reference image with the model's keypoints, a disc in its body's
-  colour, unassigned ones a grey cross (the paper's Fig. 1);
+  colour, unassigned ones a grey cross (the paper's Fig. 1), and a magenta ring about each surface the depth
+  check found moving as no body does (``unseen_surface`` diagnostics);
 - ``dissimilarity.png``: the dissimilarity matrix ``q`` sorted by cluster, white lines between clusters (Fig. 3);
 - ``dendrogram.png``: the complete-linkage dendrogram (its last merges) with the cut at the threshold (Fig. 2),
   heights as -log10(1 - q) (the merges that matter all have q near 1), and beside it how many clusters of
@@ -31,6 +32,7 @@ from services.structure.report_truth import AgainstTruth, against_truth
 from services.structure.report_truth import plot as truth_plot
 
 UNASSIGNED = (128, 128, 128)  # RGB
+UNSEEN = (255, 0, 255)  # RGB: the ring about an unseen surface
 MATRIX_MAX = 600  # pixels a side, at most, of the dissimilarity image
 DENDROGRAM_LEAVES = 60
 MIN_CLUSTER = 10  # keypoints: the learner's smallest body
@@ -65,6 +67,11 @@ def keypoint_image(model: Model, camera: int) -> np.ndarray | None:
     for i in on:
         if (b := int(model.kinematics.body[i])) >= 0:
             cv2.circle(rgb, pixels[i], 3, rgb8(b), -1, cv2.LINE_8)
+    for d in model.doc.get("diagnostics", []):
+        e = d.get("evidence", {})
+        if d["kind"] == "unseen_surface" and e.get("camera") == model.camera_ids[camera]:
+            radius = round(np.sqrt(e.get("pixels", 0) / np.pi)) + 6
+            cv2.circle(rgb, (round(e["pixel_u"]), round(e["pixel_v"])), radius, UNSEEN, 2, cv2.LINE_8)
     return rgb
 
 

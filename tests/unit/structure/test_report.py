@@ -59,6 +59,24 @@ def test_keypoints_are_drawn_in_their_bodies_colours_and_unassigned_ones_grey(le
     assert len({report.rgb8(b) for b in range(3)}) == 3  # bodies tell apart
 
 
+def test_an_unseen_surface_is_ringed_in_its_cameras_image(learned):
+    _, _, model = learned
+    unseen = {
+        "kind": "unseen_surface",
+        "bodies": [],
+        "message": "camera cam0: a surface ...",
+        "evidence": {"camera": "cam0", "pixels": 314, "pixel_u": 160.0, "pixel_v": 120.0},
+    }
+    other = {**unseen, "evidence": {**unseen["evidence"], "camera": "cam9", "pixel_u": 60.0}}
+    doc = {**model.doc, "diagnostics": [*model.doc.get("diagnostics", []), unseen, other]}
+    img = report.keypoint_image(dataclasses.replace(model, doc=doc), 0)
+    magenta = np.all(img == report.UNSEEN, axis=-1)
+    v, u = np.nonzero(magenta)
+    r = np.hypot(u - 160, v - 120)
+    assert len(r) > 50 and r.min() >= 14 and r.max() <= 18, (len(r), r.min(), r.max())  # radius sqrt(314/pi) + 6
+    assert not magenta[:, :100].any()  # the other camera's surface is not drawn here
+
+
 def test_the_sorted_dissimilarity_matrix_is_block_diagonal_for_the_clusters(learned):
     _, L, model = learned
     figures = figures_arrays(L)
