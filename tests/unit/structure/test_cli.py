@@ -1,4 +1,4 @@
-"""`obik learn` / `obik estimate` from tracks files: results, bad input, and the last good model kept."""
+"""`obik learn` / `obik estimate` from tracks files and a dataset: results, bad input, and the last good model kept."""
 
 import json
 
@@ -93,3 +93,14 @@ def test_estimate_without_a_model_names_the_problem(tmp_path, good_tracks, capsy
     path, _ = good_tracks
     assert main(["estimate", "--model", str(tmp_path / "nothing"), "--tracks", str(path)]) == 2
     assert "no model in" in capsys.readouterr().err
+
+
+def test_learn_from_a_dataset_checks_the_bodies_against_its_depth_images(tmp_path, image_model, capsys):
+    ds, _, _, _ = image_model
+    assert main(["learn", str(ds.root), "--out", str(tmp_path / "model")]) == 0
+    doc = json.loads((tmp_path / "model" / "model.json").read_text())
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["diagnostics"] == doc["diagnostics"]
+    # every moving surface is carried by a learned body: the shoulder lift moves the whole arm above it as one
+    assert not [d for d in doc["diagnostics"] if d["kind"] == "unseen_surface"], doc["diagnostics"]
+    assert [j["type"] for j in doc["joints"]] == ["revolute"]
