@@ -212,7 +212,8 @@ def checked(learned: Learned, tracks: Tracks3D, views: DepthViews) -> Learned:
         raise ValueError(
             f"the depth check's cameras {sorted(index)} miss some of the tracks' {list(tracks.camera_ids)}"
         )
-    camera = np.array([index[cid] for cid in tracks.camera_ids], int)[tracks.camera.astype(int)]
+    order = np.array([index[cid] for cid in tracks.camera_ids], int)  # tracks without camera ids: the views' order
+    camera = order[tracks.camera.astype(int)] if len(order) else tracks.camera.astype(int)
     if len(views.frames) and not 0 <= views.frames.min() <= views.frames.max() < tracks.frames:
         raise ValueError(f"depth check frames {views.frames.tolist()} outside the {tracks.frames} learning frames")
     ref = learned.config.reference_frame
