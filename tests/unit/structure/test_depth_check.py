@@ -1,18 +1,23 @@
 """The depth check against a scene of known motion: a plate sliding in front of a wall, a narrow bar on it sliding
 along the plate. With the plate's body alone the bar is a region no body explains, where the bar is; with the
-bar's body too, or where nothing moves, no region."""
+bar's body too, or where nothing moves, no region. A learned model checked says each region, and views that do
+not fit its tracks are refused."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from services.structure import depth_check as dc
 from services.structure.joints import Body
+from services.structure.learn import learn
 from services.structure.rigid import BodyPoses
 from shared.geometry import intrinsics_from_fovy
 from shared.rig import Camera
-from shared.tracks import depth_check_frames
+from shared.tracks import Tracks3D, depth_check_frames
+from tests.unit.structure.synthetic import Joint, chain
 
 W, H, FRAMES = 320, 240, 40
 WALL, PLATE_Z, BAR_Z = 2.0, 1.0, 0.97
@@ -92,3 +97,22 @@ def test_the_tracks_that_start_on_a_region_are_counted(views):
 def test_depth_views_of_the_wrong_shape_are_refused():
     with pytest.raises(ValueError, match="do not fit 1 cameras and 2 frames"):
         dc.DepthViews.from_mm((CAMERA,), np.zeros((1, H, W), np.uint16), [1, 2], np.zeros((1, 3, H, W), np.uint16))
+
+
+def test_checked_says_each_region_and_refuses_views_that_do_not_fit_the_tracks(views):
+    m = chain([Joint("revolute", (0, 0, 1), (0, 0, 0.15))], frames=FRAMES)
+    n = m.tracks.count
+    tracks = Tracks3D.create(
+        m.tracks.points, m.tracks.visible, np.zeros(n, int), np.zeros((FRAMES, n, 2)), None, ("cam",)
+    )
+    learned = learn(tracks)
+    regions = dc.unexplained(views, learned.bodies)  # the plate and the bar: no body of this chain carries them
+    said = [d for d in dc.checked(learned, tracks, views).diagnostics if d.kind == "unseen_surface"]
+    assert regions and [d.evidence["area_mm2"] for d in said] == [r.area_mm2 for r in regions]
+
+    elsewhere = Tracks3D.create(tracks.points, tracks.visible, tracks.camera, tracks.uv, None, ("other",))
+    with pytest.raises(ValueError, match="miss some of the tracks' \\['other'\\]"):
+        dc.checked(learned, elsewhere, views)
+    late = replace(views, frames=views.frames + FRAMES)
+    with pytest.raises(ValueError, match="outside the 40 learning frames"):
+        dc.checked(learned, tracks, late)
