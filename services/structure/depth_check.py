@@ -25,7 +25,7 @@ import numpy as np
 
 from services.structure import diagnostics as dg
 from services.structure.joints import Body
-from shared.geometry import depth_to_world, invert_transform
+from shared.geometry import depth_to_world, world_to_pixel
 from shared.rig import Camera
 
 if TYPE_CHECKING:
@@ -103,18 +103,13 @@ def _seen_through(
     """For points ``X`` (n, 3) carried by poses ``R`` (K, 3, 3), ``t`` (K, 3) (``valid`` (K,)) into the check
     frames' ``depth`` (K, H, W): in how many frames the camera sees through them, and in how many it tells
     (sees them at their depth or through them)."""
-    T_cam_world = invert_transform(camera.T_world_cam)
     H, W = depth.shape[1:]
     through = np.zeros(len(X), int)
     told = np.zeros(len(X), int)
     for k in np.flatnonzero(valid):
-        p = (X @ R[k].T + t[k]) @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
-        z = p[:, 2]
-        ahead = z > 1e-6
-        zs = np.where(ahead, z, 1.0)
-        u = np.rint(camera.K[0, 0] * p[:, 0] / zs + camera.K[0, 2])
-        v = np.rint(camera.K[1, 1] * p[:, 1] / zs + camera.K[1, 2])
-        inside = ahead & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        uv, z = world_to_pixel(camera.K, camera.T_world_cam, X @ R[k].T + t[k])  # NaN pixels behind the camera
+        u, v = np.rint(uv[:, 0]), np.rint(uv[:, 1])
+        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
         seen = np.zeros(len(X), np.float32)
         seen[inside] = depth[k, v[inside].astype(int), u[inside].astype(int)]
         known = seen > 0

@@ -21,7 +21,7 @@ import zenoh
 from services.tracker.pipeline import TrackConfig, track_dataset
 from services.tracker.settings import TrackerSettings
 from shared import codec
-from shared.dataset import Dataset, depth_to_mm, frame_name, write_depth, write_rgb
+from shared.dataset import Dataset, frame_name, write_depth, write_rgb
 from shared.messages import CameraInfo, FrameSet, RunStatus, SimJoints, TrackSet, under
 from shared.rig import Camera, save_rig
 from shared.runs import StatusReporter
@@ -195,7 +195,7 @@ class TrackerService:
                 descriptors=tracks.descriptors,
                 uv=tracks.uv,
                 reference_rgb=np.stack([dataset.rgb(c.id, k) for c in rec.cameras]),
-                reference_depth_mm=np.stack([depth_to_mm(dataset.depth(c.id, k)) for c in rec.cameras]),
+                reference_depth_mm=dataset.depth_mm([k])[:, 0],
                 force=rec.force,
                 truth=run_truth(rec.truth, k),
                 check_frames=[int(f) for f in checked],
