@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 
 from services.errors import CliError
-from services.estimation.sequence import estimate_sequence, observe_dataset
 from services.structure import export as ex
 from services.structure.depth_check import DepthViews, checked
 from services.structure.evaluate import truth_arrays, truth_from_ground_truth
@@ -20,7 +19,6 @@ from services.structure.learn import learn as learn_tracks
 from services.structure.model import build_model, figures_arrays
 from services.structure.model_codec import Model
 from services.structure.store import ModelStore
-from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.codec import json_number
 from shared.dataset import Dataset, depth_to_mm
 from shared.progress import Progress
@@ -29,14 +27,17 @@ from shared.tracks import Tracks3D, depth_check_frames, load_tracks
 
 
 def _tracks_of(
-    path: Path, tracker: TrackConfig, frames: tuple[int, int | None] | None
+    path: Path, args: argparse.Namespace, frames: tuple[int, int | None] | None
 ) -> tuple[Tracks3D, list[Camera], Dataset | None]:
-    """Tracks of a tracks file or (tracked now) of a dataset directory."""
+    """Tracks of a tracks file or (tracked now, with ``args``' tracker) of a dataset directory."""
     if path.suffix == ".npz":
         tracks = load_tracks(path)
         if frames:
             tracks = tracks.select_frames(range(frames[0], frames[1] or tracks.frames))
         return tracks, [], None
+    from services.tracker.pipeline import TrackConfig, track_dataset  # the tracker's imports only where it tracks
+
+    tracker = TrackConfig(backend=args.tracker, checkpoint=args.checkpoint)
     dataset = Dataset.open(path)
     with Progress(f"tracking {path.name}", sys.stderr) as bar:
         tracks = track_dataset(dataset, tracker, dataset.frame_range(frames), bar.update)
@@ -49,9 +50,8 @@ def learn(args: argparse.Namespace) -> int:
     if not 0 < args.gamma <= 1:
         raise CliError(f"--gamma must lie in (0, 1], got {args.gamma}")
     try:
-        tracker = TrackConfig(backend=args.tracker, checkpoint=args.checkpoint)
-        tracks, cameras, dataset = _tracks_of(args.tracks or args.dataset, tracker, args.frames)
-        static = _tracks_of(args.static, tracker, None)[0] if args.static else None
+        tracks, cameras, dataset = _tracks_of(args.tracks or args.dataset, args, args.frames)
+        static = _tracks_of(args.static, args, None)[0] if args.static else None
         config = LearnConfig(clustering=args.clustering, gamma=args.gamma)
         learned = learn_tracks(tracks, config, static, cameras)
         reference = None
@@ -135,6 +135,8 @@ def _summary(doc: dict) -> dict:
 
 
 def estimate(args: argparse.Namespace) -> int:
+    from services.estimation.sequence import estimate_sequence, observe_dataset  # the tracker's imports, here only
+
     if (args.dataset is None) == (args.tracks is None):
         raise CliError("give either a DATASET or --tracks TRACKS.npz")
     try:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -206,9 +207,14 @@ def _built(
 
     notes: list[dg.Diagnostic] = []
     pieces: list[tuple[Body, np.ndarray]] = []
-    for b in range(labels.max() + 1):
+
+    def parts(b: int) -> list[tuple[Body, np.ndarray]]:
         divide = config.split_clusters and b >= whole
-        found = split(tracks, np.flatnonzero(labels == b), ref, level, config.min_body, no_joint, divide)
+        return split(tracks, np.flatnonzero(labels == b), ref, level, config.min_body, no_joint, divide)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:  # clusters split apart from each other, one per core
+        split_clusters = list(pool.map(parts, range(labels.max() + 1)))
+    for b, found in enumerate(split_clusters):
         if not found:
             notes.append(
                 dg.dropped(int((labels == b).sum()), "a cluster not posed (on a line, or unseen at reference)")
