@@ -42,8 +42,8 @@ def dot_size(model: mujoco.MjModel) -> float:
 
 def mesh_primitives(spec: mujoco.MjSpec, geoms: list[mujoco.MjsGeom], model: mujoco.MjModel, dot: float) -> None:
     """Make the primitive ``geoms`` of ``spec`` (compiled as ``model``) mesh geoms of the same surface and place
-    (size and ``fromto`` resolved by the compiler), each with a user mesh of its own, box-projected with dots
-    ``dot`` metres across (:func:`box_projection`)."""
+    (sizes as compiled, ``fromto`` resolved), each with a user mesh of its own, box-projected with dots ``dot``
+    metres across (:func:`box_projection`)."""
     for geom in geoms:
         k = geom.id
         vertices, faces = primitive_mesh(mujoco.mjtGeom(model.geom_type[k]), model.geom_size[k])
@@ -52,8 +52,21 @@ def mesh_primitives(spec: mujoco.MjSpec, geoms: list[mujoco.MjsGeom], model: muj
         mesh.uservert, mesh.userface = vertices.ravel().tolist(), faces.ravel().tolist()
         mesh.usertexcoord = uv.ravel().tolist()
         geom.type, geom.meshname = mujoco.mjtGeom.mjGEOM_MESH, mesh.name
-        geom.fromto = [np.nan] * 6
-        geom.pos, geom.quat = model.geom_pos[k].tolist(), model.geom_quat[k].tolist()
+        _resolve_fromto(geom)
+
+
+def _resolve_fromto(geom: mujoco.MjsGeom) -> None:
+    """A ``fromto`` geom placed by ``pos`` and ``quat`` instead (a mesh geom has no ``fromto``): the segment's
+    middle, and the compiler's rotation of z along it, in what the geom is written in, its body or a
+    ``<frame>`` (the compiled pose is its body's, which a frame would apply a second time). Other geoms keep the
+    place they are written at."""
+    fromto = np.array(geom.fromto, np.float64)  # a copy: the spec's array is a view of the geom
+    if not np.isfinite(fromto).all():
+        return
+    quat = np.zeros(4)
+    mujoco.mju_quatZ2Vec(quat, fromto[:3] - fromto[3:])  # as the compiler turns it: z towards "from"
+    geom.fromto = [np.nan] * 6
+    geom.pos, geom.quat = ((fromto[:3] + fromto[3:]) / 2).tolist(), quat.tolist()
 
 
 def add_texture_coordinates(spec: mujoco.MjSpec, names: set[str], dot: float, model: mujoco.MjModel) -> None:

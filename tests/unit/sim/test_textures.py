@@ -144,3 +144,51 @@ def test_a_round_primitive_becomes_a_mesh_of_its_surface_and_shows_corners_not_s
     monkeypatch.setattr(sim_textures, "mesh_primitives", lambda spec, geoms, model, dot: None)
     streaked = _two_dimensional_share(build_scene(tmp_path / "p.xml", None, texture=True, rng=np.random.default_rng(0)))
     assert mapped > 0.15 and mapped > 5 * streaked, (mapped, streaked)  # measured 0.19 and 0.008
+
+
+FRAMED_MJCF = """<mujoco>
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="link" pos="0 0 0.05">
+      <joint name="j" axis="0 0 1"/>
+      <geom name="plain" type="box" size="0.03 0.02 0.01" pos="0.1 0 0" axisangle="0 0 1 0.5"/>
+      <frame pos="0.1 0 0" euler="0 0.4 0">
+        <geom name="framed" type="box" size="0.05 0.02 0.02" pos="0 0.05 0" zaxis="1 1 0"/>
+        <frame pos="0 0 0.1">
+          <geom name="nested_fromto" type="capsule" fromto="0 0 0 0.2 0 0.05" size="0.02"/>
+          <geom name="box_fromto" type="box" fromto="0 0.1 0 0 0.1 0.08" size="0.02 0.01"/>
+        </frame>
+      </frame>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+def _surfaces_world(scene) -> list[np.ndarray]:
+    """Each geom's surface points in the world: its mesh's vertices, or its primitive's."""
+    from services.sim.shapes import primitive_mesh
+
+    m, d = scene.model, scene.data
+    scene.set_qpos(np.array([0.3]))
+    out = []
+    for g in range(m.ngeom):
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+            k = m.geom_dataid[g]
+            v = m.mesh_vert[m.mesh_vertadr[k] : m.mesh_vertadr[k] + m.mesh_vertnum[k]]
+        else:
+            v = primitive_mesh(mujoco.mjtGeom(m.geom_type[g]), m.geom_size[g])[0]
+        out.append(v @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g])
+    return out
+
+
+def test_geoms_in_frames_keep_their_place_when_textured(tmp_path):
+    """Menagerie places geoms in ``<frame>`` elements: a primitive made a mesh keeps the place it is written at
+    (in its frame), not its body's compiled pose, which the frame would move a second time (a box 10 cm off);
+    ``fromto`` resolved in the frame, orientations by ``axisangle`` and ``zaxis`` kept."""
+    (tmp_path / "f.xml").write_text(FRAMED_MJCF)
+    plain = _surfaces_world(build_scene(tmp_path / "f.xml", None, texture=False, rng=np.random.default_rng(0)))
+    textured = build_scene(tmp_path / "f.xml", None, texture=True, rng=np.random.default_rng(0))
+    assert (textured.model.geom_type == mujoco.mjtGeom.mjGEOM_MESH).all()
+    for before, after in zip(plain, _surfaces_world(textured), strict=True):
+        np.testing.assert_allclose(after.min(0), before.min(0), atol=1e-4)
+        np.testing.assert_allclose(after.max(0), before.max(0), atol=1e-4)
