@@ -47,5 +47,7 @@ def record(args: argparse.Namespace) -> int:
             out = record_dataset(sim, args.out, bar.update)
     except ValueError as exc:
         raise CliError(str(exc)) from exc
+    except OSError as exc:
+        raise CliError(f"cannot write the recording {args.out}: {exc.strerror or exc}") from exc
     print(out)
     return 0

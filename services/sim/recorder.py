@@ -7,13 +7,14 @@ flight between the stages."""
 from __future__ import annotations
 
 import json
+import shutil
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from services.sim.ground_truth import ground_truth_doc
-from services.sim.render import Views
+from services.sim.render import RigRenderer, Views
 from services.sim.simulator import FPS, Simulation
 from shared.dataset import frame_name, write_depth, write_rgb
 from shared.rig import save_rig
@@ -26,11 +27,23 @@ class RecordError(ValueError):
 
 
 def record(sim: Simulation, out: Path, progress: Callable[[int, int], None] | None = None) -> Path:
-    """Render every frame of ``sim`` into ``out`` (which must be new or empty)."""
+    """Render every frame of ``sim`` into ``out`` (which must be new or empty); on failure ``out`` is removed."""
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise RecordError(f"output {out} exists and is not an empty directory")
-    out.mkdir(parents=True, exist_ok=True)
+    renderer = sim.renderer()  # first: where the scene cannot be rendered, nothing is written
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        _write(sim, out, renderer, progress)
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)  # it was new or empty: a run that failed leaves nothing in the way
+        raise
+    finally:
+        renderer.close()
+    return out
+
+
+def _write(sim: Simulation, out: Path, renderer: RigRenderer, progress: Callable[[int, int], None] | None) -> None:
     (out / "scene.xml").write_text(sim.scene.to_xml())
     save_rig(out / "rig.yaml", sim.cameras)
     (out / "ground_truth.json").write_text(json.dumps(ground_truth_doc(sim.scene, sim.qpos, FPS)))
@@ -58,16 +71,11 @@ def record(sim: Simulation, out: Path, progress: Callable[[int, int], None] | No
             for job in writing.popleft():
                 job.result()
 
-    renderer = sim.renderer()
-    try:
-        with ThreadPoolExecutor(max_workers=2) as writer, ThreadPoolExecutor(max_workers=1) as sensor:
-            for k, q in enumerate(sim.qpos):
-                sim.scene.set_qpos(q)
-                sensing.append(sensor.submit(sense, k, renderer.render()))
-                settle(IN_FLIGHT)
-                if progress:
-                    progress(k + 1, total)
-            settle(0)
-    finally:
-        renderer.close()
-    return out
+    with ThreadPoolExecutor(max_workers=2) as writer, ThreadPoolExecutor(max_workers=1) as sensor:
+        for k, q in enumerate(sim.qpos):
+            sim.scene.set_qpos(q)
+            sensing.append(sensor.submit(sense, k, renderer.render()))
+            settle(IN_FLIGHT)
+            if progress:
+                progress(k + 1, total)
+        settle(0)

@@ -41,6 +41,8 @@ class RigRenderer:
         self.scene = scene
         self.camera_ids = [c.id for c in cameras]
         self._cam_index = [scene.model.camera(c.id).id for c in cameras]
+        frame = scene.model.vis.global_  # the offscreen buffer at least the image size (dm_control's are 640x480)
+        frame.offwidth, frame.offheight = max(frame.offwidth, self.width), max(frame.offheight, self.height)
         self._renderer = mujoco.Renderer(scene.model, self.height, self.width)
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = reflections

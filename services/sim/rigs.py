@@ -113,17 +113,20 @@ def fit_view(points: np.ndarray, direction: np.ndarray, K: np.ndarray, width: in
 
 
 def default_rig(scene: Scene, qpos: np.ndarray, width: int, height: int) -> list[Camera]:
-    """Three cameras (``AZIMUTHS`` x ``ELEVATIONS``, world z up) fitted to the mechanism's volume over the
-    excitation ``qpos`` (T, J), all seeing all of it; a pure function of the scene and ``qpos``. A camera that
-    ``MIN_DEPTH`` keeps farther than the fit wants narrows its field of view (down to ``MIN_FOVY``) instead."""
+    """Three cameras (``AZIMUTHS`` x ``ELEVATIONS``, world z up; ids cam0, cam1, ... where the MJCF's cameras do
+    not take them) fitted to the mechanism's volume over the excitation ``qpos`` (T, J), all seeing all of it; a
+    pure function of the scene and ``qpos``. A camera that ``MIN_DEPTH`` keeps farther than the fit wants narrows
+    its field of view (down to ``MIN_FOVY``) instead."""
     points = mechanism_volume(scene, qpos)
+    taken = {scene.model.camera(i).name for i in range(scene.model.ncam)}
+    ids = [n for n in (f"cam{i}" for i in range(len(AZIMUTHS) + len(taken))) if n not in taken]
     cams = []
     for i, (az, el) in enumerate(zip(AZIMUTHS, ELEVATIONS, strict=True)):
         direction = np.array([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)])
         fovy = DEFAULT_FOVY
         for _ in range(6):
             K = intrinsics_from_fovy(fovy, width, height)
-            cam = Camera.create(f"cam{i}", width, height, K, fit_view(points, direction, K, width, height))
+            cam = Camera.create(ids[i], width, height, K, fit_view(points, direction, K, width, height))
             lo, hi, _ = image_extent(cam, points)
             fill = float(((hi - lo) / (np.array([width, height]) * (1 - MARGIN))).max())
             if fill > 0.97 or fovy <= MIN_FOVY:

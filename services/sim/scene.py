@@ -70,10 +70,25 @@ def load_spec(mjcf: Path | None) -> mujoco.MjSpec:
     try:
         spec = mujoco.MjSpec.from_file(str(path))
         _absolute_asset_dirs(spec, path)
+        _name_cameras(spec)
         spec.compile()
     except ValueError as exc:
-        raise SceneError(f"invalid MJCF {path}: {str(exc).splitlines()[0]}") from exc
+        raise SceneError(f"invalid MJCF {path}: {mujoco_message(exc)}") from exc
     return spec
+
+
+def mujoco_message(exc: Exception) -> str:
+    """MuJoCo's error on one line: what is wrong, and the element and line it is at (its second line)."""
+    return "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+
+
+def _name_cameras(spec: mujoco.MjSpec) -> None:
+    """Unnamed cameras named ``camera<index>`` (unless taken): a camera is rendered and listed by its name."""
+    taken = {c.name for c in spec.cameras}
+    for i, cam in enumerate(spec.cameras):
+        if not cam.name:
+            cam.name = next(n for n in (f"camera{i}", *(f"camera{i}_{k}" for k in range(1, 100))) if n not in taken)
+            taken.add(cam.name)
 
 
 def _absolute_asset_dirs(spec: mujoco.MjSpec, path: Path) -> None:
@@ -104,8 +119,6 @@ def add_cameras(spec: mujoco.MjSpec, cameras: Sequence[Camera]) -> None:
             quat=np.roll(quat_xyzw, 1),  # MuJoCo order [w, x, y, z]
             fovy=float(np.rad2deg(2 * np.arctan(cam.height / 2 / fy))),
         )
-    spec.visual.global_.offwidth = max([spec.visual.global_.offwidth, *[c.width for c in cameras]])
-    spec.visual.global_.offheight = max([spec.visual.global_.offheight, *[c.height for c in cameras]])
 
 
 def mjcf_cameras(model: mujoco.MjModel, width: int, height: int) -> list[Camera]:
@@ -116,7 +129,7 @@ def mjcf_cameras(model: mujoco.MjModel, width: int, height: int) -> list[Camera]
     for i in range(model.ncam):
         if model.cam_bodyid[i] != 0 or model.cam_mode[i] != mujoco.mjtCamLight.mjCAMLIGHT_FIXED:
             continue  # cameras that move with a body are not stationary
-        name = model.camera(i).name or f"cam{i}"
+        name = model.camera(i).name  # every camera is named (load_spec)
         R = data.cam_xmat[i].reshape(3, 3) @ FLIP_YZ
         K = intrinsics_from_fovy(np.deg2rad(model.cam_fovy[i]), width, height)
         cams.append(Camera.create(name, width, height, K, make_transform(R, data.cam_xpos[i])))
@@ -253,12 +266,14 @@ def build_scene(
         existing = {c.name for c in spec.cameras}
         clash = existing & {c.id for c in cameras}
         if clash:
-            raise SceneError(f"rig camera ids clash with MJCF cameras: {sorted(clash)}")
+            raise SceneError(
+                f"rig camera ids clash with the MJCF's own cameras: {sorted(clash)}: rename them in the rig"
+            )
         add_cameras(spec, cameras)
     try:
         scene = Scene(spec)
     except ValueError as exc:
-        raise SceneError(f"cannot compile the scene: {str(exc).splitlines()[0]}") from exc
+        raise SceneError(f"cannot compile the scene: {mujoco_message(exc)}") from exc
     if not scene.joints:
         held = f" (held at their initial pose: {', '.join(scene.held)})" if scene.held else ""
         raise SceneError(f"the MJCF has no hinge or slide joint to move{held}")

@@ -56,3 +56,18 @@ def test_existing_output_is_not_overwritten(tmp_path, capsys):
 def _write(path, text):
     path.write_text(text)
     return path
+
+
+def test_a_recording_that_fails_says_why_and_leaves_no_output_in_the_way(tmp_path, monkeypatch, capsys):
+    """Where a frame cannot be written (a full disk, say), one line says so and the partial dataset is removed:
+    the same command can run again."""
+    from services.sim import recorder
+
+    def full(path, image):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(recorder, "write_depth", full)
+    out = tmp_path / "out"
+    assert main(["sim", "record", "--out", str(out), "--frames", "2", "--width", "32", "--height", "24"]) == 2
+    assert f"cannot write the recording {out}: No space left on device" in capsys.readouterr().err
+    assert not out.exists()

@@ -66,3 +66,23 @@ def test_sim_record_says_which_mjcf_cameras_it_left_out(tmp_path, capsys):
     assert main([*args, "--width", "64", "--height", "48"]) == 0
     assert "the MJCF's cameras (front) are not used" in capsys.readouterr().err
     assert len(yaml.safe_load((out / "rig.yaml").read_text())["cameras"]) == 3
+
+
+def test_an_unnamed_world_camera_is_named_and_rendered_at_a_size_beyond_the_mjcfs_buffer(tmp_path):
+    """dm_control's models leave cameras unnamed and set an offscreen buffer of their own (``offwidth``): asked
+    for, such a camera renders at the size asked, under the name it is listed by."""
+    text = CARTPOLE.replace('<camera name="front"', "<camera").replace("<worldbody>", "<worldbody>", 1) % ""
+    text = text.replace("<option>", '<visual><global offwidth="32" offheight="24"/></visual><option>')
+    (tmp_path / "cart.xml").write_text(text)
+    sim = Simulation.prepare(SimConfig(mjcf=tmp_path / "cart.xml", mjcf_cameras=True, frames=2, width=64, height=48))
+    assert [c.id for c in sim.cameras] == ["camera0"]
+    frame = next(sim.frames())
+    assert frame.rgb.shape == (1, 48, 64, 3) and (frame.depth_mm > 0).any()
+
+
+def test_the_fitted_rig_takes_ids_the_mjcfs_cameras_leave_free(tmp_path):
+    path = tmp_path / "cart.xml"
+    path.write_text(CARTPOLE.replace('name="front"', 'name="cam0"') % "")
+    sim = Simulation.prepare(SimConfig(mjcf=path, frames=2, width=64, height=48))
+    assert [c.id for c in sim.cameras] == ["cam1", "cam2", "cam3"] and sim.unused_cameras == ("cam0",)
+    assert next(sim.frames()).rgb.shape[0] == 3

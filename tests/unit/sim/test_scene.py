@@ -50,6 +50,11 @@ def test_builtin_arm_has_the_ur5_joints_and_dimensions(ur5):
             r"no hinge or slide joint to move \(held at their initial pose: j \(ball\)\)",
         ),
         ("<mujoco><worldbody><body name='b'><geom size='.1'/></body></worldbody></mujoco>", "no hinge or slide"),
+        (  # MuJoCo's second line names the element and the line
+            "<mujoco><worldbody><body name='arm'><joint name='j' limited='true'/><geom size='.1'/></body></worldbody>"
+            "</mujoco>",
+            r"range\[0\] should be smaller than range\[1\] in joint; Element name 'j', id 0, line 1",
+        ),
     ],
 )
 def test_bad_mjcf_is_refused_with_a_clear_message(tmp_path, xml, match):
