@@ -5,8 +5,10 @@ A joint's pixel travel between two values ``a`` and ``b``: with every other join
 bodies it moves (the box corners of their geoms, see :func:`services.sim.rigs.geom_corners`) are projected into
 every camera at ``a`` and at ``b``; per camera the median over the points of their pixel displacement, then the
 median over the cameras. Each joint gets the smallest amplitude around home whose travel from ``home - A`` to
-``home + A`` reaches ``TARGET_PX`` (per 480 image rows), never below the trajectory's default amplitude and never
-beyond the joint's range or ``REVOLUTE_MAX`` / ``PRISMATIC_MAX`` of its half range.
+``home + A`` (from home to ``home + A`` or ``home - A`` for a joint that moves one way only,
+:func:`services.sim.trajectories.sides`) reaches ``TARGET_PX`` (per 480 image rows), never below the
+trajectory's default amplitude and never beyond the joint's range or ``REVOLUTE_MAX`` / ``PRISMATIC_MAX`` of its
+half range (twice that one way).
 
 Trajectories keep the shapes of :mod:`services.sim.trajectories` (:func:`unit_shape`), so a joint whose excursion
 keeps to one side of home travels about half of what its amplitude was chosen for (the report says what it
@@ -96,28 +98,24 @@ def travel_px(scene: Scene, cameras: Sequence[Camera], joint: int, a: float, b: 
 
 
 def amplitude_limits(scene: Scene) -> np.ndarray:
-    """Largest amplitude (J,) per joint: symmetric around home inside its range, at most ``REVOLUTE_MAX`` rad
-    or ``PRISMATIC_MAX`` of the half range."""
-    out = np.empty(len(scene.joints))
-    for i, j in enumerate(scene.joints):
-        lo, hi = j.range
-        cap = REVOLUTE_MAX if j.type == "revolute" else PRISMATIC_MAX * (hi - lo) / 2
-        out[i] = max(0.0, min(cap, scene.home[i] - lo, hi - scene.home[i]))
-    return out
+    """Largest amplitude (J,) per joint: inside its range the way(s) it moves, at most ``REVOLUTE_MAX`` rad or
+    ``PRISMATIC_MAX`` of the half range (twice that for a joint moving one way)."""
+    wide = np.where(trajectories.sides(scene) == 0, 1.0, 2.0)
+    cap = [REVOLUTE_MAX if j.type == "revolute" else PRISMATIC_MAX * np.ptp(j.range) / 2 for j in scene.joints]
+    return np.minimum(wide * np.array(cap), trajectories.room(scene))
 
 
 def default_amplitudes(scene: Scene) -> np.ndarray:
     """The trajectories' own amplitudes (J,): ``REVOLUTE_AMPLITUDE`` rad or ``PRISMATIC_FRACTION`` of the half
-    range, inside :func:`amplitude_limits`."""
-    wanted = np.array(
-        [
-            trajectories.REVOLUTE_AMPLITUDE
-            if j.type == "revolute"
-            else trajectories.PRISMATIC_FRACTION * (j.range[1] - j.range[0]) / 2
-            for j in scene.joints
-        ]
-    )
-    return np.minimum(wanted, amplitude_limits(scene))
+    range (twice that for a joint moving one way), inside :func:`amplitude_limits`."""
+    wide = np.where(trajectories.sides(scene) == 0, 1.0, 2.0)
+    wanted = [
+        trajectories.REVOLUTE_AMPLITUDE
+        if j.type == "revolute"
+        else trajectories.PRISMATIC_FRACTION * np.ptp(j.range) / 2
+        for j in scene.joints
+    ]
+    return np.minimum(wide * np.array(wanted), amplitude_limits(scene))
 
 
 def target_px(cameras: Sequence[Camera], per_480: float = TARGET_PX) -> float:
@@ -127,15 +125,16 @@ def target_px(cameras: Sequence[Camera], per_480: float = TARGET_PX) -> float:
 
 def choose_amplitudes(scene: Scene, cameras: Sequence[Camera], per_480: float = TARGET_PX) -> np.ndarray:
     """Amplitudes (J,) rad or m (module docstring): per joint the smallest one in [default, limit] whose
-    travel from ``home - A`` to ``home + A`` reaches the target, the limit where none does."""
+    travel over its reach (:func:`services.sim.trajectories.reach`) reaches the target, the limit where none
+    does."""
     floor, limit = default_amplitudes(scene), amplitude_limits(scene)
     target = target_px(cameras, per_480)
-    home = scene.home
+    home, side = scene.home, trajectories.sides(scene)
     out = floor.copy()
     for j in range(len(scene.joints)):
 
         def travel(a: float, j: int = j) -> float:
-            return travel_px(scene, cameras, j, home[j] - a, home[j] + a)
+            return travel_px(scene, cameras, j, *trajectories.reach(home[j], a, side[j]))
 
         if limit[j] <= floor[j] or travel(floor[j]) >= target:
             continue

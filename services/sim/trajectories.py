@@ -10,6 +10,10 @@ joint's parent body and its child link (unless the parent is the world body itse
 other interpenetration is a new contact. A trajectory with one is shrunk towards home, all joints together;
 one that still collides at the smallest excursion is refused, naming the pair, the joints that move it and
 what to change.
+
+A joint whose home is at or next to one end of its range (a gripper's slide closed at 0 of 0..4 cm, as Menagerie
+writes them without a keyframe; a knee straight at its stop) has no room around home: it moves to the side that
+has room only (:func:`sides`), its shape folded there, twice the amplitude of a joint moving both ways.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ MAX_SHRINKS = 12
 MIN_SCALE = SHRINK ** (MAX_SHRINKS - 1)  # the smallest excursion tried, as a share of the full one
 PENETRATION = 1e-4  # metres: interpenetration deeper than this is a contact
 HOME_GAP = 1e-3  # metres: bodies closer than this at home rest on each other
+ONE_SIDED = 0.1  # a joint whose room on one side of home is below this share of the other's moves one way only
 
 
 class TrajectoryError(ValueError):
@@ -51,15 +56,40 @@ class TrajectorySpec:
         raise TrajectoryError(f"unknown trajectory {text!r}: use static, single:<joint>, sequential or multisine")
 
 
-def _amplitudes(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """Per joint the largest symmetric excursion around home that stays in range, and the home pose."""
-    home = scene.home
-    amp = np.empty(len(scene.joints))
+def sides(scene: Scene) -> np.ndarray:
+    """Per joint (J,) the way it moves from home: 0 both ways, +1 up or -1 down only (module docstring)."""
+    out = np.zeros(len(scene.joints))
     for i, j in enumerate(scene.joints):
-        lo, hi = j.range
-        wanted = REVOLUTE_AMPLITUDE if j.type == "revolute" else PRISMATIC_FRACTION * (hi - lo) / 2
-        amp[i] = max(0.0, min(wanted, home[i] - lo, hi - home[i]))
-    return home, amp
+        down, up = scene.home[i] - j.range[0], j.range[1] - scene.home[i]
+        if min(down, up) < ONE_SIDED * max(down, up):
+            out[i] = 1.0 if up > down else -1.0
+    return out
+
+
+def room(scene: Scene) -> np.ndarray:
+    """Per joint (J,) how far it can move from home the way(s) it moves (:func:`sides`), inside its range."""
+    side = sides(scene)
+    out = np.empty(len(scene.joints))
+    for i, j in enumerate(scene.joints):
+        down, up = scene.home[i] - j.range[0], j.range[1] - scene.home[i]
+        out[i] = max(0.0, min(down, up) if side[i] == 0 else up if side[i] > 0 else down)
+    return out
+
+
+def reach(home: float, amplitude: float, side: float) -> tuple[float, float]:
+    """The lowest and highest value of a joint at ``home`` moving ``amplitude`` the way ``side`` says."""
+    if side == 0:
+        return home - amplitude, home + amplitude
+    return min(home, home + side * amplitude), max(home, home + side * amplitude)
+
+
+def _amplitudes(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Per joint the largest excursion from home (:func:`sides`) that stays in range, and the home pose."""
+    wide = np.where(sides(scene) == 0, 1.0, 2.0)
+    wanted = [
+        REVOLUTE_AMPLITUDE if j.type == "revolute" else PRISMATIC_FRACTION * np.ptp(j.range) / 2 for j in scene.joints
+    ]
+    return scene.home, np.minimum(wide * np.array(wanted), room(scene))
 
 
 def _shape(spec: TrajectorySpec, names: list[str], frames: int, rng: np.random.Generator) -> np.ndarray:
@@ -147,11 +177,13 @@ def excursion(
     amplitudes: np.ndarray,
     acceptable: Callable[[np.ndarray], bool] | None = None,
 ) -> np.ndarray:
-    """Joint values (T, J) ``home + s * amplitudes * shape`` (``shape`` (T, J) in [-1, 1], ``amplitudes`` (J,)
-    rad or m) for the largest ``s`` in 1, 0.8, ..., ``MIN_SCALE`` at which no frame has a new contact and
+    """Joint values (T, J) ``home + s * amplitudes * shape`` (``shape`` (T, J) in [-1, 1], folded to the side a
+    joint moves to where it moves one way, :func:`sides`; ``amplitudes`` (J,) rad or m) for the largest ``s`` in
+    1, 0.8, ..., ``MIN_SCALE`` at which no frame has a new contact and
     ``acceptable(q)`` (a per-frame check such as the rig's view) holds where given. Raises
     :class:`TrajectoryError` when none does, naming the colliding pair and the joints that move it."""
-    home = scene.home
+    home, side = scene.home, sides(scene)
+    shape = np.where(side == 0, shape, side * np.abs(shape))
     excused = excused_pairs(scene)
     scale = 1.0
     for _ in range(MAX_SHRINKS):

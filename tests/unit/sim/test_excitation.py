@@ -115,3 +115,38 @@ def test_record_reports_each_joint_on_stderr_and_only_the_path_on_stdout(tmp_pat
     names = ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"]
     assert [line.split()[1] for line in lines] == names
     assert all(" rad (range " in line and line.rstrip().endswith(("px", "may not be found")) for line in lines)
+
+
+AT_THE_STOPS = """<mujoco>
+  <worldbody>
+    <light pos="0 -1 2" dir="0 0.5 -1"/>
+    <geom type="box" size="0.1 0.1 0.02"/>
+    <body name="arm" pos="0 0 0.1">
+      <joint name="shoulder" axis="0 1 0" range="-90 90"/>
+      <geom type="box" size="0.02 0.02 0.1" pos="0 0 0.1"/>
+      <body name="shin" pos="0 0 0.2">
+        <joint name="knee" axis="0 1 0" range="-150 0"/>
+        <geom type="box" size="0.015 0.015 0.08" pos="0 0 0.08"/>
+        <body name="finger" pos="0 0 0.16">
+          <joint name="finger" type="slide" axis="1 0 0" range="0 0.04"/>
+          <geom type="box" size="0.01 0.01 0.02"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+def test_joints_at_a_stop_at_home_move_into_their_range(tmp_path):
+    """A gripper's slide closed at 0 of 0..4 cm and a knee straight at its stop (Menagerie and dm_control write
+    them so, without a keyframe) have no room about home: each moves one way, into its range, as far as a joint
+    moving both ways travels, and is not reported weak."""
+    (tmp_path / "stops.xml").write_text(AT_THE_STOPS)
+    sim = Simulation.prepare(SimConfig(mjcf=tmp_path / "stops.xml", frames=90, seed=3, width=W, height=H))
+    np.testing.assert_array_equal(trajectories.sides(sim.scene), [0, -1, 1])
+    knee, finger = sim.motions[1], sim.motions[2]
+    assert knee.high == pytest.approx(0.0, abs=1e-9) and knee.low < -1.0  # radians bent, from straight
+    assert finger.low == pytest.approx(0.0, abs=1e-9) and finger.high > 0.02  # metres open, from closed
+    assert not knee.weak and not finger.weak
+    lo, hi = np.array([j.range for j in sim.scene.joints]).T
+    assert np.all(sim.qpos >= lo - 1e-12) and np.all(sim.qpos <= hi + 1e-12)
