@@ -41,6 +41,11 @@ def record(args: argparse.Namespace) -> int:
             sys.stderr.write(
                 f"held at their initial pose: {', '.join(sim.scene.held)}: obik moves hinge and slide joints\n"
             )
+        for body, names in sim.scene.multi_joint.items():
+            sys.stderr.write(
+                f"body {body} has {len(names)} joints ({', '.join(names)}): obik learns one joint between two "
+                "links, so it will report this body as moving with more freedom than one joint has\n"
+            )
         if np.ptp(sim.qpos, axis=0).any():  # a static recording moves nothing: no joint to report
             sys.stderr.write("".join(f"excitation: {m.describe()}\n" for m in sim.motions))
         with Progress("rendering", sys.stderr) as bar:

@@ -176,6 +176,12 @@ class Scene:
             if j not in moved
         ]
         self._jointed = {int(m.jnt_bodyid[j]) for j in moved}
+        by_body: dict[str, list[str]] = {}
+        for joint in self.joints:
+            by_body.setdefault(joint.child_body, []).append(joint.name)
+        # bodies moved by two or more joints of their own (a planar base on two slides and a hinge, a universal
+        # joint written as two hinges): obik learns one joint between two links, these move with more freedom
+        self.multi_joint = {body: names for body, names in by_body.items() if len(names) > 1}
         self.links = [self.body_names[self._link_of(b)] for b in range(m.nbody)]
         self.data.qpos[:] = self._initial_qpos()
         self.home = self._home_qpos()

@@ -71,3 +71,14 @@ def test_a_recording_that_fails_says_why_and_leaves_no_output_in_the_way(tmp_pat
     assert main(["sim", "record", "--out", str(out), "--frames", "2", "--width", "32", "--height", "24"]) == 2
     assert f"cannot write the recording {out}: No space left on device" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_record_says_which_bodies_move_with_more_than_one_joint(tmp_path, capsys):
+    """dm_control's walker moves its torso on two slides and a hinge from the world: obik learns one joint
+    between two links, and says before recording that it will report the torso as moving more freely."""
+    walker = "tests/fixtures/styles/walker.xml"
+    args = ["sim", "record", "--mjcf", walker, "--out", str(tmp_path / "w"), "--frames", "2"]
+    assert main([*args, "--width", "64", "--height", "48"]) == 0
+    err = capsys.readouterr().err
+    assert "body torso has 3 joints (rootz, rootx, rooty)" in err
+    assert err.count("joints (") == 1  # the legs' bodies have one joint each
