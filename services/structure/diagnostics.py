@@ -83,6 +83,7 @@ def _evidence(fit: JointFit) -> dict[str, float | int | str | None]:
         "limit_mm": _mm(fit.limit),
         "rotation_dof": fit.rot_dof,
         "translation_dof": fit.trans_dof,
+        "translation_dof_about_pivot": fit.pivot_trans_dof,
     }
 
 
@@ -97,12 +98,15 @@ def unexplained(unconnected: list[int], fits: dict[tuple[int, int], JointFit]) -
             continue
         best = min(tried, key=lambda f: f.cost)
         model = "revolute" if best.residuals["revolute"] <= best.residuals["prismatic"] else "prismatic"
+        pivot = (
+            " about a fixed point (a universal or ball joint)" if best.rot_dof > 1 and not best.pivot_trans_dof else ""
+        )
         out.append(
             Diagnostic(
                 "no_single_joint",
                 (b, best.parent),
-                f"body {{0}} moves against body {{1}} with {best.rot_dof} rotational and "
-                f"{best.trans_dof} translational degrees of freedom; no single joint fits: the best, {model}, "
+                f"body {{0}} moves against body {{1}} with {best.rot_dof} rotational{pivot} and "
+                f"{best.pivot_trans_dof} translational degrees of freedom; no single joint fits: the best, {model}, "
                 f"leaves {_shown(_mm(best.residuals[model]))} mm of {_shown(_mm(best.residuals['rigid']))} mm "
                 f"(noise {_shown(_mm(best.noise))} mm): two links moving as one body, or a link not found between them",
                 _evidence(best),

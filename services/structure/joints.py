@@ -39,6 +39,7 @@ from services.structure.rigid import BodyPoses
 from shared.geometry import rotation_angle
 
 MIN_ICR_ANGLE = np.deg2rad(2.0)
+PIVOT_RCOND = 0.1  # directions a pivot's rotations turn about less than this share of the most give it no place
 EXPLAINED = 0.1  # a 1-DoF model leaving at most this share of the rigid model's residual fits ...
 MAX_UNEXPLAINED = 0.025  # ... as long as that is at most 2.5 cm
 MOST = 0.3  # a joint must explain at least 70% of a pair's motion beyond the noise
@@ -77,6 +78,7 @@ class JointFit:
     trans_dof: int
     icr_spread: np.ndarray  # (3,) PCA singular values of the instantaneous centres (NaN if too few)
     limit: float = float("inf")  # metres: the rigid model's residual up to which the pair is rigid
+    pivot_trans_dof: int = 0  # translational freedom left once the rotations are taken about their best fixed point
 
     @property
     def cost(self) -> float:
@@ -194,6 +196,9 @@ def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tol
     tau_tr = 3 * np.sqrt(np.sum(dt**2))
     rot_dof = int((rot_sv > tau_rot).sum())
     trans_dof = int((trans_sv > tau_tr).sum())
+    pivot_trans_dof = (
+        int((np.linalg.svd(_about_pivot(R, t), compute_uv=False) > tau_tr).sum()) if rot_dof else trans_dof
+    )
 
     residuals = {"rigid": _robust(_frame_rms(observed, X[None]))[0]}
     everything = np.ones(len(k), bool)
@@ -256,4 +261,15 @@ def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tol
         trans_dof,
         icr_spread,
         limit,
+        pivot_trans_dof,
     )
+
+
+def _about_pivot(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The translations (K, 3) left of relative motions ``R`` (K, 3, 3), ``t`` (K, 3) once their rotations are
+    taken about the one point c that fits best (``t_k = (I - R_k) c + s_k``, least squares; c along an axis
+    that no rotation turns about stays 0): rotations about a point away from the origin (a universal joint, a
+    ball) move the origin, which no slide does."""
+    A = (np.eye(3) - R).reshape(-1, 3)
+    c = np.linalg.lstsq(A, t.reshape(-1), rcond=PIVOT_RCOND)[0]
+    return t - np.einsum("kij,j->ki", np.eye(3) - R, c)

@@ -80,3 +80,48 @@ def test_messages_name_bodies_as_the_model_numbers_them():
     d = dg.Diagnostic("no_single_joint", (3, 1), "body {0} moves against body {1}: no single joint fits")
     assert d.doc({3: 2, 1: 0})["message"] == "body 2 moves against body 0: no single joint fits"
     assert d.doc({3: 2, 1: 0})["bodies"] == [2, 0] and d.text() == "body 3 moves against body 1: no single joint fits"
+
+
+def _moving(R: np.ndarray, t: np.ndarray, X: np.ndarray):
+    from services.structure.joints import Body
+    from services.structure.rigid import BodyPoses
+
+    T = len(R)
+    return Body(X, BodyPoses(R, t, np.ones(T, bool), np.full(T, 5e-4), np.ones((T, len(X)), bool)))
+
+
+def _rotations(axes: list[np.ndarray], angles: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    out = np.broadcast_to(np.eye(3), (len(angles), 3, 3)).copy()
+    for a, q in zip(axes, angles.T, strict=True):
+        out = out @ Rotation.from_rotvec(np.outer(q, a)).as_matrix()
+    return out
+
+
+@pytest.mark.parametrize(
+    ("joints", "rotational", "translational", "pivot"),
+    [  # two hinges through one point 0.5 m from the origin, turned 0.6 rad: their composition spans 3 rotations
+        ("universal", 3, 0, True),
+        ("planar", 1, 2, False),  # dm_control's walker: two slides and a hinge from the world
+    ],
+)
+def test_a_body_moving_with_more_than_one_joint_says_how_it_moves(joints, rotational, translational, pivot):
+    from services.structure.joints import analyse_pair
+
+    T, rng = 60, np.random.default_rng(0)
+    angles = np.stack([np.sin(np.linspace(0, 5, T)), np.sin(np.linspace(0, 7, T) + 1)], 1) * 0.6
+    X = rng.normal([0.3, 0.1, 0.6], 0.05, (40, 3))
+    if joints == "universal":
+        R, c = _rotations([np.array([1.0, 0, 0]), np.array([0, 1.0, 0])], angles), np.array([0.3, 0.1, 0.5])
+        t = c - R @ c
+    else:
+        R = _rotations([np.array([0, 1.0, 0])], angles[:, :1])
+        t = np.stack([0.2 * angles[:, 1], np.zeros(T), 0.1 * np.cos(np.linspace(0, 3, T)) - 0.1], 1)
+    still = _moving(np.broadcast_to(np.eye(3), (T, 3, 3)).copy(), np.zeros((T, 3)), rng.normal(0, 0.2, (40, 3)))
+    fit = analyse_pair(0, 1, still, _moving(R, t, X), T)
+    assert fit.type == "none"
+    (said,) = dg.unexplained([1], {(0, 1): fit})
+    assert f"with {rotational} rotational" in said.text() and f"and {translational} translational" in said.text()
+    assert ("about a fixed point" in said.text()) == pivot
+    assert said.evidence["translation_dof_about_pivot"] == translational
