@@ -41,6 +41,15 @@ def record(args: argparse.Namespace) -> int:
             sys.stderr.write(
                 f"held at their initial pose: {', '.join(sim.scene.held)}: obik moves hinge and slide joints\n"
             )
+        for link, carries in sim.scene.unseen_links.items():
+            sys.stderr.write(
+                f"link {link} has no visible geom (a site, or geoms in hidden groups or transparent): "
+                + (
+                    "it cannot be a body, and the joints on either side of it will be seen as one motion\n"
+                    if carries
+                    else "its joint moves nothing the cameras see, so it cannot be learned\n"
+                )
+            )
         for body, names in sim.scene.multi_joint.items():
             sys.stderr.write(
                 f"body {body} has {len(names)} joints ({', '.join(names)}): obik learns one joint between two "

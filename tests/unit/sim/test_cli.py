@@ -82,3 +82,41 @@ def test_record_says_which_bodies_move_with_more_than_one_joint(tmp_path, capsys
     err = capsys.readouterr().err
     assert "body torso has 3 joints (rootz, rootx, rooty)" in err
     assert err.count("joints (") == 1  # the legs' bodies have one joint each
+
+
+UNSEEN_LINKS = """<mujoco>
+  <worldbody>
+    <geom type="box" size="0.06 0.06 0.03" pos="0 0 0.03"/>
+    <body name="arm" pos="0 0 0.06">
+      <joint name="j1" axis="0 0 1"/>
+      <geom type="capsule" fromto="0 0 0 0 0 0.25" size="0.03"/>
+      <geom type="sphere" size="0.05" pos="0 0 0.3" group="3"/>
+      <body name="virtual" pos="0 0 0.27">
+        <inertial pos="0 0 0" mass="0.01" diaginertia="1e-6 1e-6 1e-6"/>
+        <joint name="wrist_x" axis="1 0 0" range="-60 60"/>
+        <geom type="sphere" size="0.02" rgba="1 0 0 0"/>
+        <body name="hand">
+          <joint name="wrist_y" axis="0 1 0" range="-60 60"/>
+          <geom type="box" size="0.03 0.03 0.06" pos="0 0 0.07"/>
+          <body name="tcp" pos="0 0 0.15">
+            <inertial pos="0 0 0" mass="0.01" diaginertia="1e-6 1e-6 1e-6"/>
+            <joint name="tcp_slide" type="slide" axis="0 0 1" range="-0.03 0.03"/>
+            <site name="tcp" size="0.01"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+def test_record_says_which_links_no_camera_can_see(tmp_path, capsys):
+    """Menagerie's tool frames are sites and its universal wrists carry one hinge on a body without geoms (here
+    one invisible, alpha 0): neither can be learned, and the record says so, and why, before it renders."""
+    path = _write(tmp_path / "unseen.xml", UNSEEN_LINKS)
+    args = ["sim", "record", "--mjcf", str(path), "--out", str(tmp_path / "u"), "--frames", "2"]
+    assert main([*args, "--width", "64", "--height", "48"]) == 0
+    said = [line for line in capsys.readouterr().err.splitlines() if "has no visible geom" in line]
+    assert len(said) == 2
+    assert said[0].startswith("link tcp ") and "moves nothing the cameras see" in said[0]
+    assert said[1].startswith("link virtual ") and "the joints on either side of it will be seen as one" in said[1]
