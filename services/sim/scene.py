@@ -186,7 +186,8 @@ class Scene:
         self.multi_joint = {body: names for body, names in by_body.items() if len(names) > 1}
         self.links = [self.body_names[self._link_of(b)] for b in range(m.nbody)]
         own = (m.geom_matid < 0) | (m.geom_rgba != DEFAULT_RGBA).any(1)  # a geom's own rgba overrides its material's
-        alpha = np.where(own, m.geom_rgba[:, 3], m.mat_rgba[m.geom_matid, 3])
+        material_alpha = m.mat_rgba[np.maximum(m.geom_matid, 0), 3] if m.nmat else np.ones(m.ngeom)
+        alpha = np.where(own, m.geom_rgba[:, 3], material_alpha)
         shown = (m.geom_group <= VISIBLE_GROUP) & (alpha > 0)
         seen = {self.links[b] for b in m.geom_bodyid[shown]}
         below_seen = {self.body_names[a] for b in m.geom_bodyid[shown] for a in self._ancestors(int(b))}
