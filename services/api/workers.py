@@ -45,6 +45,14 @@ def _rank(stream: str, worker: str) -> bytes:
     return hashlib.blake2b(f"{stream}\0{worker}".encode(), digest_size=8).digest()
 
 
+def _zenoh_timeout(reply: zenoh.Reply) -> bool:
+    """Whether ``reply`` is zenoh's own "Timeout" error, not a worker's: the querying session's (no replier) or,
+    on a loaded machine, one that a router on the way sends with its own id (a worker's refusal is JSON)."""
+    if reply.ok is not None:
+        return False
+    return reply.replier_id is None or (reply.err is not None and reply.err.payload.to_bytes() == b"Timeout")
+
+
 class WorkerPool:
     """The estimate workers of ``keys``' mechanism, as the gateway sees them; :meth:`estimate` is
     :class:`~services.api.estimates.Estimates`'. ``timeout_s``: how long an image set may take a worker. While
@@ -119,12 +127,12 @@ class WorkerPool:
                 log.info("estimate workers are back: image sets go to them again")
             request = EstimateRequest(served.model.version, stream, continues, uploads)
             try:
-                replies = [  # not zenoh's own "Timeout" (no replier): the worker did not answer in time
+                replies = [  # not zenoh's own "Timeout": the worker did not answer in time
                     r
                     for r in self._session.get(
                         self._keys.estimate_worker(worker), payload=codec.encode(request), timeout=self._timeout_s
                     )
-                    if r.ok is not None or r.replier_id is not None
+                    if not _zenoh_timeout(r)
                 ]
             finally:
                 self._done(worker)
