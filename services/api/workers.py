@@ -47,7 +47,8 @@ def _rank(stream: str, worker: str) -> bytes:
 
 def _zenoh_timeout(reply: zenoh.Reply) -> bool:
     """Whether ``reply`` is zenoh's own "Timeout" error, not a worker's: the querying session's (no replier) or,
-    on a loaded machine, one that a router on the way sends with its own id (a worker's refusal is JSON)."""
+    on a loaded machine, one that a router on the way sends with its own id (a worker's refusal is JSON; the
+    payload is zenoh 1.x's wording, pinned in pyproject.toml)."""
     if reply.ok is not None:
         return False
     return reply.replier_id is None or (reply.err is not None and reply.err.payload.to_bytes() == b"Timeout")

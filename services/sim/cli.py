@@ -58,10 +58,11 @@ def record(args: argparse.Namespace) -> int:
         if np.ptp(sim.qpos, axis=0).any():  # a static recording moves nothing: no joint to report
             sys.stderr.write("".join(f"excitation: {m.describe()}\n" for m in sim.motions))
         with Progress("rendering", sys.stderr) as bar:
-            out = record_dataset(sim, args.out, bar.update)
+            try:
+                out = record_dataset(sim, args.out, bar.update)
+            except OSError as exc:
+                raise CliError(f"cannot write the recording {args.out}: {exc.strerror or exc}") from exc
     except ValueError as exc:
         raise CliError(str(exc)) from exc
-    except OSError as exc:
-        raise CliError(f"cannot write the recording {args.out}: {exc.strerror or exc}") from exc
     print(out)
     return 0

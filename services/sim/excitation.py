@@ -10,9 +10,9 @@ median over the cameras. Each joint gets the smallest amplitude around home whos
 trajectory's default amplitude and never beyond the joint's range or ``REVOLUTE_MAX`` / ``PRISMATIC_MAX`` of its
 half range (twice that one way).
 
-Trajectories keep the shapes of :mod:`services.sim.trajectories` (:func:`unit_shape`), so a joint whose excursion
-keeps to one side of home travels about half of what its amplitude was chosen for (the report says what it
-did); :func:`services.sim.trajectories.excursion` turns shape and amplitudes into joint values free of new
+Trajectories keep the shapes of :mod:`services.sim.trajectories` (:func:`unit_shape`), so a joint moving both ways
+whose excursion happens to keep to one side of home travels about half of what its amplitude was chosen for (the
+report says what it did); :func:`services.sim.trajectories.excursion` turns shape and amplitudes into joint values free of new
 contacts.
 """
 

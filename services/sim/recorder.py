@@ -27,16 +27,19 @@ class RecordError(ValueError):
 
 
 def record(sim: Simulation, out: Path, progress: Callable[[int, int], None] | None = None) -> Path:
-    """Render every frame of ``sim`` into ``out`` (which must be new or empty); on failure ``out`` is removed."""
+    """Render every frame of ``sim`` into ``out`` (which must be new or empty); on failure what it wrote is removed
+    (``out`` too, where it made it)."""
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise RecordError(f"output {out} exists and is not an empty directory")
     renderer = sim.renderer()  # first: where the scene cannot be rendered, nothing is written
+    created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
         _write(sim, out, renderer, progress)
-    except BaseException:
-        shutil.rmtree(out, ignore_errors=True)  # it was new or empty: a run that failed leaves nothing in the way
+    except BaseException:  # a run that failed leaves nothing in the way: what it wrote goes
+        for path in [out] if created else list(out.iterdir()):
+            shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
         raise
     finally:
         renderer.close()

@@ -29,7 +29,8 @@ class Views:
 class RigRenderer:
     """Renders the named rig cameras of ``scene``; all cameras must share one image size. Without ``shadows``
     and ``reflections``: a reflective floor (dm_control's and Menagerie's scenes have one) mirrors the moving
-    links, and its keypoints move with them on the floor's depth, phantom bodies to learn."""
+    links, and its keypoints move with them on the floor's depth, phantom bodies to learn. Sites are not drawn
+    (a tool frame's marker would be a surface of no body)."""
 
     def __init__(
         self, scene: Scene, cameras: Sequence[Camera], *, shadows: bool = False, reflections: bool = False
@@ -47,6 +48,8 @@ class RigRenderer:
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = reflections
         self._far = 0.99 * scene.model.vis.map.zfar * scene.model.stat.extent
+        self._option = mujoco.MjvOption()
+        self._option.sitegroup[:] = 0  # sites are markers for the modeller: a camera sees none
 
     def close(self) -> None:
         self._renderer.close()
@@ -59,7 +62,7 @@ class RigRenderer:
         dep = np.zeros((n, self.height, self.width), np.float32)
         body = np.empty((n, self.height, self.width), np.int32) if segmentation else None
         for i, cam in enumerate(self._cam_index):
-            r.update_scene(d, cam)
+            r.update_scene(d, cam, scene_option=self._option)
             r.render(out=rgb[i])
             if depth:
                 r.enable_depth_rendering()

@@ -18,14 +18,13 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from services.sim.textures import add_generated_textures
+from services.sim.visibility import multi_joint_bodies, unseen_links
 from shared.geometry import intrinsics_from_fovy, make_transform
 from shared.rig import Camera
 
 FLIP_YZ = np.diag([1.0, -1.0, -1.0])
 SUPPORTED_JOINTS = {mujoco.mjtJoint.mjJNT_HINGE: "revolute", mujoco.mjtJoint.mjJNT_SLIDE: "prismatic"}
 MAX_RENDER_SIZE = 4096
-VISIBLE_GROUP = 2  # geom groups 0-2 are rendered by default (MuJoCo's, and Menagerie's visual geoms are 2)
-DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0], np.float32)  # a geom's rgba unless given
 
 
 class SceneError(ValueError):
@@ -178,24 +177,9 @@ class Scene:
             if j not in moved
         ]
         self._jointed = {int(m.jnt_bodyid[j]) for j in moved}
-        by_body: dict[str, list[str]] = {}
-        for joint in self.joints:
-            by_body.setdefault(joint.child_body, []).append(joint.name)
-        # bodies moved by two or more joints of their own (a planar base on two slides and a hinge, a universal
-        # joint written as two hinges): obik learns one joint between two links, these move with more freedom
-        self.multi_joint = {body: names for body, names in by_body.items() if len(names) > 1}
         self.links = [self.body_names[self._link_of(b)] for b in range(m.nbody)]
-        own = (m.geom_matid < 0) | (m.geom_rgba != DEFAULT_RGBA).any(1)  # a geom's own rgba overrides its material's
-        material_alpha = m.mat_rgba[np.maximum(m.geom_matid, 0), 3] if m.nmat else np.ones(m.ngeom)
-        alpha = np.where(own, m.geom_rgba[:, 3], material_alpha)
-        shown = (m.geom_group <= VISIBLE_GROUP) & (alpha > 0)
-        seen = {self.links[b] for b in m.geom_bodyid[shown]}
-        below_seen = {self.body_names[a] for b in m.geom_bodyid[shown] for a in self._ancestors(int(b))}
-        # links no camera can see (no geom in a group rendered by default, or only transparent ones: a tool frame
-        # that is a site, a virtual body between two hinges), each with whether a link it carries is seen
-        self.unseen_links = {
-            name: name in below_seen for name in sorted({self.body_names[b] for b in self._jointed} - seen)
-        }
+        self.multi_joint = multi_joint_bodies([(j.name, j.child_body) for j in self.joints])
+        self.unseen_links = unseen_links(m, self.links, self._jointed, self.body_names)
         self.data.qpos[:] = self._initial_qpos()
         self.home = self._home_qpos()
 
@@ -204,14 +188,6 @@ class Scene:
         if m.jnt_limited[j]:
             return float(m.jnt_range[j, 0]), float(m.jnt_range[j, 1])
         return (-np.pi, np.pi) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE else (-0.5, 0.5)
-
-    def _ancestors(self, body: int) -> list[int]:
-        """The bodies above ``body``, its parent first, the world last."""
-        out = []
-        while body != 0:
-            body = int(self.model.body_parentid[body])
-            out.append(body)
-        return out
 
     def _link_of(self, body: int) -> int:
         """The nearest ancestor-or-self with a hinge or slide joint (a held joint moves nothing)."""

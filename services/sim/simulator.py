@@ -119,7 +119,7 @@ class Simulation:
         own = mjcf_cameras(scene.model, config.width, config.height)
         own_cameras = config.mjcf_cameras and config.rig is None
         if own_cameras and not own:
-            moving = [scene.model.camera(i).name or f"cam{i}" for i in range(scene.model.ncam)]
+            moving = [scene.model.camera(i).name for i in range(scene.model.ncam)]  # all named (load_spec)
             raise RigError(
                 "the MJCF has no fixed world camera"
                 + (f" ({', '.join(moving)}: moving with a body or following one)" if moving else "")

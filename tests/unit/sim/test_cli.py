@@ -58,9 +58,12 @@ def _write(path, text):
     return path
 
 
-def test_a_recording_that_fails_says_why_and_leaves_no_output_in_the_way(tmp_path, monkeypatch, capsys):
-    """Where a frame cannot be written (a full disk, say), one line says so and the partial dataset is removed:
-    the same command can run again."""
+@pytest.mark.parametrize("made_by_the_user", [False, True])
+def test_a_recording_that_fails_says_why_and_leaves_no_output_in_the_way(
+    tmp_path, monkeypatch, capsys, made_by_the_user
+):
+    """Where a frame cannot be written (a full disk, say), one line says so and what the run wrote is removed:
+    the same command can run again. An empty folder the user gave stays (emptied)."""
     from services.sim import recorder
 
     def full(path, image):
@@ -68,9 +71,11 @@ def test_a_recording_that_fails_says_why_and_leaves_no_output_in_the_way(tmp_pat
 
     monkeypatch.setattr(recorder, "write_depth", full)
     out = tmp_path / "out"
+    if made_by_the_user:
+        out.mkdir()
     assert main(["sim", "record", "--out", str(out), "--frames", "2", "--width", "32", "--height", "24"]) == 2
     assert f"cannot write the recording {out}: No space left on device" in capsys.readouterr().err
-    assert not out.exists()
+    assert out.exists() == made_by_the_user and (not out.exists() or not any(out.iterdir()))
 
 
 def test_record_says_which_bodies_move_with_more_than_one_joint(tmp_path, capsys):
@@ -120,3 +125,16 @@ def test_record_says_which_links_no_camera_can_see(tmp_path, capsys):
     assert len(said) == 2
     assert said[0].startswith("link tcp ") and "moves nothing the cameras see" in said[0]
     assert said[1].startswith("link virtual ") and "the joints on either side of it will be seen as one" in said[1]
+
+
+def test_sites_are_not_rendered(tmp_path):
+    """A site (a tool frame's marker) is no surface: the recording's depth is the same without it."""
+    from services.sim.simulator import SimConfig, Simulation
+
+    hand = '<geom type="box" size="0.03 0.03 0.06" pos="0 0 0.07"/>'
+    depths = []
+    for extra in ('<site name="marker" size="0.05" pos="0 0.06 0.07"/>', ""):
+        path = _write(tmp_path / f"site{len(depths)}.xml", UNSEEN_LINKS.replace(hand, hand + extra))
+        sim = Simulation.prepare(SimConfig(mjcf=path, frames=2, width=64, height=48, depth_noise="none"))
+        depths.append(next(sim.frames()).depth_mm)
+    np.testing.assert_array_equal(depths[0], depths[1])

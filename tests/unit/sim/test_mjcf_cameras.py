@@ -71,7 +71,7 @@ def test_sim_record_says_which_mjcf_cameras_it_left_out(tmp_path, capsys):
 def test_an_unnamed_world_camera_is_named_and_rendered_at_a_size_beyond_the_mjcfs_buffer(tmp_path):
     """dm_control's models leave cameras unnamed and set an offscreen buffer of their own (``offwidth``): asked
     for, such a camera renders at the size asked, under the name it is listed by."""
-    text = CARTPOLE.replace('<camera name="front"', "<camera").replace("<worldbody>", "<worldbody>", 1) % ""
+    text = CARTPOLE.replace('<camera name="front"', "<camera") % ""
     text = text.replace("<option>", '<visual><global offwidth="32" offheight="24"/></visual><option>')
     (tmp_path / "cart.xml").write_text(text)
     sim = Simulation.prepare(SimConfig(mjcf=tmp_path / "cart.xml", mjcf_cameras=True, frames=2, width=64, height=48))

@@ -1,0 +1,51 @@
+"""What of a scene the cameras can see, and what obik cannot learn as it is written, told before a recording:
+links without a visible geom, and bodies moved by more than one joint of their own.
+
+A geom is visible where it is in a group MuJoCo renders by default (0-2; Menagerie's visual geoms are group 2)
+and not transparent (its own rgba where it has no material or sets one, else its material's: MuJoCo's rule).
+Sites are never rendered (:class:`services.sim.render.RigRenderer`): a real camera sees no site.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+VISIBLE_GROUP = 2  # geom groups 0-2 are rendered by default
+DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0], np.float32)  # a geom's rgba unless given
+
+
+def visible_geoms(model: mujoco.MjModel) -> np.ndarray:
+    """(ngeom,) bool: the geoms the rig's cameras render."""
+    m = model
+    own = (m.geom_matid < 0) | (m.geom_rgba != DEFAULT_RGBA).any(1)  # a geom's own rgba overrides its material's
+    material_alpha = m.mat_rgba[np.maximum(m.geom_matid, 0), 3] if m.nmat else np.ones(m.ngeom)
+    return (m.geom_group <= VISIBLE_GROUP) & (np.where(own, m.geom_rgba[:, 3], material_alpha) > 0)
+
+
+def unseen_links(model: mujoco.MjModel, links: list[str], jointed: set[int], names: list[str]) -> dict[str, bool]:
+    """The links (bodies in ``jointed``, named ``names``) with no visible geom (a tool frame that is a site, a
+    virtual body between two hinges), each with whether a link it carries is seen; ``links``: each body's link."""
+    shown = model.geom_bodyid[visible_geoms(model)]
+    seen = {links[b] for b in shown}
+    below_seen = {names[a] for b in shown for a in _ancestors(model, int(b))}
+    return {name: name in below_seen for name in sorted({names[b] for b in jointed} - seen)}
+
+
+def multi_joint_bodies(joints: list[tuple[str, str]]) -> dict[str, list[str]]:
+    """The bodies moved by two or more of ``joints`` ((name, child body)) of their own, with those joints' names
+    (a planar base on two slides and a hinge, a universal joint written as two hinges): obik learns one joint
+    between two links, these move with more freedom."""
+    by_body: dict[str, list[str]] = {}
+    for name, body in joints:
+        by_body.setdefault(body, []).append(name)
+    return {body: names for body, names in by_body.items() if len(names) > 1}
+
+
+def _ancestors(model: mujoco.MjModel, body: int) -> list[int]:
+    """The bodies above ``body``, its parent first, the world last."""
+    out = []
+    while body != 0:
+        body = int(model.body_parentid[body])
+        out.append(body)
+    return out
