@@ -68,7 +68,7 @@ def problems(
             out.append(f"body {b} stands for no link")
     learned = [(j, mapping.get(j["parent"]), mapping.get(j["child"])) for j in doc["joints"]]
     for t in truths:
-        found = [(j, parent) for j, parent, child in learned if child == t.child_link]
+        found = [(j, parent) for j, parent, child in learned if child == t.child_link and parent != child]
         if not found:
             out.append(f"joint {t.name} ({t.type}) missing")
             continue
@@ -78,8 +78,10 @@ def problems(
         if parent != t.parent_link:
             out.append(f"joint {t.name} hangs from {parent}, not {t.parent_link}")
     true_children = {t.child_link for t in truths}
-    for j, _, child in learned:
-        if child not in true_children:
+    for j, parent, child in learned:
+        if parent == child:  # two bodies of one link, joined by a joint the mechanism does not have
+            out.append(f"extra {j['type']} joint {j['name']} within {child} (bodies {j['parent']}, {j['child']})")
+        elif child not in true_children:
             out.append(f"extra {j['type']} joint {j['name']} to {child}")
     if doc.get("unconnected_bodies"):
         out.append(f"bodies {doc['unconnected_bodies']} unconnected")
