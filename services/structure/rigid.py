@@ -22,23 +22,37 @@ SPREAD_OF_NOISE = 2.0  # ... or this many times the keypoints' noise, where that
 @numba.njit(cache=True, nogil=True)
 def _moments(X: np.ndarray, Y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, ...]:
     """Per frame the weighted sums of 1, x, y, x y^T and x x^T of keypoints ``X`` (n, 3) observed at ``Y``
-    (T, n, 3) with weights ``w`` (T, n)."""
+    (T, n, 3) with weights ``w`` (T, n), each summed over the keypoints in order."""
     T, n = w.shape
     ws, sx, sy = np.zeros(T), np.zeros((T, 3)), np.zeros((T, 3))
     sxy, sxx = np.zeros((T, 3, 3)), np.zeros((T, 3, 3))
     for t in range(T):
+        s1 = sx0 = sx1 = sx2 = sy0 = sy1 = sy2 = 0.0
+        a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0  # x y^T
+        b00 = b01 = b02 = b10 = b11 = b12 = b20 = b21 = b22 = 0.0  # x x^T
         for i in range(n):
             wi = w[t, i]
             if wi == 0.0:
                 continue
-            ws[t] += wi
-            for a in range(3):
-                wx = wi * X[i, a]
-                sx[t, a] += wx
-                sy[t, a] += wi * Y[t, i, a]
-                for b in range(3):
-                    sxy[t, a, b] += wx * Y[t, i, b]
-                    sxx[t, a, b] += wx * X[i, b]
+            x0, x1, x2 = wi * X[i, 0], wi * X[i, 1], wi * X[i, 2]
+            y0, y1, y2 = Y[t, i, 0], Y[t, i, 1], Y[t, i, 2]
+            s1 += wi
+            sx0, sx1, sx2 = sx0 + x0, sx1 + x1, sx2 + x2
+            sy0, sy1, sy2 = sy0 + wi * y0, sy1 + wi * y1, sy2 + wi * y2
+            a00, a01, a02 = a00 + x0 * y0, a01 + x0 * y1, a02 + x0 * y2
+            a10, a11, a12 = a10 + x1 * y0, a11 + x1 * y1, a12 + x1 * y2
+            a20, a21, a22 = a20 + x2 * y0, a21 + x2 * y1, a22 + x2 * y2
+            b00, b01, b02 = b00 + x0 * X[i, 0], b01 + x0 * X[i, 1], b02 + x0 * X[i, 2]
+            b10, b11, b12 = b10 + x1 * X[i, 0], b11 + x1 * X[i, 1], b12 + x1 * X[i, 2]
+            b20, b21, b22 = b20 + x2 * X[i, 0], b21 + x2 * X[i, 1], b22 + x2 * X[i, 2]
+        ws[t] = s1
+        sx[t, 0], sx[t, 1], sx[t, 2], sy[t, 0], sy[t, 1], sy[t, 2] = sx0, sx1, sx2, sy0, sy1, sy2
+        sxy[t, 0, 0], sxy[t, 0, 1], sxy[t, 0, 2] = a00, a01, a02
+        sxy[t, 1, 0], sxy[t, 1, 1], sxy[t, 1, 2] = a10, a11, a12
+        sxy[t, 2, 0], sxy[t, 2, 1], sxy[t, 2, 2] = a20, a21, a22
+        sxx[t, 0, 0], sxx[t, 0, 1], sxx[t, 0, 2] = b00, b01, b02
+        sxx[t, 1, 0], sxx[t, 1, 1], sxx[t, 1, 2] = b10, b11, b12
+        sxx[t, 2, 0], sxx[t, 2, 1], sxx[t, 2, 2] = b20, b21, b22
     return ws, sx, sy, sxy, sxx
 
 
@@ -81,14 +95,17 @@ def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float
     w = visible.astype(np.float64)
     moments = _moments(X, Yf, w)
     R, t = kabsch_from_moments(*moments[:4])
+    r = residuals(X, Yf, R, t)
     for _ in range(iterations):
-        r = residuals(X, Yf, R, t)
         scale = MAD_TO_SIGMA * row_median(r, visible)
         cut = np.maximum(3 * np.nan_to_num(scale, nan=noise), 3 * noise)
-        w = (visible & (r <= cut[:, None])).astype(np.float64)
+        kept = (visible & (r <= cut[:, None])).astype(np.float64)
+        if np.array_equal(kept, w):  # the same inliers give the same poses: the fit has converged
+            break
+        w = kept
         moments = _moments(X, Yf, w)
         R, t = kabsch_from_moments(*moments[:4])
-    r = residuals(X, Yf, R, t)
+        r = residuals(X, Yf, R, t)
     inl = w > 0
     count = inl.sum(1)
     ws, sx, _, _, sxx = moments
@@ -107,5 +124,6 @@ def body_coordinates(Y: np.ndarray, visible: np.ndarray, poses: BodyPoses) -> np
     which a keypoint was an outlier)."""
     ok = visible & poses.valid[:, None]
     Rt = np.swapaxes(np.nan_to_num(poses.R), 1, 2)
-    x = (np.nan_to_num(Y) - np.nan_to_num(poses.t)[:, None]) @ np.swapaxes(Rt, 1, 2)
+    clean = Y if np.isfinite(Y).all() else np.nan_to_num(Y)  # np.nan_to_num copies even an array it leaves
+    x = (clean - np.nan_to_num(poses.t)[:, None]) @ np.swapaxes(Rt, 1, 2)
     return frame_median(x, ok)

@@ -15,6 +15,7 @@ split in turn. Parts of one link that a split separated are joined again by the 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -32,13 +33,41 @@ WORST_SHARE = 1 / 3  # the first start: this share of the keypoints, those the w
 FAR, FAR_FLOOR = 6.0, 0.05
 
 
+@dataclass(frozen=True)
+class Seen:
+    """Tracks ``members`` (n,) as observed: ``Y`` (T, n, 3) float64 (NaN where not seen), ``visible`` (T, n),
+    ``finite`` (T, n) where Y is, ``clean``: Y with NaN as 0 (``np.nan_to_num``). Gathered once for all the
+    poses and misfits of a cluster's parts."""
+
+    members: np.ndarray
+    Y: np.ndarray
+    visible: np.ndarray
+    finite: np.ndarray
+    clean: np.ndarray
+
+    @staticmethod
+    def of(tracks: Tracks3D, members: np.ndarray) -> Seen:
+        Y = tracks.points[:, members].astype(np.float64)
+        return Seen(members, Y, tracks.visible[:, members], np.isfinite(Y).all(-1), np.nan_to_num(Y))
+
+    def pose(self, which: np.ndarray, ref: int, noise: float) -> tuple[Body, np.ndarray] | None:
+        """:func:`pose_body` of the tracks ``which`` (n,) bool of these."""
+        return _pose(self.Y[:, which], self.visible[:, which], self.members[which], ref, noise)
+
+
 def pose_body(tracks: Tracks3D, members: np.ndarray, ref: int, noise: float) -> tuple[Body, np.ndarray] | None:
     """Poses of the body made of tracks ``members`` (n,) and the members kept: those that move with the body in
     most of the frames they are seen in (the others were clustered in by chance: near a joint axis a point of the
     next link moves little) and lie with the others (``FAR``). ``noise``: the keypoints' per-axis noise, metres.
     None when fewer than 3 are seen in the reference frame ``ref``, or posed in any frame."""
-    Y = tracks.points[:, members].astype(np.float64)
-    vis = tracks.visible[:, members]
+    return _pose(tracks.points[:, members].astype(np.float64), tracks.visible[:, members], members, ref, noise)
+
+
+def _pose(
+    Y: np.ndarray, vis: np.ndarray, members: np.ndarray, ref: int, noise: float
+) -> tuple[Body, np.ndarray] | None:
+    """:func:`pose_body` of tracks ``members`` observed at ``Y`` (T, n, 3) float64 where ``vis`` (T, n), a copy
+    of its own: its reference frame's row loses the far keypoints."""
     at_ref = vis[ref]
     if at_ref.sum() < 3:
         return None
@@ -64,15 +93,14 @@ def pose_body(tracks: Tracks3D, members: np.ndarray, ref: int, noise: float) -> 
     return Body(X[ok], poses), members[ok]
 
 
-def misfit(tracks: Tracks3D, members: np.ndarray, body: Body) -> np.ndarray:
-    """Median over frames (n,) of the distance (metres) between each of tracks ``members`` and where ``body``'s
+def misfit(obs: Seen, body: Body) -> np.ndarray:
+    """Median over frames (n,) of the distance (metres) between each of the tracks ``obs`` and where ``body``'s
     poses carry its reference coordinates (those the poses give it); inf where it is never seen in a posed
     frame."""
-    Y = np.asarray(tracks.points[:, members], np.float64)
-    ok = tracks.visible[:, members] & body.poses.valid[:, None] & np.isfinite(Y).all(-1)
-    X = body_coordinates(Y, ok, body.poses)
+    ok = obs.visible & body.poses.valid[:, None] & obs.finite
+    X = body_coordinates(obs.clean, ok, body.poses)
     R, t = np.nan_to_num(body.poses.R), np.nan_to_num(body.poses.t)
-    r = residuals(np.nan_to_num(X), np.nan_to_num(Y), R, t)
+    r = residuals(np.nan_to_num(X), obs.clean, R, t)
     med = row_median(r.T, ok.T)
     return np.where(np.isfinite(med), med, np.inf)
 
@@ -95,12 +123,13 @@ def split(
     body, kept = whole
     if not divide or len(kept) < 2 * min_body:
         return [whole]
-    worst = misfit(tracks, kept, body)
+    obs = Seen.of(tracks, kept)
+    worst = misfit(obs, body)
     along = (body.X - body.X.mean(0)) @ np.linalg.svd(body.X - body.X.mean(0), full_matrices=False)[2][0]
     starts = [worst > np.quantile(worst, 1 - WORST_SHARE), along > np.median(along)]
     best: tuple[float, list[tuple[Body, np.ndarray]]] | None = None
     for second in starts:
-        got = _two_motions(tracks, kept, second, ref, noise, min_body)
+        got = _two_motions(obs, second, ref, noise, min_body)
         if got is None or rigid(got[1][0][0], got[1][1][0]):
             continue
         if best is None or got[0] < best[0]:
@@ -111,16 +140,16 @@ def split(
 
 
 def _two_motions(
-    tracks: Tracks3D, members: np.ndarray, second: np.ndarray, ref: int, noise: float, min_body: int
+    obs: Seen, second: np.ndarray, ref: int, noise: float, min_body: int
 ) -> tuple[float, list[tuple[Body, np.ndarray]]] | None:
-    """Two parts of ``members`` from the start ``second`` (n,) bool (the second part's members), keypoints
+    """Two parts of tracks ``obs`` from the start ``second`` (n,) bool (the second part's members), keypoints
     reassigned to the part they fit better until nothing changes: the summed misfit (metres) and the two posed
     parts; None when a part falls below ``min_body`` keypoints or cannot be posed."""
     for _ in range(ITERATIONS):
-        parts = [pose_body(tracks, members[~second], ref, noise), pose_body(tracks, members[second], ref, noise)]
+        parts = [obs.pose(~second, ref, noise), obs.pose(second, ref, noise)]
         if any(p is None or len(p[1]) < min_body for p in parts):
             return None
-        fit = np.stack([misfit(tracks, members, p[0]) for p in parts if p is not None])
+        fit = np.stack([misfit(obs, p[0]) for p in parts if p is not None])
         moved = fit[1] < fit[0]
         if (moved == second).all():
             return float(np.where(np.isfinite(fit), fit, 0.0).min(0).sum()), [p for p in parts if p is not None]
