@@ -202,10 +202,9 @@ def _refine(
     scale: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Levenberg-Marquardt on the soft-L1 cost of frames ``Y`` (F, n, 3) of keypoints ``X`` (n, 3) on bodies
-    ``body`` (n,) (sorted), counted where ``use`` (F, n); only the joints ``free`` (F, J) move, from ``q`` (F, J).
-    Returns the joint values (F, J) and the keypoint residuals (F, n) metres."""
+    ``body`` (n,) (sorted), counted where ``use`` (F, n) (``Y`` 0 elsewhere); only the joints ``free`` (F, J)
+    move, from ``q`` (F, J). Returns the joint values (F, J) and the keypoint residuals (F, n) metres."""
     F, J = len(Y), q.shape[1]
-    Y = np.where(use[..., None], Y, 0.0)
     w_use = use.astype(np.float64)
     spans = body_spans(body)
     mask = free[:, :, None] & free[:, None, :]
@@ -275,7 +274,8 @@ def estimate_frames(
     use = seen[:, idx] & ~mismatched[:, idx] & visible[:, [bodies.index(b) for b in model.body[idx]]]
     r = np.full((F, len(idx)), np.nan)
     if J and len(idx):
-        q, r = _refine(model, model.X[idx], model.body[idx], Y[:, idx], use, q, observable, scale)
+        Y = np.where(use[..., None], Y[:, idx], 0.0)  # no other (F, N, 3) copy held while refining
+        q, r = _refine(model, model.X[idx], model.body[idx], Y, use, q, observable, scale)
     revolute = np.array([t == "revolute" for t in model.joint_types], bool)
     q[:, revolute] = np.angle(np.exp(1j * q[:, revolute]))
     q[~observable] = np.nan

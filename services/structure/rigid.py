@@ -91,7 +91,7 @@ def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float
     principal spread above ``min(MIN_SPREAD, SPREAD_OF_NOISE * noise)``: what the noise can tell from a line).
     ``noise``: the keypoints' per-axis standard deviation, metres."""
     X = np.ascontiguousarray(X, np.float64)
-    Yf = np.ascontiguousarray(np.where(visible[..., None], Y, 0.0), np.float64)
+    Yf = np.ascontiguousarray(Y, np.float64)  # what it holds where not visible is weighted 0 and masked out
     w = visible.astype(np.float64)
     moments = _moments(X, Yf, w)
     R, t = kabsch_from_moments(*moments[:4])
