@@ -48,7 +48,7 @@ class Seen:
     @staticmethod
     def of(tracks: Tracks3D, members: np.ndarray) -> Seen:
         Y = tracks.points[:, members].astype(np.float64)
-        return Seen(members, Y, tracks.visible[:, members], np.isfinite(Y).all(-1), np.nan_to_num(Y))
+        return Seen(members, Y, tracks.visible[:, members], np.asarray(np.isfinite(Y).all(-1)), np.nan_to_num(Y))
 
     def pose(self, which: np.ndarray, ref: int, noise: float) -> tuple[Body, np.ndarray] | None:
         """:func:`pose_body` of the tracks ``which`` (n,) bool of these."""
