@@ -170,6 +170,18 @@ def slack(m: Body) -> float:
     return min(SLACK, SLACK_TURN * m.gyration)
 
 
+def turn_reach(X: np.ndarray, angles: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Metres (D,) that turns of RMS ``angles`` (D,) about the directions ``axes`` (D, 3) through the centroid move
+    the points ``X`` (n, 3) by (RMS): each angle times the points' gyration radius about its axis. A long thin body
+    (a quill, a rod) turned about its own axis moves its points little however far it turns: its pose's turn
+    about that axis is the least sure, and correlated tracking errors on its surface (a texture sliding round a
+    cylinder) show as a turn that moves no point beyond the noise."""
+    c = X - X.mean(0)
+    along = c @ axes.T  # (n, D)
+    radius = np.sqrt(np.maximum(np.mean(np.sum(c**2, 1))[None] - np.mean(along**2, 0), 0.0))
+    return np.asarray(angles) * radius
+
+
 def turn(l: Body, m: Body) -> float:
     """How far (radians) ``m`` turns relative to ``l`` from the reference frame over the frames both are seen
     in: the 95th percentile, which a few poorly posed frames do not set."""
@@ -190,11 +202,11 @@ def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tol
     observed = X @ np.swapaxes(R, 1, 2) + t[:, None]
     dth, dt, noise = _noise_levels(l, m, k)
     rotvec = Rotation.from_matrix(R).as_rotvec()
-    rot_sv = np.linalg.svd(rotvec, compute_uv=False)
+    _, rot_sv, rot_dirs = np.linalg.svd(rotvec, full_matrices=False)
     trans_sv = np.linalg.svd(t, compute_uv=False)
     tau_rot = 3 * np.sqrt(np.sum(dth**2))
     tau_tr = 3 * np.sqrt(np.sum(dt**2))
-    rot_dof = int((rot_sv > tau_rot).sum())
+    rot_dof = int(((rot_sv > tau_rot) & (turn_reach(m.X, rot_sv / np.sqrt(len(k)), rot_dirs) > slack(m))).sum())
     trans_dof = int((trans_sv > tau_tr).sum())
     pivot_trans_dof = (
         int((np.linalg.svd(_about_pivot(R, t), compute_uv=False) > tau_tr).sum()) if rot_dof else trans_dof
