@@ -63,6 +63,28 @@ def learning_simulation(
     return Simulation(sim.scene, sim.cameras, qpos, sim.config, sim.motions)
 
 
+def mjcf_of(name: str) -> Path | None:
+    """The MJCF of mechanism ``name``: a zoo file, or None for the built-in UR5."""
+    return None if name == UR5 else zoo_mjcf(name)
+
+
+def add_run_arguments(ap: argparse.ArgumentParser, seeds: int) -> None:
+    """The options that pick a zoo benchmark's runs (mechanisms, seeds) and shape their learning recordings."""
+    ap.add_argument("--only", nargs="*", choices=mechanisms(), default=mechanisms(), metavar="NAME")
+    ap.add_argument("--seeds", type=int, default=seeds, help="how many seeds: S..S+N-1")
+    ap.add_argument("--first-seed", type=int, default=1, metavar="S", help="the first seed (default 1)")
+    ap.add_argument("--frames", type=int, default=150, help="excitation frames of a learning run")
+    ap.add_argument("--static", type=int, default=40, help="still frames before the excitation")
+    ap.add_argument("--width", type=int, default=640)
+    ap.add_argument("--height", type=int, default=480)
+
+
+def record_learning_run(name: str, seed: int, args: argparse.Namespace, out: Path) -> Path:
+    """The learning run of mechanism ``name`` (the zoo's, or the UR5) at ``seed``, recorded into ``out`` as
+    :func:`add_run_arguments`' ``args`` shape it."""
+    return record(learning_simulation(mjcf_of(name), seed, args.frames, args.static, args.width, args.height), out)
+
+
 def track_links(root: Path, tracks: Tracks3D, ref: int) -> tuple[np.ndarray, list[str]]:
     """The true link (N,) of each track (index into the returned link names, -1 where its reference pixel saw
     nothing), from the ground truth of the dataset at ``root`` in frame ``ref``."""
@@ -78,8 +100,8 @@ def track_links(root: Path, tracks: Tracks3D, ref: int) -> tuple[np.ndarray, lis
 
 def one_run(name: str, seed: int, args: argparse.Namespace, work: Path) -> dict[str, Any]:
     """One run's record (``bench.zoo_verdict.mechanism_row`` reads it)."""
-    mjcf = None if name == UR5 else zoo_mjcf(name)
-    root = record(learning_simulation(mjcf, seed, args.frames, args.static, args.width, args.height), work / "learn")
+    mjcf = mjcf_of(name)
+    root = record_learning_run(name, seed, args, work / "learn")
     dataset, ref = Dataset.open(root), args.static - 1
     doc = json.loads((root / "ground_truth.json").read_text())
     cameras = list(dataset.cameras)
@@ -143,14 +165,8 @@ def run_mechanism(name: str, args: argparse.Namespace, tmp: Path) -> list[dict[s
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", nargs="*", choices=mechanisms(), default=mechanisms(), metavar="NAME")
-    ap.add_argument("--seeds", type=int, default=5, help="how many seeds: S..S+N-1")
-    ap.add_argument("--first-seed", type=int, default=1, metavar="S", help="the first seed (default 1)")
-    ap.add_argument("--frames", type=int, default=150, help="excitation frames of a learning run")
-    ap.add_argument("--static", type=int, default=40, help="still frames before the excitation")
+    add_run_arguments(ap, seeds=5)
     ap.add_argument("--held-out-frames", type=int, default=60)
-    ap.add_argument("--width", type=int, default=640)
-    ap.add_argument("--height", type=int, default=480)
     args = ap.parse_args(argv)
     results: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:

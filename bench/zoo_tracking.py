@@ -30,10 +30,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
-from bench.zoo import UR5, learning_simulation, mechanisms
+from bench.zoo import add_run_arguments, record_learning_run
 from services.sim.ground_truth import GroundTruth
-from services.sim.recorder import record
-from services.sim.scene import zoo_mjcf
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset
 from shared.rig import Camera
@@ -109,8 +107,7 @@ def one_run(name: str, seed: int, args: argparse.Namespace, work: Path) -> dict[
     t = time.perf_counter()
     root, saved = work / "learn", work / "tracks.npz"
     if not (root / "ground_truth.json").exists():
-        mjcf = None if name == UR5 else zoo_mjcf(name)
-        record(learning_simulation(mjcf, seed, args.frames, args.static, args.width, args.height), root)
+        record_learning_run(name, seed, args, root)
     dataset, ref = Dataset.open(root), args.static - 1
     if saved.exists():
         tracks = load_tracks(saved)
@@ -152,13 +149,7 @@ def markdown_table(results: dict[str, dict[str, dict[str, float]]]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", nargs="*", choices=mechanisms(), default=mechanisms(), metavar="NAME")
-    ap.add_argument("--seeds", type=int, default=3, help="how many seeds: S..S+N-1")
-    ap.add_argument("--first-seed", type=int, default=1, metavar="S")
-    ap.add_argument("--frames", type=int, default=150, help="excitation frames of a learning run")
-    ap.add_argument("--static", type=int, default=40, help="still frames before the excitation")
-    ap.add_argument("--width", type=int, default=640)
-    ap.add_argument("--height", type=int, default=480)
+    add_run_arguments(ap, seeds=3)
     ap.add_argument("--keep", type=Path, help="keep (and reuse) the recordings and tracks under this folder")
     args = ap.parse_args(argv)
     results: dict[str, Any] = {}

@@ -170,16 +170,15 @@ def slack(m: Body) -> float:
     return min(SLACK, SLACK_TURN * m.gyration)
 
 
-def turn_reach(X: np.ndarray, angles: np.ndarray, axes: np.ndarray) -> np.ndarray:
-    """Metres (D,) that turns of RMS ``angles`` (D,) about the directions ``axes`` (D, 3) through the centroid move
-    the points ``X`` (n, 3) by (RMS): each angle times the points' gyration radius about its axis. A long thin body
-    (a quill, a rod) turned about its own axis moves its points little however far it turns: its pose's turn
-    about that axis is the least sure, and correlated tracking errors on its surface (a texture sliding round a
-    cylinder) show as a turn that moves no point beyond the noise."""
-    c = X - X.mean(0)
-    along = c @ axes.T  # (n, D)
-    radius = np.sqrt(np.maximum(np.mean(np.sum(c**2, 1))[None] - np.mean(along**2, 0), 0.0))
-    return np.asarray(angles) * radius
+def turn_reach(m: Body, angles: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Metres (D,) that turns of RMS ``angles`` (D,) about the directions ``axes`` (D, 3) through its centroid move
+    ``m``'s keypoints by (RMS): each angle times their gyration radius about its axis (the body's gyration less
+    their spread along the axis). A long thin body (a quill, a rod) turned about its own axis moves its points
+    little however far it turns: its pose's turn about that axis is the least sure, and correlated tracking
+    errors on its surface (a texture sliding round a cylinder) show as a turn that moves no point beyond the
+    noise."""
+    along = (m.X - m.X.mean(0)) @ axes.T  # (n, D)
+    return np.asarray(angles) * np.sqrt(np.maximum(m.gyration**2 - np.mean(along**2, 0), 0.0))
 
 
 def turn(l: Body, m: Body) -> float:
@@ -206,7 +205,7 @@ def analyse_pair(parent: int, child: int, l: Body, m: Body, frames: int, fit_tol
     trans_sv = np.linalg.svd(t, compute_uv=False)
     tau_rot = 3 * np.sqrt(np.sum(dth**2))
     tau_tr = 3 * np.sqrt(np.sum(dt**2))
-    rot_dof = int(((rot_sv > tau_rot) & (turn_reach(m.X, rot_sv / np.sqrt(len(k)), rot_dirs) > slack(m))).sum())
+    rot_dof = int(((rot_sv > tau_rot) & (turn_reach(m, rot_sv / np.sqrt(len(k)), rot_dirs) > slack(m))).sum())
     trans_dof = int((trans_sv > tau_tr).sum())
     pivot_trans_dof = (
         int((np.linalg.svd(_about_pivot(R, t), compute_uv=False) > tau_tr).sum()) if rot_dof else trans_dof
