@@ -8,7 +8,9 @@ the body puts a surface. A point that every body (the still world included) puts
 in at least ``MIN_SEEN_THROUGH`` of the check frames, and in more than ``SEEN_THROUGH`` of the frames that tell
 (those where it is not occluded), is unexplained. A connected set of them covering at least ``MIN_AREA_MM2`` of
 surface is a region: a link that got no body of its own (too small or too plain to hold a body's keypoints), or
-a link merged into a body it moves against.
+a link merged into a body it moves against. A body carries points only in the frames where its pose is sure:
+where the fit of its keypoints leaves more than ``POSE_RESIDUAL`` times its median residual (and more than
+``POSE_RESIDUAL_FLOOR``), its tracks have gone astray there, and a surface it misplaces is not a missing link.
 
 What the check needs travels with the tracks (:class:`DepthViews`): the reference frame's depth and the depth of
 a few frames spread over the learning run (:func:`shared.tracks.depth_check_frames`), per camera.
@@ -25,6 +27,7 @@ import numpy as np
 
 from services.structure import diagnostics as dg
 from services.structure.joints import Body
+from services.structure.rigid import BodyPoses
 from shared.geometry import depth_to_world, world_to_pixel
 from shared.rig import Camera
 
@@ -37,6 +40,7 @@ EDGE = 0.02  # metres of depth across a 5x5 neighbourhood: a point this near a d
 TOLERANCE = 0.015  # metres: seen this far behind a predicted surface point, the camera sees through it
 MIN_SEEN_THROUGH, SEEN_THROUGH = 3, 0.25
 MIN_AREA_MM2, MIN_POINTS = 40.0, 8
+POSE_RESIDUAL, POSE_RESIDUAL_FLOOR = 3.0, 0.002  # times the body's median fit residual; metres
 
 
 @dataclass(frozen=True)
@@ -119,6 +123,15 @@ def _seen_through(
     return through, told
 
 
+def sure_poses(poses: BodyPoses) -> np.ndarray:
+    """The frames (T,) in which a body's pose places its surface (module docstring)."""
+    valid = poses.valid
+    if not valid.any():
+        return valid
+    limit = max(POSE_RESIDUAL * float(np.median(poses.residual[valid])), POSE_RESIDUAL_FLOOR)
+    return valid & (poses.residual <= limit)
+
+
 def unexplained(
     views: DepthViews,
     bodies: Sequence[Body],
@@ -132,7 +145,7 @@ def unexplained(
     still = (np.broadcast_to(np.eye(3), (len(views.frames), 3, 3)), np.zeros((len(views.frames), 3)))
     carriers = [(-1, *still, np.ones(len(views.frames), bool))]
     carriers += [
-        (b, body.poses.R[views.frames], body.poses.t[views.frames], body.poses.valid[views.frames])
+        (b, body.poses.R[views.frames], body.poses.t[views.frames], sure_poses(body.poses)[views.frames])
         for b, body in enumerate(bodies)
     ]
     regions = []

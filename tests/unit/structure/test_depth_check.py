@@ -84,6 +84,23 @@ def test_with_the_bars_body_or_no_motion_nothing_is_left_unexplained(views):
     assert dc.unexplained(quiet, []) == []
 
 
+def test_a_body_placed_astray_in_some_frames_leaves_nothing_unexplained_where_its_fit_says_so(views):
+    # its keypoints' fit leaves 1 cm in four of the check frames, where its pose is 3 cm off: no missing link there
+    plate, bar = _offsets(np.arange(FRAMES))
+    astray = depth_check_frames(FRAMES)[[3, 5, 7, 9]]
+    bar_body = _body(bar, BAR_Z)
+    t = bar_body.poses.t.copy()
+    t[astray, 0] += 0.03
+    residual = np.full(FRAMES, 5e-4)
+    misplaced = Body(bar_body.X, replace(bar_body.poses, t=t, residual=residual))
+    assert len(dc.unexplained(views, [_body(plate, PLATE_Z), misplaced])) == 1  # the fit not saying so: a region
+
+    residual[astray] = 0.01
+    told = Body(bar_body.X, replace(bar_body.poses, t=t, residual=residual))
+    assert dc.unexplained(views, [_body(plate, PLATE_Z), told]) == []
+    assert not dc.sure_poses(told.poses)[astray].any() and dc.sure_poses(told.poses).sum() == FRAMES - 4
+
+
 def test_the_tracks_that_start_on_a_region_are_counted(views):
     plate, _ = _offsets(np.arange(FRAMES))
     K = CAMERA.K
