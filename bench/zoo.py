@@ -40,6 +40,7 @@ from services.structure.cli import depth_views
 from services.structure.depth_check import checked
 from services.structure.learn import LearnConfig, learn
 from services.structure.model import build_model
+from services.structure.model_codec import Model
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset, depth_to_mm
 from shared.tracks import Tracks3D
@@ -98,23 +99,46 @@ def track_links(root: Path, tracks: Tracks3D, ref: int) -> tuple[np.ndarray, lis
     return links, gt.link_names
 
 
+def learned_model(dataset: Dataset, tracks: Tracks3D, ref: int) -> Model:
+    """The model the structure service learns from a learning run's ``tracks`` (the still frames before
+    ``ref``, the reference), checked against the run's depth images."""
+    cameras = list(dataset.cameras)
+    learned = learn(tracks, LearnConfig(), cameras=cameras, static_frames=ref)
+    motion = tracks.select_frames(range(ref, tracks.frames))
+    learned = checked(learned, motion, depth_views(dataset, range(ref, tracks.frames), motion.frames))
+    reference = {c.id: (dataset.rgb(c.id, ref), depth_to_mm(np.nan_to_num(dataset.depth(c.id, ref)))) for c in cameras}
+    return build_model(learned, motion, cameras, reference)
+
+
+def structure_verdict(model: Model, root: Path, tracks: Tracks3D, ref: int) -> dict[str, Any]:
+    """Whether ``model`` (learned from ``tracks`` of the recording at ``root``) is exactly right, what is wrong
+    (:func:`bench.zoo_verdict.problems`) and what it says: the unseen surfaces and the kinds of its diagnostics."""
+    doc = json.loads((root / "ground_truth.json").read_text())
+    true_link, link_names = track_links(root, tracks, ref)
+    found = problems(model.doc, model.kinematics.body, true_link, link_names, true_joints(doc))
+    kinds = [d["kind"] for d in model.doc["diagnostics"]]
+    return {
+        "exactly_right": not found,
+        "problems": found,
+        "unseen_surfaces": kinds.count("unseen_surface"),
+        "diagnostics": sorted(set(kinds)),
+        "bodies": len(model.doc["bodies"]),
+        "links": len(link_names),
+    }
+
+
 def one_run(name: str, seed: int, args: argparse.Namespace, work: Path) -> dict[str, Any]:
     """One run's record (``bench.zoo_verdict.mechanism_row`` reads it)."""
     mjcf = mjcf_of(name)
     root = record_learning_run(name, seed, args, work / "learn")
     dataset, ref = Dataset.open(root), args.static - 1
     doc = json.loads((root / "ground_truth.json").read_text())
-    cameras = list(dataset.cameras)
     tracks = track_dataset(dataset, TrackConfig(ref_frame=ref))
-    learned = learn(tracks, LearnConfig(), cameras=cameras, static_frames=ref)
-    motion = tracks.select_frames(range(ref, tracks.frames))
-    learned = checked(learned, motion, depth_views(dataset, range(ref, tracks.frames), motion.frames))
-    reference = {c.id: (dataset.rgb(c.id, ref), depth_to_mm(np.nan_to_num(dataset.depth(c.id, ref)))) for c in cameras}
-    model = build_model(learned, motion, cameras, reference)
+    model = learned_model(dataset, tracks, ref)
+    verdict = structure_verdict(model, root, tracks, ref)
     labels = model.kinematics.body  # the model's body of each track, -1 unassigned
     true_link, link_names = track_links(root, tracks, ref)
     joints = true_joints(doc)
-    found = problems(model.doc, labels, true_link, link_names, joints)
     mapping = body_links(labels, true_link, link_names)
     truths = ev.truth_from_ground_truth(doc, frames=range(ref, len(doc["qpos"])))
     held = record(
@@ -128,11 +152,7 @@ def one_run(name: str, seed: int, args: argparse.Namespace, work: Path) -> dict[
     errors = value_errors(model.doc, mapping, held_truths, positions)
     types = {j.name: j.type for j in joints}
     return {
-        "exactly_right": not found,
-        "problems": found,
-        "unseen_surfaces": sum(d["kind"] == "unseen_surface" for d in model.doc["diagnostics"]),
-        "bodies": len(model.doc["bodies"]),
-        "links": len(link_names),
+        **{k: verdict[k] for k in ("exactly_right", "problems", "unseen_surfaces", "bodies", "links")},
         "tracks": tracks.count,
         "types": types,
         "axis_error_deg": joint_axis_errors(model.doc, mapping, truths),

@@ -10,9 +10,11 @@ the track's own camera) median and share over 4 px, 3D (mm) median and 90th perc
 the camera's axis (median of each track's median, signed: positive is too deep). A link the learner misses shows
 here as few tracks, a low seen share or errors beyond its motion against its neighbours.
 
-Run: ``python -m bench.zoo_tracking [--only NAMES] [--seeds N] [--first-seed S] [--keep DIR]``; ``--keep`` keeps
-each recording and its tracks (``DIR/NAME-SEED/learn``, ``DIR/NAME-SEED/tracks.npz``) and reuses those found
-there. JSON on stdout, a markdown table on stderr.
+Run: ``python -m bench.zoo_tracking [--only NAMES] [--seeds N] [--first-seed S] [--keep DIR] [--learn]``;
+``--keep`` keeps each recording and its tracks (``DIR/NAME-SEED/learn``, ``DIR/NAME-SEED/tracks.npz``) and reuses
+those found there; ``--learn`` learns each run as the structure service does (the depth check included) and adds
+its structure verdict (:func:`bench.zoo.structure_verdict`: exactly right or what is wrong, what it says), a quick
+sweep of many seeds without ``bench.zoo``'s held-out recordings. JSON on stdout, a markdown table on stderr.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
-from bench.zoo import add_run_arguments, record_learning_run
+from bench.zoo import add_run_arguments, learned_model, record_learning_run, structure_verdict
 from services.sim.ground_truth import GroundTruth
 from services.tracker.pipeline import TrackConfig, track_dataset
 from shared.dataset import Dataset
@@ -117,7 +119,19 @@ def one_run(name: str, seed: int, args: argparse.Namespace, work: Path) -> dict[
     gt = GroundTruth.load(root)
     cameras = [dataset.camera(c) for c in tracks.camera_ids]
     links = link_quality(tracks, cameras, true_tracks(gt, tracks, ref), gt.link_names, range(ref, tracks.frames))
-    return {"seed": seed, "links": links, "wall_s": time.perf_counter() - t}
+    out: dict[str, Any] = {"seed": seed, "links": links}
+    if args.learn:
+        out["verdict"] = structure_verdict(learned_model(dataset, tracks, ref), root, tracks, ref)
+    return out | {"wall_s": time.perf_counter() - t}
+
+
+def _said(run: dict[str, Any]) -> str:
+    """A run's structure verdict in a few words (empty where it was not learned)."""
+    if "verdict" not in run:
+        return ""
+    v = run["verdict"]
+    said = f", {v['unseen_surfaces']} unseen surfaces said" if v["unseen_surfaces"] else ""
+    return ": exactly right" + said if v["exactly_right"] else f": wrong ({'; '.join(v['problems'])}){said}"
 
 
 def summary(runs: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
@@ -151,6 +165,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_run_arguments(ap, seeds=3)
     ap.add_argument("--keep", type=Path, help="keep (and reuse) the recordings and tracks under this folder")
+    ap.add_argument("--learn", action="store_true", help="learn each run too and say whether it is exactly right")
     args = ap.parse_args(argv)
     results: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -159,7 +174,7 @@ def main(argv: list[str] | None = None) -> None:
             runs = []
             for seed in range(args.first_seed, args.first_seed + args.seeds):
                 runs.append(one_run(name, seed, args, base / f"{name}-{seed}"))
-                sys.stderr.write(f"  {name} seed {seed}: {runs[-1]['wall_s']:.0f} s\n")
+                sys.stderr.write(f"  {name} seed {seed}: {runs[-1]['wall_s']:.0f} s{_said(runs[-1])}\n")
             results[name] = {"links": summary(runs), "runs": runs}
     config = {k: getattr(args, k) for k in ("seeds", "first_seed", "frames", "static", "width", "height")}
     print(json.dumps({"benchmark": "zoo_tracking", "config": config, "mechanisms": results}, indent=2))

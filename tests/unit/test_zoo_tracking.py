@@ -1,7 +1,11 @@
-"""bench.zoo_tracking's figures per link against known errors."""
+"""bench.zoo_tracking's figures per link against known errors, and a kept run learned and judged."""
+
+import json
 
 import numpy as np
+import pytest
 
+from bench import zoo_tracking
 from bench.zoo_tracking import link_quality
 from shared.rig import Camera
 from shared.tracks import Tracks3D
@@ -34,3 +38,18 @@ def test_each_link_gets_its_own_tracks_errors_and_seen_share():
     assert abs(got["arm"]["depth_mm_median"] - 3.0) < 1e-3  # positive: too deep
     assert got["tool"]["kept"] == 0 and got["tool"]["seen_share"] == 0.5
     assert abs(got["tool"]["px_median"] - 5.0) < 1e-6 and got["tool"]["px_off_share"] == 1.0
+
+
+@pytest.mark.slow
+def test_a_kept_run_learned_says_whether_its_structure_is_exactly_right(tmp_path, capsys):
+    args = ["--only", "planar2r", "--seeds", "1", "--frames", "60", "--static", "12", "--width", "320"]
+    args += ["--height", "240", "--keep", str(tmp_path), "--learn"]
+    zoo_tracking.main(args)
+    (run,) = json.loads(capsys.readouterr().out)["mechanisms"]["planar2r"]["runs"]
+    assert run["verdict"]["exactly_right"], run["verdict"]["problems"]
+    assert (run["verdict"]["bodies"], run["verdict"]["links"]) == (3, 3)
+    assert (tmp_path / "planar2r-1" / "tracks.npz").exists()
+
+    zoo_tracking.main(args)  # the kept recording and tracks are learned again: the same verdict
+    (again,) = json.loads(capsys.readouterr().out)["mechanisms"]["planar2r"]["runs"]
+    assert again["verdict"] == run["verdict"] and again["wall_s"] < run["wall_s"]
