@@ -110,12 +110,13 @@ def learned_model(dataset: Dataset, tracks: Tracks3D, ref: int) -> Model:
     return build_model(learned, motion, cameras, reference)
 
 
-def structure_verdict(model: Model, root: Path, tracks: Tracks3D, ref: int) -> dict[str, Any]:
-    """Whether ``model`` (learned from ``tracks`` of the recording at ``root``) is exactly right, what is wrong
-    (:func:`bench.zoo_verdict.problems`) and what it says: the unseen surfaces and the kinds of its diagnostics."""
-    doc = json.loads((root / "ground_truth.json").read_text())
-    true_link, link_names = track_links(root, tracks, ref)
-    found = problems(model.doc, model.kinematics.body, true_link, link_names, true_joints(doc))
+def structure_verdict(
+    model: Model, truth: dict[str, Any], true_link: np.ndarray, link_names: list[str]
+) -> dict[str, Any]:
+    """Whether ``model`` is exactly right against the recording's ground truth ``truth`` (its
+    ``ground_truth.json``) and its tracks' true links ``true_link`` (N,) (index into ``link_names``), what is
+    wrong (:func:`bench.zoo_verdict.problems`) and what it says: the unseen surfaces and its diagnostics' kinds."""
+    found = problems(model.doc, model.kinematics.body, true_link, link_names, true_joints(truth))
     kinds = [d["kind"] for d in model.doc["diagnostics"]]
     return {
         "exactly_right": not found,
@@ -135,9 +136,9 @@ def one_run(name: str, seed: int, args: argparse.Namespace, work: Path) -> dict[
     doc = json.loads((root / "ground_truth.json").read_text())
     tracks = track_dataset(dataset, TrackConfig(ref_frame=ref))
     model = learned_model(dataset, tracks, ref)
-    verdict = structure_verdict(model, root, tracks, ref)
-    labels = model.kinematics.body  # the model's body of each track, -1 unassigned
     true_link, link_names = track_links(root, tracks, ref)
+    verdict = structure_verdict(model, doc, true_link, link_names)
+    labels = model.kinematics.body  # the model's body of each track, -1 unassigned
     joints = true_joints(doc)
     mapping = body_links(labels, true_link, link_names)
     truths = ev.truth_from_ground_truth(doc, frames=range(ref, len(doc["qpos"])))

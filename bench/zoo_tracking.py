@@ -118,10 +118,12 @@ def one_run(name: str, seed: int, args: argparse.Namespace, work: Path) -> dict[
         save_tracks(saved, tracks)
     gt = GroundTruth.load(root)
     cameras = [dataset.camera(c) for c in tracks.camera_ids]
-    links = link_quality(tracks, cameras, true_tracks(gt, tracks, ref), gt.link_names, range(ref, tracks.frames))
+    truth = true_tracks(gt, tracks, ref)
+    links = link_quality(tracks, cameras, truth, gt.link_names, range(ref, tracks.frames))
     out: dict[str, Any] = {"seed": seed, "links": links}
     if args.learn:
-        out["verdict"] = structure_verdict(learned_model(dataset, tracks, ref), root, tracks, ref)
+        doc = json.loads((root / "ground_truth.json").read_text())
+        out["verdict"] = structure_verdict(learned_model(dataset, tracks, ref), doc, truth[3], gt.link_names)
     return out | {"wall_s": time.perf_counter() - t}
 
 
