@@ -23,6 +23,8 @@ from services.sim.shapes import MESHABLE, primitive_mesh
 PLANE_AXES = np.array([[1, 2], [0, 2], [0, 1]])  # the coordinates kept when projecting along x, y, z
 DOTS_ACROSS = 250  # dots across the diagonal of the mechanism's box at home: a few pixels each in the default rig
 TEXTURE_DOTS = 64  # texels (dots) across one generated texture of a mesh: its pattern repeats this often
+DOT_CONTRAST = 0.45  # how far a dot's colour is from its ground's, in each channel
+GREY_WEIGHTS = np.array([0.299, 0.587, 0.114])  # RGB to grey, as OpenCV converts
 PLANE_TEXELS, PLANE_REPEAT = 20, 30  # a floor's texture, and how often it repeats across the plane
 
 
@@ -103,6 +105,16 @@ def box_projection(vertices: np.ndarray, faces: np.ndarray, period: float) -> tu
     return out, split.reshape(faces.shape), np.take_along_axis(out, PLANE_AXES[copies % 3], 1) / period
 
 
+def dot_colour(base: np.ndarray) -> np.ndarray:
+    """The colour of the dots on ``base`` (3,) RGB in [0, 1]: ``DOT_CONTRAST`` darker, or lighter, in every
+    channel, whichever way the base's grey level (what the tracker sees) leaves room for. Shifting each channel
+    its own way (darker where it is bright, lighter where it is dark) cancels in grey: a quarter of the random
+    bases had dots 0.08 from their ground there, and the zoo tree's fingers showed a grey spread of 10 levels
+    against 30-40 on its arm (3 ORB corners on a finger of 322 pixels)."""
+    lighter = float(base @ GREY_WEIGHTS) < 0.5
+    return np.clip(base + (DOT_CONTRAST if lighter else -DOT_CONTRAST), 0.0, 1.0)
+
+
 def add_generated_textures(spec: mujoco.MjSpec, rng: np.random.Generator) -> int:
     """Give every geom without a texture (no material, or a plain-colour material: rgba and no texture) a
     random-dot material of its own, of a random colour; a plain-colour material's shading (specular, shininess,
@@ -119,7 +131,7 @@ def add_generated_textures(spec: mujoco.MjSpec, rng: np.random.Generator) -> int
         plane = geom.type == mujoco.mjtGeom.mjGEOM_PLANE
         flat = plane or geom.type == mujoco.mjtGeom.mjGEOM_MESH  # a height field takes a cube texture
         base = rng.uniform(0.15, 0.85, 3)
-        mark = np.where(base > 0.5, base - 0.45, base + 0.45)
+        mark = dot_colour(base)
         tex = spec.add_texture(
             name=f"obik_tex_{count}",
             type=mujoco.mjtTexture.mjTEXTURE_2D if flat else mujoco.mjtTexture.mjTEXTURE_CUBE,

@@ -192,3 +192,16 @@ def test_geoms_in_frames_keep_their_place_when_textured(tmp_path):
     for before, after in zip(plain, _surfaces_world(textured), strict=True):
         np.testing.assert_allclose(after.min(0), before.min(0), atol=1e-4)
         np.testing.assert_allclose(after.max(0), before.max(0), atol=1e-4)
+
+
+def test_every_generated_texture_shows_its_dots_in_grey():
+    """The tracker sees grey: each generated texture's dots differ from its ground there by at least a third of
+    the range, whatever the random colour (channels shifted each its own way had cancelled to 0.08)."""
+    model = build_scene(zoo_mjcf("tree"), None, texture=True, rng=np.random.default_rng(3)).model
+    generated = [k for k in range(model.ntex) if model.texture(k).name.startswith("obik_tex_")]
+    assert len(generated) >= 8
+    for k in generated:
+        start, size = model.tex_adr[k], model.tex_height[k] * model.tex_width[k] * model.tex_nchannel[k]
+        texels = model.tex_data[start : start + size].reshape(-1, model.tex_nchannel[k])[:, :3] / 255.0
+        grey = np.unique(np.round(texels @ sim_textures.GREY_WEIGHTS, 3))
+        assert grey.max() - grey.min() >= 0.33, model.texture(k).name
