@@ -27,6 +27,7 @@ SCATTER_OF_NOISE = 1.54  # median distance of a 3D Gaussian sample from its cent
 TOLERANCE = 2.0  # a keypoint may scatter this many times what its noise alone gives
 TIE = 0.5  # keypoint scatters on two bodies within this many noise scatters are alike
 DUPLICATE_SHARE = 0.5  # a body is a duplicate of another when this share of its keypoints fit both alike
+BLOCK = 512  # keypoints whose scatters are found together (their frames' arrays a few MB at T = 200)
 
 
 def reassign(
@@ -43,18 +44,22 @@ def reassign(
     the chain (no joint reaches it) moves to a chain body it fits, and otherwise keeps its body."""
     chain_bodies = [model.base, *model.children]
     usable = np.isfinite(values).all(1)
-    pts = np.asarray(points[usable], np.float64)
+    pts = points[usable]
     vis = np.asarray(visible[usable], bool) & np.isfinite(pts).all(-1)
     enough = vis.sum(0) >= min_frames
     poses = model.poses(values[usable])
-    scatter = np.full((len(chain_bodies), pts.shape[1]), np.inf)
-    centres = np.full((len(chain_bodies), pts.shape[1], 3), np.nan)
-    for i, b in enumerate(chain_bodies):
-        R, t = poses[b]
-        x = np.einsum("tji,tnj->tni", R, np.where(vis[..., None], pts, 0.0) - t[:, None])  # R^T (y - t)
-        c = frame_median(x, vis)
-        scatter[i] = row_median(norm(x - c).T, vis.T)
-        centres[i] = c
+    N = pts.shape[1]
+    scatter = np.full((len(chain_bodies), N), np.inf)
+    centres = np.full((len(chain_bodies), N, 3), np.nan)
+    for cols in (slice(s, s + BLOCK) for s in range(0, N, BLOCK)):  # each keypoint on its own: a block at a time
+        seen = vis[:, cols]
+        held = np.where(seen[..., None], pts[:, cols], 0.0)
+        for i, b in enumerate(chain_bodies):
+            R, t = poses[b]
+            x = np.einsum("tji,tnj->tni", R, held - t[:, None])  # R^T (y - t)
+            c = frame_median(x, seen)
+            scatter[i, cols] = row_median(norm(x - c).T, seen.T)
+            centres[i, cols] = c
     best = _undoubled(scatter, enough, TIE * SCATTER_OF_NOISE * np.asarray(sigma))
     cols = np.arange(pts.shape[1])
     fits = enough & (scatter[best, cols] <= TOLERANCE * SCATTER_OF_NOISE * np.asarray(sigma))

@@ -27,6 +27,7 @@ from shared.masked import row_median
 
 ITERATIONS = 30
 TOLERANCE = 1e-6  # radians or metres: when every frame's step is this small, the refinement ends
+REFINE_FRAMES = 32  # frames refined together: each on its own, so a block's arrays stay a few MB (N = 3000)
 
 
 MAX_COORDINATE_M = 1000.0  # world coordinates beyond this are not observations of a mechanism
@@ -273,9 +274,9 @@ def estimate_frames(
     idx = idx[np.argsort(model.body[idx], kind="stable")]
     use = seen[:, idx] & ~mismatched[:, idx] & visible[:, [bodies.index(b) for b in model.body[idx]]]
     r = np.full((F, len(idx)), np.nan)
-    if J and len(idx):
-        Y = np.where(use[..., None], Y[:, idx], 0.0)  # no other (F, N, 3) copy held while refining
-        q, r = _refine(model, model.X[idx], model.body[idx], Y, use, q, observable, scale)
+    for f in (slice(s, s + REFINE_FRAMES) for s in range(0, F if J and len(idx) else 0, REFINE_FRAMES)):
+        Yf = np.where(use[f, :, None], Y[f][:, idx], 0.0)
+        q[f], r[f] = _refine(model, model.X[idx], model.body[idx], Yf, use[f], q[f], observable[f], scale)
     revolute = np.array([t == "revolute" for t in model.joint_types], bool)
     q[:, revolute] = np.angle(np.exp(1j * q[:, revolute]))
     q[~observable] = np.nan

@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from services.structure.estimator import estimate, estimate_frames, normal_equations
+from services.structure.estimator import REFINE_FRAMES, estimate, estimate_frames, normal_equations
 from services.structure.kinematics import KinematicModel, moves
 from tests.unit.structure.synthetic import Joint, chain, true_model
 
@@ -53,10 +53,10 @@ def test_normal_equations_match_a_numerical_jacobian(rng):
 
 
 def test_frames_are_estimated_as_if_one_at_a_time():
-    m = chain(JOINTS, frames=30, noise=0.001)
+    m = chain(JOINTS, frames=3 * REFINE_FRAMES, noise=0.001)  # refined a block of frames at a time
     model = true_model(m)
     together = estimate_frames(model, m.tracks.points, m.tracks.visible)
-    for k in (3, 17, 29):
+    for k in (3, REFINE_FRAMES - 1, REFINE_FRAMES, 2 * REFINE_FRAMES + 7):
         alone = estimate(model, m.tracks.points[k].astype(float), m.tracks.visible[k])
         np.testing.assert_allclose(together.positions[k], alone.positions, atol=1e-7)
         assert abs(together.residual_mm[k] - alone.residual_mm) < 1e-6
