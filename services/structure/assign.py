@@ -51,15 +51,15 @@ def reassign(
     N = pts.shape[1]
     scatter = np.full((len(chain_bodies), N), np.inf)
     centres = np.full((len(chain_bodies), N, 3), np.nan)
-    for cols in (slice(s, s + BLOCK) for s in range(0, N, BLOCK)):  # each keypoint on its own: a block at a time
-        seen = vis[:, cols]
-        held = np.where(seen[..., None], pts[:, cols], 0.0)
+    for block in (slice(s, s + BLOCK) for s in range(0, N, BLOCK)):  # each keypoint on its own: a block at a time
+        seen = vis[:, block]
+        held = np.where(seen[..., None], pts[:, block], 0.0)
         for i, b in enumerate(chain_bodies):
             R, t = poses[b]
             x = np.einsum("tji,tnj->tni", R, held - t[:, None])  # R^T (y - t)
             c = frame_median(x, seen)
-            scatter[i, cols] = row_median(norm(x - c).T, seen.T)
-            centres[i, cols] = c
+            scatter[i, block] = row_median(norm(x - c).T, seen.T)
+            centres[i, block] = c
     best = _undoubled(scatter, enough, TIE * SCATTER_OF_NOISE * np.asarray(sigma))
     cols = np.arange(pts.shape[1])
     fits = enough & (scatter[best, cols] <= TOLERANCE * SCATTER_OF_NOISE * np.asarray(sigma))
