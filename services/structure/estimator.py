@@ -263,8 +263,7 @@ def estimate_frames(
     counts = np.stack([(seen & (model.body == b)).sum(1) for b in bodies], 1)
     visible = counts >= 3
     visible[:, 0] |= not (model.body == model.base).any()  # the world as the base: its pose is known, never seen
-    beyond = model.beyond
-    observable = np.stack([visible[:, np.isin(bodies, bb)].any(1) for bb in beyond], 1) if J else np.zeros((F, 0), bool)
+    observable = np.stack([visible[:, np.isin(bodies, b)].any(1) for b in model.beyond], 1) if J else visible[:, :0]
     start = np.zeros((F, J)) if q0 is None else np.nan_to_num(np.broadcast_to(np.asarray(q0, np.float64), (F, J)))
     closed, mismatched = _closed_form(model, Y, seen, scale)
     if sequence:

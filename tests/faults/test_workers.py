@@ -53,6 +53,8 @@ def test_a_worker_refuses_what_it_cannot_estimate_naming_the_problem(router, one
             def request(version: str = model.version, files=(png,)) -> bytes:
                 return codec.encode(EstimateRequest(version, "s", True, list(files)))
 
+            # its token is declared after its queryable: once the router has the one, it routes to the other
+            assert wait_for(lambda: any(r.ok for r in session.liveliness().get(KEYS.estimate_worker("w1"))))
             assert _ask(session, "w1", b"garbage").status == 400
             refusal = _ask(session, "w1", request(version="v0"))
             assert refusal.status == 503 and f"serves model {model.version}, not v0" in refusal.message

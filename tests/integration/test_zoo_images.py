@@ -126,9 +126,9 @@ def test_the_trees_arm_is_learned_and_its_fingers_are_no_bodies(tree):
 
 
 @pytest.mark.xfail(
-    reason="the depth check said the fingers on the recordings of seeds 1-3 the zoo table was made with (79-338 "
-    "mm^2); on recordings made on this session's machine seed 1's fingers go unsaid: they slide 5.5 mm "
-    "RMS where the check asks 1.5 cm of see-through (README, 'Where the product fails today')",
+    reason="since the generated dots show in grey the depth check says the fingers in seeds 1-5 (README, 'The "
+    "generated textures' dots in grey'); before, one machine's seed 1 left them unsaid (they slide 5.5 mm RMS "
+    "where the check asks 1.5 cm of see-through), and renders differ a little from machine to machine",
     strict=False,
 )
 def test_the_trees_fingers_are_said_to_be_unseen(tree):
