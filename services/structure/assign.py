@@ -61,7 +61,7 @@ def reassign(
             scatter[i, block] = row_median(norm(x - c).T, seen.T)
             centres[i, block] = c
     best = _undoubled(scatter, enough, TIE * SCATTER_OF_NOISE * np.asarray(sigma))
-    cols = np.arange(pts.shape[1])
+    cols = np.arange(N)
     fits = enough & (scatter[best, cols] <= TOLERANCE * SCATTER_OF_NOISE * np.asarray(sigma))
     outside = (model.body >= 0) & ~np.isin(model.body, chain_bodies)
     body = np.where(fits, np.asarray(chain_bodies)[best], np.where(outside, model.body, -1))

@@ -48,8 +48,10 @@ def test_a_kept_run_learned_says_whether_its_structure_is_exactly_right(tmp_path
     (run,) = json.loads(capsys.readouterr().out)["mechanisms"]["planar2r"]["runs"]
     assert run["verdict"]["exactly_right"], run["verdict"]["problems"]
     assert (run["verdict"]["bodies"], run["verdict"]["links"]) == (3, 3)
-    assert (tmp_path / "planar2r-1" / "tracks.npz").exists()
+    kept = [tmp_path / "planar2r-1" / "tracks.npz", tmp_path / "planar2r-1" / "learn" / "ground_truth.json"]
+    written = [path.stat().st_mtime_ns for path in kept]
 
     zoo_tracking.main(args)  # the kept recording and tracks are learned again: the same verdict
     (again,) = json.loads(capsys.readouterr().out)["mechanisms"]["planar2r"]["runs"]
-    assert again["verdict"] == run["verdict"] and again["wall_s"] < run["wall_s"]
+    assert again["verdict"] == run["verdict"]
+    assert [path.stat().st_mtime_ns for path in kept] == written  # reused, not recorded or tracked again
