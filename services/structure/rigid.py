@@ -17,6 +17,7 @@ from shared.masked import MAD_TO_SIGMA, frame_median, row_median
 
 MIN_SPREAD = 0.005  # metres: the second principal spread of a frame's inliers that makes them a plane ...
 SPREAD_OF_NOISE = 2.0  # ... or this many times the keypoints' noise, where that is less (a small body)
+ASTRAY = 20.0  # a frame whose pose leaves this many times the body's median residual over frames has none
 
 
 @numba.njit(cache=True, nogil=True)
@@ -88,7 +89,10 @@ def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float
     """Poses of one body in every frame. ``X``: (n, 3) reference coordinates; ``Y``: (T, n, 3) observations;
     ``visible``: (T, n). Outliers (mismatched or drifting keypoints) are dropped by refitting on the points within
     ``max(3 * noise, 3 * robust residual scale)``. A frame needs >= 3 inliers that span a plane (their second
-    principal spread above ``min(MIN_SPREAD, SPREAD_OF_NOISE * noise)``: what the noise can tell from a line).
+    principal spread above ``min(MIN_SPREAD, SPREAD_OF_NOISE * noise)``: what the noise can tell from a line), and
+    a residual within ``ASTRAY`` times the body's median over frames (or 3 * noise): where most of a body's
+    tracks went astray together, the robust scale follows them and keeps them all as inliers (the zoo gantry's
+    tool at 1280x960, seed 2: 6 frames of 151 at 85 cm, the others 1-3 mm), and such a pose is no pose.
     ``noise``: the keypoints' per-axis standard deviation, metres."""
     X = np.ascontiguousarray(X, np.float64)
     Yf = np.ascontiguousarray(Y, np.float64)  # what it holds where not visible is weighted 0 and masked out
@@ -113,6 +117,8 @@ def robust_poses(X: np.ndarray, Y: np.ndarray, visible: np.ndarray, noise: float
     spread = np.linalg.eigvalsh(sxx / np.maximum(ws, 1e-12)[:, None, None] - c[:, :, None] * c[:, None, :])
     valid = (count >= 3) & (np.sqrt(np.maximum(spread[:, 1], 0)) > min(MIN_SPREAD, SPREAD_OF_NOISE * noise))
     residual = np.sqrt((np.where(inl, r, 0.0) ** 2).sum(1) / np.maximum(count, 1))
+    if valid.any():
+        valid &= residual <= max(ASTRAY * float(np.median(residual[valid])), 3 * noise)
     R[~valid] = np.nan
     t[~valid] = np.nan
     return BodyPoses(R, t, valid, residual, inl)

@@ -68,3 +68,21 @@ def test_a_keypoint_far_from_its_body_does_not_steer_its_poses(rng):
     assert n not in kept
     err = Rotation.from_matrix(np.einsum("kji,kjl->kil", R, body.poses.R)).magnitude()
     assert body.poses.valid.all() and np.degrees(err).max() < 1.0
+
+
+def test_a_frame_whose_tracks_went_astray_together_has_no_pose(rng):
+    """A small body of 12 keypoints seen as few in most frames; in 3 of 40 its tracks all jump to scattered
+    places 20-80 cm off (lost together, as the zoo gantry's tool's were): the robust scale follows them and keeps
+    them as inliers, so a pose fitted there is garbage. Those frames get none; the others keep theirs."""
+    frames, n = 40, 12
+    X = rng.uniform(-0.03, 0.03, (n, 3))
+    rots = Rotation.from_rotvec(np.outer(np.linspace(0, 1.0, frames), [0, 0, 1]))
+    Y = np.stack([r.apply(X) for r in rots]) + rng.normal(0, 3e-4, (frames, n, 3))
+    astray = [7, 19, 33]
+    Y[astray] = rng.uniform(-0.8, 0.8, (len(astray), n, 3))
+    poses = robust_poses(X, Y, np.ones((frames, n), bool), noise=3e-4)
+    assert not poses.valid[astray].any()
+    rest = np.setdiff1d(np.arange(frames), astray)
+    assert poses.valid[rest].all()
+    err = Rotation.from_matrix(poses.R[rest]) * rots[rest].inv()
+    assert np.degrees(err.magnitude()).max() < 1.0
