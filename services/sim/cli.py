@@ -11,6 +11,7 @@ import numpy as np
 from services.errors import CliError
 from services.sim.recorder import record as record_dataset
 from services.sim.simulator import SimConfig, Simulation
+from services.sim.visibility import SMALL_LINK_PX
 from shared.progress import Progress
 
 
@@ -57,6 +58,13 @@ def record(args: argparse.Namespace) -> int:
             )
         if np.ptp(sim.qpos, axis=0).any():  # a static recording moves nothing: no joint to report
             sys.stderr.write("".join(f"excitation: {m.describe()}\n" for m in sim.motions))
+        for link, px in sim.link_pixels().items():
+            if px < SMALL_LINK_PX:
+                sys.stderr.write(
+                    f"link {link} shows at most {px} px in any camera's view (under {SMALL_LINK_PX}): it gets few "
+                    "keypoints and its tracks are off by a large share of its size, so it may be merged into a "
+                    "neighbour or left out; record at a higher --width/--height, or with cameras nearer it (--rig)\n"
+                )
         with Progress("rendering", sys.stderr) as bar:
             try:
                 out = record_dataset(sim, args.out, bar.update)

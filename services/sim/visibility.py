@@ -1,5 +1,6 @@
 """What of a scene the cameras can see, and what obik cannot learn as it is written, told before a recording:
-links without a visible geom, and bodies moved by more than one joint of their own.
+links without a visible geom, links the rig's images show small, and bodies moved by more than one joint of
+their own.
 
 A geom is visible where it is in a group MuJoCo renders by default (0-2; Menagerie's visual geoms are group 2)
 and not transparent (its own rgba where it has no material or sets one, else its material's: MuJoCo's rule).
@@ -13,6 +14,10 @@ import numpy as np
 
 VISIBLE_GROUP = 2  # geom groups 0-2 are rendered by default
 DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0], np.float32)  # a geom's rgba unless given
+# pixels of a link in the view that shows it most, below which it is reported as small. The zoo at home, 640x480:
+# the tree's fingers 322-341 and the gantry's tool 581 (learned in 0 and 3 of 5 seeds), the UR5's wrist 2 1358
+# and the SCARA's tool 1390 (10 of 10, 4 of 5); at 1280x960 the gantry's tool 2292 (5 of 5).
+SMALL_LINK_PX = 1000
 
 
 def visible_geoms(model: mujoco.MjModel) -> np.ndarray:
@@ -30,6 +35,15 @@ def unseen_links(model: mujoco.MjModel, links: list[str], jointed: set[int], nam
     seen = {links[b] for b in shown}
     below_seen = {names[a] for b in shown for a in _ancestors(model, int(b))}
     return {name: name in below_seen for name in sorted({names[b] for b in jointed} - seen)}
+
+
+def link_pixels(body: np.ndarray, links: list[str]) -> dict[str, int]:
+    """Per moving link (every link but ``links[0]``, the world's), its pixels in the view that shows the most of
+    it: ``body`` (C, H, W) the rendered body id of each pixel (-1 background), ``links`` each body's link."""
+    names = list(dict.fromkeys(links))
+    of_body = np.array([names.index(name) for name in links])
+    counts = np.stack([np.bincount(of_body[v[v >= 0]], minlength=len(names)) for v in body]).max(0)
+    return {name: int(counts[i]) for i, name in enumerate(names) if name != links[0]}
 
 
 def multi_joint_bodies(joints: list[tuple[str, str]]) -> dict[str, list[str]]:

@@ -138,3 +138,28 @@ def test_sites_are_not_rendered(tmp_path):
         sim = Simulation.prepare(SimConfig(mjcf=path, frames=2, width=64, height=48, depth_noise="none"))
         depths.append(next(sim.frames()).depth_mm)
     np.testing.assert_array_equal(depths[0], depths[1])
+
+
+SMALL_TIP = """<mujoco>
+  <worldbody>
+    <geom type="box" size="0.08 0.08 0.03" pos="0 0 0.03"/>
+    <body name="arm" pos="0 0 0.06">
+      <joint name="yaw" axis="0 0 1"/>
+      <geom type="box" size="0.03 0.03 0.2" pos="0 0 0.2"/>
+      <body name="tip" pos="0 0 0.42">
+        <joint name="tip_slide" type="slide" axis="1 0 0" range="-0.02 0.02"/>
+        <geom type="box" size="0.006 0.006 0.006"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+def test_record_says_which_links_the_images_show_small(tmp_path, capsys):
+    """A 12 mm tip on a 40 cm arm at 640x480: a few hundred pixels at most, so few keypoints and tracks off by a
+    large share of it (the zoo tree's fingers, the gantry's tool); the record says so and what to change."""
+    path = _write(tmp_path / "tip.xml", SMALL_TIP)
+    assert main(["sim", "record", "--mjcf", str(path), "--out", str(tmp_path / "t"), "--frames", "2"]) == 0
+    said = [line for line in capsys.readouterr().err.splitlines() if "px in any camera's view" in line]
+    assert len(said) == 1 and said[0].startswith("link tip shows at most ")
+    assert int(said[0].split("at most ")[1].split()[0]) < 1000 and "--width/--height" in said[0]
