@@ -71,7 +71,7 @@ def test_a_keypoint_far_from_its_body_does_not_steer_its_poses(rng):
 
 
 def test_a_frame_whose_tracks_went_astray_together_has_no_pose(rng):
-    """A small body of 12 keypoints seen as few in most frames; in 3 of 40 its tracks all jump to scattered
+    """A small body of 12 keypoints turning 1 rad; in 3 of 40 its tracks all jump to scattered
     places 20-80 cm off (lost together, as the zoo gantry's tool's were): the robust scale follows them and keeps
     them as inliers, so a pose fitted there is garbage. Those frames get none; the others keep theirs."""
     frames, n = 40, 12
