@@ -9,6 +9,7 @@ import sys
 import numpy as np
 
 from services.errors import CliError
+from services.sim.noise import NOISY, depth_sigma
 from services.sim.recorder import record as record_dataset
 from services.sim.simulator import SimConfig, Simulation
 from services.sim.visibility import SMALL_LINK_PX
@@ -58,12 +59,21 @@ def record(args: argparse.Namespace) -> int:
             )
         if np.ptp(sim.qpos, axis=0).any():  # a static recording moves nothing: no joint to report
             sys.stderr.write("".join(f"excitation: {m.describe()}\n" for m in sim.motions))
-        for link, px in sim.link_pixels().items():
-            if px < SMALL_LINK_PX:
+        for link, view in sim.link_views().items():
+            if view.pixels < SMALL_LINK_PX:
                 sys.stderr.write(
-                    f"link {link} shows at most {px} px in any camera's view (under {SMALL_LINK_PX}): it gets few "
-                    "keypoints and its tracks are off by a large share of its size, so it may be merged into a "
-                    "neighbour or left out; record at a higher --width/--height, or with cameras nearer it (--rig)\n"
+                    f"link {link} shows at most {view.pixels} px in any camera's view (under {SMALL_LINK_PX}): it "
+                    "gets few keypoints and its tracks are off by a large share of its size, so it may be merged "
+                    "into a neighbour or left out; record at a higher --width/--height, or with cameras nearer it "
+                    "(--rig)\n"
+                )
+            sigma = float(depth_sigma(np.array(view.depth, np.float32), np.zeros((), np.float32)))
+            if config.depth_noise == "default" and sigma > NOISY:
+                sys.stderr.write(
+                    f"link {link} is {view.depth:.1f} m from the camera that shows it most: the depth noise there "
+                    f"is {1000 * sigma:.0f} mm (over {1000 * NOISY:.0f} mm; it grows with the square of the "
+                    "distance), so its keypoints may not be lifted to 3D, or too noisily to learn it; cameras "
+                    "nearer it (--rig), or --depth-noise none for a sensor without noise\n"
                 )
         with Progress("rendering", sys.stderr) as bar:
             try:

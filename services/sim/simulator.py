@@ -13,7 +13,7 @@ import numpy as np
 from services.sim import excitation, noise, rigs, trajectories
 from services.sim.render import RigRenderer, Views
 from services.sim.scene import Scene, SceneError, build_scene, mjcf_cameras
-from services.sim.visibility import link_pixels
+from services.sim.visibility import LinkView, link_views
 from shared.dataset import depth_to_mm
 from shared.rig import Camera, RigError, load_rig
 
@@ -159,17 +159,17 @@ class Simulation:
         finally:
             renderer.close()
 
-    def link_pixels(self) -> dict[str, int]:
-        """Per moving link, its pixels in the view that shows the most of it in the trajectory's first frame
-        (:func:`services.sim.visibility.link_pixels`). Renders in the calling thread."""
+    def link_views(self) -> dict[str, LinkView]:
+        """Per moving link, its pixels in the view that shows the most of it in the trajectory's first frame and
+        their depth (:func:`services.sim.visibility.link_views`). Renders in the calling thread."""
         renderer = self.renderer()
         try:
             self.scene.set_qpos(self.qpos[0])
-            body = renderer.render(segmentation=True, depth=False).body
+            views = renderer.render(segmentation=True, depth=True)
         finally:
             renderer.close()
-        assert body is not None
-        return link_pixels(body, self.scene.links)
+        assert views.body is not None
+        return link_views(views.body, views.depth, self.scene.links)
 
     def renderer(self) -> RigRenderer:
         """A renderer of the rig (close it); it belongs to the calling thread."""

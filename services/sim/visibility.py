@@ -1,6 +1,6 @@
 """What of a scene the cameras can see, and what obik cannot learn as it is written, told before a recording:
-links without a visible geom, links the rig's images show small, and bodies moved by more than one joint of
-their own.
+links without a visible geom, links the rig's images show small or far, and bodies moved by more than one joint
+of their own.
 
 A geom is visible where it is in a group MuJoCo renders by default (0-2; Menagerie's visual geoms are group 2)
 and not transparent (its own rgba where it has no material or sets one, else its material's: MuJoCo's rule).
@@ -8,6 +8,8 @@ Sites are never rendered (:class:`services.sim.render.RigRenderer`): a real came
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -37,13 +39,30 @@ def unseen_links(model: mujoco.MjModel, links: list[str], jointed: set[int], nam
     return {name: name in below_seen for name in sorted({names[b] for b in jointed} - seen)}
 
 
-def link_pixels(body: np.ndarray, links: list[str]) -> dict[str, int]:
-    """Per moving link (every link but ``links[0]``, the world's), its pixels in the view that shows the most of
-    it: ``body`` (C, H, W) the rendered body id of each pixel (-1 background), ``links`` each body's link."""
+@dataclass(frozen=True)
+class LinkView:
+    """A link in the view that shows the most of it: its pixels there, and their median depth (metres; NaN
+    where no camera sees it)."""
+
+    pixels: int
+    depth: float
+
+
+def link_views(body: np.ndarray, depth: np.ndarray, links: list[str]) -> dict[str, LinkView]:
+    """Per moving link (every link but ``links[0]``, the world's), its :class:`LinkView`: ``body`` (C, H, W) the
+    rendered body id of each pixel (-1 background), ``depth`` (C, H, W) metres, ``links`` each body's link."""
     names = list(dict.fromkeys(links))
     of_body = np.array([names.index(name) for name in links])
-    counts = np.stack([np.bincount(of_body[v[v >= 0]], minlength=len(names)) for v in body]).max(0)
-    return {name: int(counts[i]) for i, name in enumerate(names) if name != links[0]}
+    link = [np.where(v >= 0, of_body[np.maximum(v, 0)], -1) for v in body]
+    counts = np.stack([np.bincount(v[v >= 0], minlength=len(names)) for v in link])  # (C, links)
+    best = counts.argmax(0)
+    out = {}
+    for i, name in enumerate(names):
+        if name == links[0]:
+            continue
+        seen = link[best[i]] == i
+        out[name] = LinkView(int(counts[best[i], i]), float(np.median(depth[best[i]][seen])) if seen.any() else np.nan)
+    return out
 
 
 def multi_joint_bodies(joints: list[tuple[str, str]]) -> dict[str, list[str]]:

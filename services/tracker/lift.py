@@ -50,6 +50,21 @@ def smooth_depth_mask(depth: np.ndarray, config: LiftConfig) -> np.ndarray:
     return valid & ((hi - lo) <= config.edge_abs + config.edge_rel * np.nan_to_num(depth))
 
 
+def describe_depth(depth: np.ndarray, config: LiftConfig) -> str:
+    """Why a frame's depth (H, W) metres may hold no query: how much of it is valid, within
+    ``[d_min, d_max]`` and smooth (:func:`smooth_depth_mask`), and its median."""
+    valid = np.isfinite(depth) & (depth > 0)
+    inside = valid & (depth >= config.d_min) & (depth <= config.d_max)
+    smooth = smooth_depth_mask(depth, config)
+    median = f", median {float(np.median(depth[valid])):.2f} m" if valid.any() else ""
+    return (
+        f"{valid.mean():.0%} of its depth pixels are valid{median}, {inside.mean():.0%} within "
+        f"{config.d_min:g}-{config.d_max:g} m, {smooth.mean():.1%} smooth enough to lift (varying at most "
+        f"{config.edge_abs:g} m + {config.edge_rel:.0%} of the depth over {config.edge_window}x{config.edge_window} "
+        "px; a sensor's noise grows with the distance)"
+    )
+
+
 def query_mask(depth: np.ndarray, config: LiftConfig) -> np.ndarray:
     """(H, W) bool: where a query point may be selected: the smooth depth mask, shrunk by ``query_margin`` so that
     the patch around a query lies on one surface. A patch that straddles a silhouette holds the background,

@@ -13,7 +13,7 @@ import numpy as np
 
 from services.tracker.complete import CompletionConfig, complete
 from services.tracker.interface import Tracker, TrackerError
-from services.tracker.lift import LiftConfig, lift_camera, moving_query_mask, query_mask
+from services.tracker.lift import LiftConfig, describe_depth, lift_camera, moving_query_mask, query_mask
 from services.tracker.queries import select_queries
 from shared.dataset import Dataset
 from shared.rig import Camera
@@ -79,14 +79,19 @@ def track_camera(rgb: np.ndarray, depth: np.ndarray, camera: Camera, tracker: Tr
             f"camera {camera.id}: RGB {rgb.shape[1:3]} and depth {depth.shape[1:]} differ in size or length"
         )
     ref_depth = depth[config.ref_frame]
-    queries, _ = select_queries(
-        rgb,
-        config.points_per_camera,
-        config.ref_frame,
-        mask=query_mask(ref_depth, config.lift),
-        depth=depth,
-        moving_mask=moving_query_mask(ref_depth, config.lift),
-    )
+    try:
+        queries, _ = select_queries(
+            rgb,
+            config.points_per_camera,
+            config.ref_frame,
+            mask=query_mask(ref_depth, config.lift),
+            depth=depth,
+            moving_mask=moving_query_mask(ref_depth, config.lift),
+        )
+    except TrackerError as exc:  # no corner where depth can be lifted: say what the depth was like
+        raise TrackerError(
+            f"camera {camera.id}: {exc} in frame {config.ref_frame}: {describe_depth(ref_depth, config.lift)}"
+        ) from exc
     t2d = tracker.track(rgb, queries, config.ref_frame)
     if t2d.points is not None:
         return Tracks3D.create(t2d.points, t2d.visible, np.zeros(len(queries)), t2d.uv, t2d.descriptors, (camera.id,))

@@ -163,3 +163,34 @@ def test_record_says_which_links_the_images_show_small(tmp_path, capsys):
     said = [line for line in capsys.readouterr().err.splitlines() if "px in any camera's view" in line]
     assert len(said) == 1 and said[0].startswith("link tip shows at most ")
     assert int(said[0].split("at most ")[1].split()[0]) < 1000 and "--width/--height" in said[0]
+
+
+TOWER_CRANE = """<mujoco>
+  <worldbody>
+    <geom type="box" size="0.4 0.4 3" pos="0 0 3"/>
+    <body name="slew" pos="0 0 6.2">
+      <joint name="slew" axis="0 0 1" range="-1.5 1.5"/>
+      <geom type="box" size="3 0.25 0.25" pos="2.5 0 0.45"/>
+      <body name="trolley" pos="2.5 0 0">
+        <joint name="trolley" type="slide" axis="1 0 0" range="-1.5 2.5"/>
+        <geom type="box" size="0.3 0.35 0.15"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+def test_record_says_which_links_stand_too_far_for_the_depth_noise(tmp_path, capsys):
+    """A 6 m jib: the rig that fits it stands so far off that the default depth noise at the trolley is several
+    centimetres (a crane at this scale got no tracks on its trolley); the record says so, and not without the
+    noise."""
+    path = _write(tmp_path / "crane.xml", TOWER_CRANE)
+    args = ["sim", "record", "--mjcf", str(path), "--frames", "2"]
+    assert main([*args, "--out", str(tmp_path / "noisy")]) == 0
+    said = [line for line in capsys.readouterr().err.splitlines() if "the depth noise there" in line]
+    assert said and any(line.startswith("link trolley is ") for line in said)
+    metres = float(said[0].split(" is ")[1].split(" m ")[0])
+    noise_mm = int(said[0].split("noise there is ")[1].split(" mm")[0])
+    assert metres > 4 and noise_mm > 25 and "--rig" in said[0]
+    assert main([*args, "--out", str(tmp_path / "clean"), "--depth-noise", "none"]) == 0
+    assert "the depth noise there" not in capsys.readouterr().err
