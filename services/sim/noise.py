@@ -19,8 +19,9 @@ import numpy as np
 
 GRAZING = np.deg2rad(78.0)
 # Depth noise (sigma, metres, facing the camera) beyond which a link's depth is too noisy to learn it from. A
-# tower crane at four scales, seen by the fitted rig: its trolley and hook 2.9 and 3.2 m off (13 and 16 mm)
-# learned; 4.3 and 4.8 m off (30 and 38 mm) the hook left out; 5.7 and 6.4 m off (55 and 69 mm) neither tracked.
+# tower crane at scales of its 6 m jib, seen by the fitted rig: at half, its trolley and hook 2.9 and 3.2 m off
+# (13 and 16 mm), right in 2 of 3 seeds; at three quarters, 4.3 and 4.8 m off (30 and 38 mm), 0 of 3 (the hook
+# in no body); at full size, 5.7 and 6.4 m off (55 and 69 mm), no track on either.
 NOISY = 0.025
 EDGE_JUMP = 0.03  # metres
 EDGE_DROP = 0.7
