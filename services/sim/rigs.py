@@ -5,6 +5,8 @@ The default rig has three cameras spread in azimuth and elevation around the mec
 own fixed direction at the mechanism's bounding volume over the whole excitation (every moving geom at every
 sampled configuration, plus the stationary base it stands on) and stands as close as that volume allows while
 staying inside the image with a margin: the mechanism fills the image in its tighter dimension, whatever its size.
+A camera whose sight of the mechanism stationary geoms block (a ceiling it hangs from, walls) looks from another
+direction: lower, from below, or turned about the vertical.
 """
 
 from __future__ import annotations
@@ -15,11 +17,19 @@ import mujoco
 import numpy as np
 
 from services.sim.scene import Scene
+from services.sim.visibility import VISIBLE_GROUP
 from shared.geometry import intrinsics_from_fovy, look_at, make_transform, world_to_pixel
 from shared.rig import Camera
 
 DEFAULT_FOVY = np.deg2rad(50.0)
 MIN_FOVY = np.deg2rad(15.0)
+SIGHT_SAMPLES = 12  # configurations of the excitation at which a camera's sight of the mechanism is checked
+CLEAR = 0.9  # the share of the moving geoms' centres a camera must see past the stationary geoms
+# Other directions for a camera whose sight is blocked, nearest first: (azimuth offset, share of its elevation);
+# a negative share looks from below (a mechanism hung from a ceiling).
+DETOURS = [(0.0, 1.0), (0.0, 0.0), (0.0, -1.0)] + [
+    (s * np.deg2rad(a), e) for a in (40.0, 80.0) for s in (1, -1) for e in (1.0, 0.0, -1.0)
+]
 AZIMUTHS = np.deg2rad([-45.0, 75.0, 195.0])
 ELEVATIONS = np.deg2rad([22.0, 42.0, 30.0])
 MARGIN = 0.08  # the volume's projection stays this fraction of the half image inside each edge
@@ -112,27 +122,78 @@ def fit_view(points: np.ndarray, direction: np.ndarray, K: np.ndarray, width: in
     return make_transform(R, target + distance * direction)
 
 
+def sight_points(scene: Scene, qpos: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The configurations (up to ``SIGHT_SAMPLES`` of ``qpos``, evenly spaced) and, at each, the centres (G, 3) of
+    the moving geoms a camera should see. Leaves the scene at ``qpos[0]``."""
+    geoms = moving_geoms(scene)
+    step = max(1, int(np.ceil(len(qpos) / SIGHT_SAMPLES)))
+    out = []
+    for q in qpos[::step]:
+        scene.set_qpos(q)
+        out.append((q, scene.data.geom_xpos[geoms].copy()))
+    scene.set_qpos(qpos[0])
+    return out
+
+
+def sight(scene: Scene, position: np.ndarray, points: list[tuple[np.ndarray, np.ndarray]]) -> float:
+    """The share of the ``points`` (:func:`sight_points`) that a camera at ``position`` sees with no stationary
+    geom in between (a ceiling the mechanism hangs from, a wall, a cell's fence; the camera inside one): rays
+    against the geoms the rig renders (groups 0-2), the moving ones leaving a point seen. Leaves the scene at the
+    last configuration's."""
+    m, d = scene.model, scene.data
+    groups = np.array([1] * (VISIBLE_GROUP + 1) + [0] * (mujoco.mjNGROUP - VISIBLE_GROUP - 1), np.uint8)
+    hit = np.zeros(1, np.int32)
+    clear = total = 0
+    for q, centres in points:
+        scene.set_qpos(q)
+        for c in centres:
+            x = mujoco.mj_ray(m, d, position, c - position, groups, 1, -1, hit)
+            total += 1
+            clear += x < 0 or x >= 1 or scene.links[m.geom_bodyid[hit[0]]] != "world"
+    return clear / max(total, 1)
+
+
+def _fitted(cam_id: str, points: np.ndarray, direction: np.ndarray, width: int, height: int) -> Camera:
+    """The camera looking along ``-direction`` fitted to the volume ``points``, its field of view narrowed where
+    ``MIN_DEPTH`` keeps it farther than the fit wants."""
+    fovy = DEFAULT_FOVY
+    for _ in range(6):
+        K = intrinsics_from_fovy(fovy, width, height)
+        cam = Camera.create(cam_id, width, height, K, fit_view(points, direction, K, width, height))
+        lo, hi, _ = image_extent(cam, points)
+        fill = float(((hi - lo) / (np.array([width, height]) * (1 - MARGIN))).max())
+        if fill > 0.97 or fovy <= MIN_FOVY:
+            break
+        fovy = max(MIN_FOVY, 2 * np.arctan(np.tan(fovy / 2) * fill))
+    return cam
+
+
 def default_rig(scene: Scene, qpos: np.ndarray, width: int, height: int) -> list[Camera]:
     """Three cameras (``AZIMUTHS`` x ``ELEVATIONS``, world z up; ids cam0, cam1, ... where the MJCF's cameras do
     not take them) fitted to the mechanism's volume over the excitation ``qpos`` (T, J), all seeing all of it; a
     pure function of the scene and ``qpos``. A camera that ``MIN_DEPTH`` keeps farther than the fit wants narrows
-    its field of view (down to ``MIN_FOVY``) instead."""
+    its field of view (down to ``MIN_FOVY``) instead. A camera whose sight of the mechanism stationary geoms block
+    (:func:`sight` under ``CLEAR``) looks from the nearest direction of ``DETOURS`` that sees it, or the one that
+    sees the most of it."""
     points = mechanism_volume(scene, qpos)
+    sights = sight_points(scene, qpos)
     taken = {scene.model.camera(i).name for i in range(scene.model.ncam)}
     ids = [n for n in (f"cam{i}" for i in range(len(AZIMUTHS) + len(taken))) if n not in taken]
     cams = []
     for i, (az, el) in enumerate(zip(AZIMUTHS, ELEVATIONS, strict=True)):
-        direction = np.array([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), np.sin(el)])
-        fovy = DEFAULT_FOVY
-        for _ in range(6):
-            K = intrinsics_from_fovy(fovy, width, height)
-            cam = Camera.create(ids[i], width, height, K, fit_view(points, direction, K, width, height))
-            lo, hi, _ = image_extent(cam, points)
-            fill = float(((hi - lo) / (np.array([width, height]) * (1 - MARGIN))).max())
-            if fill > 0.97 or fovy <= MIN_FOVY:
+        best: tuple[float, Camera] | None = None
+        for d_az, el_share in DETOURS:
+            e = el * el_share
+            direction = np.array([np.cos(az + d_az) * np.cos(e), np.sin(az + d_az) * np.cos(e), np.sin(e)])
+            cam = _fitted(ids[i], points, direction, width, height)
+            seen = sight(scene, cam.T_world_cam[:3, 3], sights)
+            if best is None or seen > best[0]:
+                best = (seen, cam)
+            if seen >= CLEAR:
                 break
-            fovy = max(MIN_FOVY, 2 * np.arctan(np.tan(fovy / 2) * fill))
-        cams.append(cam)
+        assert best is not None
+        cams.append(best[1])
+    scene.set_qpos(qpos[0])
     return cams
 
 
