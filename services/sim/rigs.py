@@ -24,7 +24,8 @@ from shared.rig import Camera
 DEFAULT_FOVY = np.deg2rad(50.0)
 MIN_FOVY = np.deg2rad(15.0)
 SIGHT_SAMPLES = 12  # configurations of the excitation at which a camera's sight of the mechanism is checked
-CLEAR = 0.9  # the share of the moving geoms' centres a camera must see past the stationary geoms
+CLEAR = 0.9  # the share of the moving geoms' centres a camera must see past the stationary geoms ...
+BETTER = 0.05  # ... else the direction that sees the most, where it sees this much more than the nearer ones
 # Other directions for a camera whose sight is blocked, nearest first: (azimuth offset, share of its elevation);
 # a negative share looks from below (a mechanism hung from a ceiling).
 DETOURS = [(0.0, 1.0), (0.0, 0.0), (0.0, -1.0)] + [
@@ -174,7 +175,7 @@ def default_rig(scene: Scene, qpos: np.ndarray, width: int, height: int) -> list
     pure function of the scene and ``qpos``. A camera that ``MIN_DEPTH`` keeps farther than the fit wants narrows
     its field of view (down to ``MIN_FOVY``) instead. A camera whose sight of the mechanism stationary geoms block
     (:func:`sight` under ``CLEAR``) looks from the nearest direction of ``DETOURS`` that sees it, or the one that
-    sees the most of it."""
+    sees the most of it (by ``BETTER``)."""
     points = mechanism_volume(scene, qpos)
     sights = sight_points(scene, qpos)
     taken = {scene.model.camera(i).name for i in range(scene.model.ncam)}
@@ -187,7 +188,7 @@ def default_rig(scene: Scene, qpos: np.ndarray, width: int, height: int) -> list
             direction = np.array([np.cos(az + d_az) * np.cos(e), np.sin(az + d_az) * np.cos(e), np.sin(e)])
             cam = _fitted(ids[i], points, direction, width, height)
             seen = sight(scene, cam.T_world_cam[:3, 3], sights)
-            if best is None or seen > best[0]:
+            if best is None or seen > best[0] + BETTER:  # a geom inside a stationary one is hidden from all
                 best = (seen, cam)
             if seen >= CLEAR:
                 break
