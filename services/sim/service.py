@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from services.sim.notes import notes
 from services.sim.settings import SimSettings
 from services.sim.simulator import SimConfig, Simulation
 from shared import codec
@@ -124,6 +125,8 @@ class SimService:
     def _simulate(self, request: LearnRequest) -> None:
         self.status(request.run_id, "running", "sim", "preparing the scene")
         sim = Simulation.prepare(self.config(request))
+        for note in notes(sim):  # what ``obik sim record`` would print: small, far or unseen links, weak joints
+            self.status(request.run_id, "running", "sim", note)
         cameras = [c.to_info() for c in sim.cameras]
         self._rig = codec.encode(rig_message(sim.cameras))
         qpos = np.concatenate([np.repeat(sim.qpos[:1], request.static_frames, 0), sim.qpos])
