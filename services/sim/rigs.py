@@ -188,10 +188,11 @@ def default_rig(scene: Scene, qpos: np.ndarray, width: int, height: int) -> list
             direction = np.array([np.cos(az + d_az) * np.cos(e), np.sin(az + d_az) * np.cos(e), np.sin(e)])
             cam = _fitted(ids[i], points, direction, width, height)
             seen = sight(scene, cam.T_world_cam[:3, 3], sights)
+            if seen >= CLEAR:
+                best = (seen, cam)
+                break
             if best is None or seen > best[0] + BETTER:  # a geom inside a stationary one is hidden from all
                 best = (seen, cam)
-            if seen >= CLEAR:
-                break
         assert best is not None
         cams.append(best[1])
     scene.set_qpos(qpos[0])
