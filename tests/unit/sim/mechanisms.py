@@ -1,5 +1,6 @@
 """Inline MJCFs for the rig and excitation tests: a tiny arm (links of a few centimetres) and a wide gantry (a
-3 m bridge stroke carrying a short hoist and a small turning tool), both without lights of their own."""
+3 m bridge stroke carrying a short hoist and a small turning tool), both without lights of their own, and an arm
+hung from a ceiling slab."""
 
 from pathlib import Path
 
@@ -48,11 +49,28 @@ WIDE = """
 </mujoco>
 """
 
+CEILING = """
+<mujoco>
+  <worldbody>
+    <light pos="0 0 1.5" dir="0 0 -1"/>
+    <geom type="plane" size="3 3 0.1"/>
+    <geom name="ceiling" type="box" size="1.5 1.5 0.05" pos="0 0 2.0"/>
+    <body name="link1" pos="0 0 1.95">
+      <joint name="j1" axis="0 0 1" range="-2 2"/>
+      <geom type="capsule" fromto="0 0 0 0 0 -0.3" size="0.04"/>
+      <body name="link2" pos="0 0 -0.3">
+        <joint name="j2" axis="0 1 0" range="-1.5 1.5"/>
+        <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.035"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+
 
 def write(directory: Path, name: str) -> Path | None:
-    """The MJCF ``name`` ("ur5": None, the built-in arm; "tiny"; "wide") written under ``directory``."""
+    """The MJCF ``name`` ("ur5": None, the built-in arm; "tiny"; "wide"; "ceiling") written under ``directory``."""
     if name == "ur5":
         return None
     path = directory / f"{name}.xml"
-    path.write_text({"tiny": TINY, "wide": WIDE}[name])
+    path.write_text({"tiny": TINY, "wide": WIDE, "ceiling": CEILING}[name])
     return path

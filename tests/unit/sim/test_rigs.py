@@ -108,29 +108,12 @@ def test_base_geoms_leave_the_floor_out():
     assert base and int(mujoco.mjtGeom.mjGEOM_PLANE) not in types
 
 
-CEILING_ARM = """<mujoco>
-  <worldbody>
-    <light pos="0 0 1.5" dir="0 0 -1"/>
-    <geom type="plane" size="3 3 0.1"/>
-    <geom name="ceiling" type="box" size="1.5 1.5 0.05" pos="0 0 2.0"/>
-    <body name="link1" pos="0 0 1.95">
-      <joint name="j1" axis="0 0 1" range="-2 2"/>
-      <geom type="capsule" fromto="0 0 0 0 0 -0.3" size="0.04"/>
-      <body name="link2" pos="0 0 -0.3">
-        <joint name="j2" axis="0 1 0" range="-1.5 1.5"/>
-        <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.035"/>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>"""
-
-
 def test_cameras_look_past_a_ceiling_the_mechanism_hangs_from(tmp_path):
     """An arm hung from a ceiling slab: the rig's usual directions look down from above it, so two cameras saw
     only its top and one stood inside it; each camera now sees every link (rendered, first frame)."""
-    mjcf = tmp_path / "ceiling.xml"
-    mjcf.write_text(CEILING_ARM)
-    sim = Simulation.prepare(SimConfig(mjcf=mjcf, frames=30, seed=0, width=W, height=H))
+    sim = Simulation.prepare(
+        SimConfig(mjcf=mechanisms.write(tmp_path, "ceiling"), frames=30, seed=0, width=W, height=H)
+    )
     renderer = sim.renderer()
     try:
         sim.scene.set_qpos(sim.qpos[0])
